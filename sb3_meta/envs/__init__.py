@@ -1,0 +1,59 @@
+"""The paper's meta-env suite: task spaces and splits, meta-envs, trials, padding and vectorised envs."""
+
+from sb3_meta.envs.core import KEEP_TASK, MetaEnv
+from sb3_meta.envs.mujoco import AntDirEnv, HalfCheetahDirEnv, HalfCheetahVelEnv
+from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
+from sb3_meta.envs.tasks import (
+    DIRECTION_SPLITS,
+    NAVIGATION_SPLITS,
+    VELOCITY_SPLITS,
+    Arc,
+    DiscreteChoice,
+    Interval,
+    TaskSpace,
+    parse_split,
+)
+from sb3_meta.envs.vec_env import (
+    META_ENVS,
+    check_env_id,
+    env_sizes,
+    get_action_mask,
+    make_meta_env,
+    make_meta_vec_env,
+    register_envs,
+    unwrapped_meta_env,
+)
+from sb3_meta.envs.wrappers import PadObservationAction, TrialObsLayout, TrialWrapper, trial_observation_space
+
+register_envs()
+
+__all__ = [
+    "DIRECTION_SPLITS",
+    "KEEP_TASK",
+    "META_ENVS",
+    "NAVIGATION_SPLITS",
+    "VELOCITY_SPLITS",
+    "AntDirEnv",
+    "Arc",
+    "DiscreteChoice",
+    "HalfCheetahDirEnv",
+    "HalfCheetahVelEnv",
+    "Interval",
+    "MetaEnv",
+    "PadObservationAction",
+    "PointNavEnv",
+    "PointNavVecEnv",
+    "SparsePointNavEnv",
+    "TaskSpace",
+    "TrialObsLayout",
+    "TrialWrapper",
+    "check_env_id",
+    "env_sizes",
+    "get_action_mask",
+    "make_meta_env",
+    "make_meta_vec_env",
+    "parse_split",
+    "register_envs",
+    "trial_observation_space",
+    "unwrapped_meta_env",
+]

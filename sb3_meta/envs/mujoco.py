@@ -1,0 +1,116 @@
+"""MuJoCo meta-envs on gymnasium's v5 bodies: cheetah velocity, cheetah direction, ant direction (DESIGN.md section 3).
+
+The reference implementations used old gym bodies; these keep the v5 observations and the formulas of DESIGN.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.envs.mujoco.ant_v5 import AntEnv
+from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+
+from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.tasks import DIRECTION_SPLITS, VELOCITY_SPLITS, Interval, TaskSpace
+
+#: Episode length of the MuJoCo tasks (paper appendix A).
+MAX_EPISODE_STEPS = 200
+
+
+class _MujocoMetaEnv(MetaEnv):
+    """Task handling shared by the MuJoCo meta-envs: the task is drawn after the body is reset."""
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        obs, info = super().reset(seed=seed, options=options)  # type: ignore[misc]
+        self._reset_task(options)
+        info["task"] = self._task.copy()
+        return obs, info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = super().step(action)  # type: ignore[misc]
+        info["task"] = self._task.copy()
+        return obs, reward, terminated, truncated, info
+
+
+class HalfCheetahVelEnv(_MujocoMetaEnv, HalfCheetahEnv):
+    """
+    Run at a goal velocity ``v*``: reward ``-|v_x - v*| - 0.05 * sum(a^2)``; the task is ``[v*]``.
+
+    :param split: goal-velocity split: ``"[-3,-2]"`` ... ``"[2,3]"``, an explicit range such as ``"[0.5,1.5]"``, or a
+        ``TaskSpace``
+    :param task: pin the env to this goal velocity
+    :param kwargs: passed to gymnasium's ``HalfCheetahEnv`` (v5)
+    """
+
+    splits = VELOCITY_SPLITS
+    range_space = Interval
+
+    def __init__(
+        self, split: str | TaskSpace = "[0,1]", task: Sequence[float] | np.ndarray | None = None, **kwargs: Any
+    ) -> None:
+        self._init_task(split, task)
+        kwargs.setdefault("ctrl_cost_weight", 0.05)
+        HalfCheetahEnv.__init__(self, **kwargs)
+
+    def _get_rew(self, x_velocity: float, action: np.ndarray) -> tuple[float, dict[str, float]]:
+        forward_reward = -abs(x_velocity - self._task[0])
+        ctrl_cost = self.control_cost(action)
+        return forward_reward - ctrl_cost, {"reward_forward": forward_reward, "reward_ctrl": -ctrl_cost}
+
+
+class HalfCheetahDirEnv(_MujocoMetaEnv, HalfCheetahEnv):
+    """
+    Run as fast as possible in direction ``d`` in {-1, +1}: reward ``d * v_x - 0.05 * sum(a^2)``; the task is ``[d]``.
+
+    :param split: ``"forward"``, ``"backward"``, ``"both"``, or a ``TaskSpace``
+    :param task: pin the env to this direction
+    :param kwargs: passed to gymnasium's ``HalfCheetahEnv`` (v5)
+    """
+
+    splits = DIRECTION_SPLITS
+
+    def __init__(
+        self, split: str | TaskSpace = "both", task: Sequence[float] | np.ndarray | None = None, **kwargs: Any
+    ) -> None:
+        self._init_task(split, task)
+        kwargs.setdefault("ctrl_cost_weight", 0.05)
+        HalfCheetahEnv.__init__(self, **kwargs)
+
+    def _get_rew(self, x_velocity: float, action: np.ndarray) -> tuple[float, dict[str, float]]:
+        forward_reward = self._task[0] * x_velocity
+        ctrl_cost = self.control_cost(action)
+        return forward_reward - ctrl_cost, {"reward_forward": forward_reward, "reward_ctrl": -ctrl_cost}
+
+
+class AntDirEnv(_MujocoMetaEnv, AntEnv):
+    """
+    Walk along ``d * x`` for ``d`` in {-1, +1}, with Ant-v5's costs: reward ``d * v_x + 1 - 0.5 * sum(a^2)
+    - 5e-4 * sum(clip(cfrc_ext, -1, 1)^2)``; terminates when the torso height leaves ``[0.2, 1.0]``. The task is
+    ``[d]`` (not an angle: the reference code's ``(cos d, sin d)`` is a quirk not repeated).
+
+    :param split: ``"forward"``, ``"backward"``, ``"both"``, or a ``TaskSpace``
+    :param task: pin the env to this direction
+    :param kwargs: passed to gymnasium's ``AntEnv`` (v5)
+    """
+
+    splits = DIRECTION_SPLITS
+
+    def __init__(
+        self, split: str | TaskSpace = "both", task: Sequence[float] | np.ndarray | None = None, **kwargs: Any
+    ) -> None:
+        self._init_task(split, task)
+        AntEnv.__init__(self, **kwargs)
+
+    def _get_rew(self, x_velocity: float, action: np.ndarray) -> tuple[float, dict[str, float]]:
+        forward_reward = self._task[0] * x_velocity
+        ctrl_cost = self.control_cost(action)
+        contact_cost = self.contact_cost
+        reward = forward_reward + self.healthy_reward - ctrl_cost - contact_cost
+        return reward, {
+            "reward_forward": forward_reward,
+            "reward_ctrl": -ctrl_cost,
+            "reward_contact": -contact_cost,
+            "reward_survive": self.healthy_reward,
+        }

@@ -1,0 +1,295 @@
+"""2D point navigation to a goal on the unit circle, dense and sparse (paper section 4.1, DESIGN.md section 3)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from sb3_meta.envs.core import KEEP_TASK, MetaEnv
+from sb3_meta.envs.tasks import NAVIGATION_SPLITS, Arc, TaskSpace
+from sb3_meta.envs.wrappers import TrialObsLayout, TrialWrapper, trial_observation_space
+
+#: Step size: the position moves by ``STEP_SIZE * clip(action, -1, 1)``.
+STEP_SIZE = 0.1
+#: Sparse navigation pays a reward only within this distance of the goal.
+GOAL_RADIUS = 0.2
+#: Episode length of both navigation tasks.
+MAX_EPISODE_STEPS = 100
+
+
+def navigation_reward(position: np.ndarray, goal: np.ndarray, sparse: bool) -> np.ndarray:
+    """
+    Reward of 2D navigation for positions and goals of shape ``(..., 2)``.
+
+    Dense: ``-||s - g||``. Sparse: ``1 - ||s - g||`` within ``GOAL_RADIUS`` of the goal, else 0.
+    One formula serves the gymnasium env and the vectorised env, so both give bit-identical rewards.
+    """
+    delta = position - goal
+    distance = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1])
+    if sparse:
+        return np.where(distance <= GOAL_RADIUS, 1.0 - distance, 0.0)
+    return -distance
+
+
+def _move(position: np.ndarray, action: np.ndarray) -> np.ndarray:
+    return position + STEP_SIZE * np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+
+
+class PointNavEnv(MetaEnv, gym.Env):
+    """
+    A point starts at the origin and moves towards an unknown goal on the unit circle; the task is the goal ``(x, y)``.
+
+    Observation: the position (2). Action: a step direction in ``[-1, 1]^2``, scaled by ``STEP_SIZE``. Reward: minus
+    the distance to the goal after the move. The episode never terminates; registration adds the 100-step time limit.
+
+    :param split: goal-angle split: ``"right"``, ``"up"``, ``"left"``, ``"bottom"``, ``"all"``, an explicit angle
+        range ``"[low,high]"`` in radians, or a ``TaskSpace``
+    :param task: pin the env to this goal (a single-task env); ``None`` draws a goal from the split at each reset
+    """
+
+    metadata = {"render_modes": []}
+    splits = NAVIGATION_SPLITS
+    range_space = Arc
+    sparse = False
+
+    def __init__(self, split: str | TaskSpace = "all", task: Sequence[float] | np.ndarray | None = None) -> None:
+        self._init_task(split, task)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self._position = np.zeros(2)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self._reset_task(options)
+        self._position = np.zeros(2)
+        return self._position.astype(np.float32), {"task": self._task.copy()}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self._position = _move(self._position, action)
+        reward = float(navigation_reward(self._position, self._task, self.sparse))
+        return self._position.astype(np.float32), reward, False, False, {"task": self._task.copy()}
+
+
+class SparsePointNavEnv(PointNavEnv):
+    """
+    2D navigation with a sparse reward: ``1 - ||s - g||`` within ``GOAL_RADIUS`` of the goal, 0 elsewhere
+    (the reward of VariBAD's sparse point robot). Parameters as ``PointNavEnv``.
+    """
+
+    sparse = True
+
+
+class _TaskView:
+    """The per-env face of ``PointNavVecEnv`` that ``get_attr`` and ``env_method`` reach, like one meta-env's."""
+
+    def __init__(self, vec_env: PointNavVecEnv, index: int) -> None:
+        self._vec_env, self._index = vec_env, index
+        self.task_space = vec_env.task_space
+        self.split = vec_env.split
+        self.episodes_per_trial = vec_env.episodes_per_trial
+        self.render_mode = None
+
+    def get_task(self) -> np.ndarray:
+        return self._vec_env._tasks[self._index]
+
+    def set_task(self, task: Sequence[float] | np.ndarray) -> None:
+        self._vec_env._set_task(self._index, self._vec_env._prototype._check_task(task))
+
+    def fix_task(self, task: Sequence[float] | np.ndarray | None) -> None:
+        checked = None if task is None else self._vec_env._prototype._check_task(task)
+        self._vec_env._fixed_tasks[self._index] = checked
+        if checked is not None:
+            self._vec_env._set_task(self._index, checked)
+
+    @property
+    def fixed_task(self) -> np.ndarray | None:
+        return self._vec_env._fixed_tasks[self._index]
+
+
+class PointNavVecEnv(VecEnv):
+    """
+    ``n_envs`` navigation envs stepped as one numpy computation: all positions and goals live in arrays.
+
+    Behaves exactly like ``DummyVecEnv`` over ``n_envs`` copies of ``Monitor(TrialWrapper(PointNav))`` (or
+    ``Monitor(PointNav)`` without trials) made by ``make_meta_vec_env``: the same seeds and actions give the same
+    observations, rewards, dones and infos (``"t"`` in the Monitor info aside, which is wall time).
+
+    :param n_envs: number of envs
+    :param split: goal split, as for ``PointNavEnv``
+    :param sparse: sparse reward (``SparsePointNav``) instead of the dense one
+    :param episodes_per_trial: inner episodes per trial; ``None`` for plain 100-step episodes
+    :param task: pin every env to this goal
+    :param max_episode_steps: inner episode length
+    """
+
+    def __init__(
+        self,
+        n_envs: int,
+        split: str | TaskSpace = "all",
+        sparse: bool = False,
+        episodes_per_trial: int | None = None,
+        task: Sequence[float] | np.ndarray | None = None,
+        max_episode_steps: int = MAX_EPISODE_STEPS,
+    ) -> None:
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be at least 1, got {n_envs}")
+        if episodes_per_trial is not None and episodes_per_trial < 1:
+            raise ValueError(f"episodes_per_trial must be a positive integer or None, got {episodes_per_trial!r}")
+        self._prototype = (SparsePointNavEnv if sparse else PointNavEnv)(split=split, task=task)
+        self.task_space, self.split, self.sparse = self._prototype.task_space, self._prototype.split, sparse
+        self.episodes_per_trial = episodes_per_trial
+        self.max_episode_steps = max_episode_steps
+        action_space = self._prototype.action_space
+        self.layout = TrialObsLayout(2, 2) if episodes_per_trial else None
+        observation_space = (
+            trial_observation_space(self._prototype.observation_space, action_space)
+            if episodes_per_trial
+            else self._prototype.observation_space
+        )
+        self._views = [_TaskView(self, index) for index in range(n_envs)]
+        super().__init__(n_envs, observation_space, action_space)
+        self._rngs: list[np.random.Generator | None] = [None] * n_envs
+        self._fixed_tasks: list[np.ndarray | None] = [self._prototype.fixed_task] * n_envs
+        self._tasks = [self._prototype.get_task()] * n_envs
+        self._goals = np.array(self._tasks, dtype=np.float64)  # (n_envs, 2)
+        self._positions = np.zeros((n_envs, 2))
+        self._obs = np.zeros((n_envs, *observation_space.shape), dtype=np.float32)
+        self._steps = np.zeros(n_envs, dtype=np.int64)  # steps in the inner episode
+        self._episode_index = np.zeros(n_envs, dtype=np.int64)
+        self._episode_returns = np.zeros(n_envs)
+        self._trial_returns: list[list[float]] = [[] for _ in range(n_envs)]
+        self._monitor_returns = np.zeros(n_envs)
+        self._monitor_lengths = np.zeros(n_envs, dtype=np.int64)
+        self._monitor_start = [time.time()] * n_envs
+        self._actions = np.zeros((n_envs, 2), dtype=np.float32)
+
+    def _set_task(self, index: int, task: np.ndarray) -> None:
+        self._tasks[index] = task
+        self._goals[index] = task
+
+    def _draw_task(self, index: int) -> None:
+        fixed = self._fixed_tasks[index]
+        if fixed is not None:
+            self._set_task(index, fixed)
+            return
+        if self._rngs[index] is None:
+            # As gymnasium does for an env reset without a seed: a generator from fresh entropy.
+            self._rngs[index] = np.random.default_rng()
+        self._set_task(index, self.task_space.sample(self._rngs[index]))
+
+    def _start_trial(self, index: int) -> None:
+        self._draw_task(index)
+        self._positions[index] = 0.0
+        self._obs[index] = 0.0
+        self._steps[index] = 0
+        self._episode_index[index] = 0
+        self._episode_returns[index] = 0.0
+        self._trial_returns[index] = []
+        self._monitor_returns[index] = 0.0
+        self._monitor_lengths[index] = 0
+        self._monitor_start[index] = time.time()
+        self.reset_infos[index] = {"task": self._goals[index].copy()}
+
+    def reset(self) -> VecEnvObs:
+        for index in range(self.num_envs):
+            seed = self._seeds[index]
+            if seed is not None:
+                self._rngs[index] = np.random.default_rng(seed)
+            self._start_trial(index)
+        self._reset_seeds()
+        self._reset_options()
+        return self._obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 2)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        positions = _move(self._positions, self._actions)
+        self._positions = positions
+        rewards = navigation_reward(positions, self._goals, self.sparse)  # (n_envs,) float64
+        self._steps += 1
+        self._episode_returns += rewards
+        self._monitor_returns += rewards
+        self._monitor_lengths += 1
+        obs = self._obs
+        obs[:, :2] = positions
+        if self.episodes_per_trial:
+            obs[:, 2:4] = self._actions
+            obs[:, 4] = rewards
+            obs[:, 5] = 0.0
+        # Rows of one fresh copy: no info shares an array with another step's. DummyVecEnv adds "TimeLimit.truncated".
+        infos: list[dict[str, Any]] = [{"task": task, "TimeLimit.truncated": False} for task in self._goals.copy()]
+        dones = np.zeros(self.num_envs, dtype=bool)
+        episode_ends = self._steps >= self.max_episode_steps
+        if episode_ends.any():
+            for index in np.flatnonzero(episode_ends):
+                dones[index] = self._end_episode(int(index), infos[index])
+        return obs.copy(), rewards.astype(np.float32), dones, infos
+
+    def _end_episode(self, index: int, info: dict[str, Any]) -> bool:
+        """Book-keeping of an inner episode end; returns whether the SB3 episode (trial) ended."""
+        trial_end = True
+        if self.episodes_per_trial:
+            episode_return = float(self._episode_returns[index])
+            info["inner_episode"] = {
+                "r": episode_return,
+                "l": int(self._steps[index]),
+                "index": int(self._episode_index[index]),
+            }
+            self._trial_returns[index].append(episode_return)
+            self._episode_index[index] += 1
+            self._episode_returns[index] = 0.0
+            self._steps[index] = 0
+            self._obs[index, 5] = 1.0
+            trial_end = self._episode_index[index] == self.episodes_per_trial
+            if trial_end:
+                info["trial_episode_returns"] = list(self._trial_returns[index])
+            else:
+                # Next inner episode on the same task: back to the origin.
+                self._positions[index] = 0.0
+                self._obs[index, :2] = 0.0
+                info["inner_reset_info"] = {"task": self._goals[index].copy()}
+                return False
+        info["TimeLimit.truncated"] = not self.episodes_per_trial
+        info["episode"] = {
+            "r": round(float(self._monitor_returns[index]), 6),
+            "l": int(self._monitor_lengths[index]),
+            "t": round(time.time() - self._monitor_start[index], 6),
+        }
+        info["terminal_observation"] = self._obs[index].copy()
+        self._start_trial(index)
+        return True
+
+    def close(self) -> None:
+        return None
+
+    def _views_at(self, indices: VecEnvIndices) -> list[_TaskView]:
+        return [self._views[index] for index in self._get_indices(indices)]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(view, attr_name) for view in self._views_at(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError(f"PointNavVecEnv does not support setting {attr_name!r}; use env_method('set_task', ...)")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list:
+        return [getattr(view, method_name)(*method_args, **method_kwargs) for view in self._views_at(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        # It emits what Monitor (and TrialWrapper, with trials) would, so SB3's evaluate_policy reads its infos.
+        emulated: tuple[type[gym.Wrapper], ...] = (Monitor, TrialWrapper) if self.episodes_per_trial else (Monitor,)
+        return [issubclass(wrapper_class, emulated)] * len(list(self._get_indices(indices)))
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs
+
+
+__all__ = ["GOAL_RADIUS", "KEEP_TASK", "MAX_EPISODE_STEPS", "PointNavEnv", "PointNavVecEnv", "SparsePointNavEnv"]

@@ -1,0 +1,161 @@
+"""Registration of the meta-envs and ``make_meta_vec_env``, the one way to build their vectorised envs."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.navigation import MAX_EPISODE_STEPS as NAVIGATION_STEPS
+from sb3_meta.envs.navigation import PointNavVecEnv
+from sb3_meta.envs.tasks import TaskSpace
+from sb3_meta.envs.wrappers import PadObservationAction, TrialWrapper
+
+_MUJOCO_STEPS = 200
+#: id -> (entry point, episode length) of every meta-env of the suite.
+META_ENVS: dict[str, tuple[str, int]] = {
+    "sb3_meta/PointNav-v0": ("sb3_meta.envs.navigation:PointNavEnv", NAVIGATION_STEPS),
+    "sb3_meta/SparsePointNav-v0": ("sb3_meta.envs.navigation:SparsePointNavEnv", NAVIGATION_STEPS),
+    "sb3_meta/HalfCheetahVel-v0": ("sb3_meta.envs.mujoco:HalfCheetahVelEnv", _MUJOCO_STEPS),
+    "sb3_meta/HalfCheetahDir-v0": ("sb3_meta.envs.mujoco:HalfCheetahDirEnv", _MUJOCO_STEPS),
+    "sb3_meta/AntDir-v0": ("sb3_meta.envs.mujoco:AntDirEnv", _MUJOCO_STEPS),
+}
+_NATIVE_NAVIGATION = {"sb3_meta/PointNav-v0": False, "sb3_meta/SparsePointNav-v0": True}
+
+
+def register_envs() -> None:
+    """Register the meta-envs with gymnasium (done on ``import sb3_meta.envs``; calling again is harmless)."""
+    for env_id, (entry_point, max_episode_steps) in META_ENVS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_episode_steps)
+
+
+def check_env_id(env_id: str) -> str:
+    """:return: ``env_id`` if it names a meta-env of the suite; raise ``ValueError`` naming the accepted ids otherwise"""
+    if env_id not in META_ENVS:
+        raise ValueError(f"Unknown meta-env id {env_id!r}; accepted: {', '.join(META_ENVS)}")
+    return env_id
+
+
+@functools.cache
+def env_sizes(env_id: str) -> tuple[int, int]:
+    """:return: (observation size, action size) of a meta-env of the suite"""
+    env = gym.make(check_env_id(env_id))
+    sizes = (env.observation_space.shape[0], env.action_space.shape[0])
+    env.close()
+    return sizes
+
+
+def _pad_sizes(pad_to: str | Sequence[int]) -> tuple[int, int]:
+    if isinstance(pad_to, str):
+        return env_sizes(pad_to)
+    sizes = tuple(int(size) for size in pad_to)
+    if len(sizes) != 2:
+        raise ValueError(f"pad_to must be an env id or (observation size, action size), got {pad_to!r}")
+    return sizes  # type: ignore[return-value]
+
+
+def make_meta_env(
+    env_id: str,
+    split: str | TaskSpace | None = None,
+    episodes_per_trial: int | None = None,
+    pad_to: str | Sequence[int] | None = None,
+    monitor: bool = True,
+    **env_kwargs: Any,
+) -> gym.Env:
+    """
+    Make one meta-env, wrapped in the order ``Monitor(TrialWrapper(PadObservationAction(env)))``.
+
+    :param env_id: a meta-env id, e.g. ``"sb3_meta/PointNav-v0"``
+    :param split: the task split (``None``: the env's default split)
+    :param episodes_per_trial: make trials of this many episodes (``None``: plain episodes)
+    :param pad_to: pad observation and action to those of this env id, or to ``(obs_size, action_size)``
+    :param monitor: wrap in SB3's ``Monitor`` (outermost, so its episodes are trials)
+    :param env_kwargs: passed to the env's constructor (``task=`` pins one task)
+    """
+    if split is not None:
+        env_kwargs["split"] = split
+    env = gym.make(check_env_id(env_id), **env_kwargs)
+    if pad_to is not None:
+        env = PadObservationAction(env, *_pad_sizes(pad_to))
+    if episodes_per_trial is not None:
+        env = TrialWrapper(env, episodes_per_trial)
+    return Monitor(env) if monitor else env
+
+
+def make_meta_vec_env(
+    env_id: str,
+    split: str | TaskSpace | None = None,
+    n_envs: int = 1,
+    seed: int | None = None,
+    episodes_per_trial: int | None = None,
+    vec_env_cls: type[DummyVecEnv] | type[SubprocVecEnv] | None = None,
+    pad_to: str | Sequence[int] | None = None,
+    vec_env_kwargs: dict[str, Any] | None = None,
+    **env_kwargs: Any,
+) -> VecEnv:
+    """
+    Make a vectorised meta-env.
+
+    PointNav and SparsePointNav without padding and without an explicit ``vec_env_cls`` are built natively
+    vectorised (``PointNavVecEnv``: one numpy step for all envs), behaving exactly as the ``DummyVecEnv`` of
+    gymnasium envs that ``vec_env_cls=DummyVecEnv`` gives.
+
+    :param env_id: a meta-env id, e.g. ``"sb3_meta/PointNav-v0"``
+    :param split: the task split, e.g. ``"left"`` or ``"[0,1]"`` (``None``: the env's default)
+    :param n_envs: number of envs
+    :param seed: env ``i`` is seeded with ``seed + i`` at the first reset, as SB3's ``make_vec_env`` does
+    :param episodes_per_trial: make trials of this many episodes, for context-based methods (``None``: plain episodes)
+    :param vec_env_cls: ``DummyVecEnv`` or ``SubprocVecEnv`` (``None``: native for navigation, else ``DummyVecEnv``)
+    :param pad_to: pad observation and action to those of this env id, or to ``(obs_size, action_size)``
+    :param vec_env_kwargs: passed to ``vec_env_cls``
+    :param env_kwargs: passed to each env's constructor (``task=`` pins one task)
+    """
+    check_env_id(env_id)
+    if not isinstance(n_envs, int | np.integer) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+    vec_env: VecEnv
+    if env_id in _NATIVE_NAVIGATION and vec_env_cls is None and pad_to is None:
+        unknown = set(env_kwargs) - {"task"}
+        if unknown:
+            raise TypeError(f"{env_id} takes no env kwargs {sorted(unknown)}; accepted: split, task")
+        vec_env = PointNavVecEnv(
+            n_envs,
+            split="all" if split is None else split,
+            sparse=_NATIVE_NAVIGATION[env_id],
+            episodes_per_trial=episodes_per_trial,
+            task=env_kwargs.get("task"),
+        )
+    else:
+        factories: list[Callable[[], gym.Env]] = [
+            functools.partial(make_meta_env, env_id, split, episodes_per_trial, pad_to, True, **env_kwargs)
+            for _ in range(n_envs)
+        ]
+        vec_env = (vec_env_cls or DummyVecEnv)(factories, **(vec_env_kwargs or {}))
+    vec_env.seed(seed)
+    if seed is not None:
+        vec_env.action_space.seed(seed)
+    return vec_env
+
+
+def get_action_mask(env: VecEnv | gym.Env) -> np.ndarray | None:
+    """:return: the padding wrapper's mask of meaningful action dimensions, or ``None`` for an unpadded env"""
+    try:
+        masks = env.get_attr("action_mask") if isinstance(env, VecEnv) else [env.get_wrapper_attr("action_mask")]
+    except AttributeError:
+        return None
+    return np.asarray(masks[0], dtype=bool)
+
+
+def unwrapped_meta_env(env: gym.Env) -> MetaEnv:
+    """:return: the meta-env under ``env``'s wrappers; ``TypeError`` if it is not one"""
+    base = env.unwrapped
+    if not isinstance(base, MetaEnv):
+        raise TypeError(f"{type(base).__name__} is not a meta-env; meta-envs are: {', '.join(META_ENVS)}")
+    return base

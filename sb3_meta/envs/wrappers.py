@@ -1,0 +1,190 @@
+"""Trials (BAMDP episodes) and observation/action padding for transfer between bodies."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sb3_meta.envs.core import KEEP_TASK
+
+
+class TrialObsLayout(NamedTuple):
+    """
+    Where each part of a trial observation ``[obs, previous action, previous reward, done flag]`` lies.
+
+    :param obs_dim: size of the env observation
+    :param action_dim: size of the (possibly padded) action
+    """
+
+    obs_dim: int
+    action_dim: int
+
+    @property
+    def obs(self) -> slice:
+        return slice(0, self.obs_dim)
+
+    @property
+    def action(self) -> slice:
+        return slice(self.obs_dim, self.obs_dim + self.action_dim)
+
+    @property
+    def reward(self) -> int:
+        return self.obs_dim + self.action_dim
+
+    @property
+    def done(self) -> int:
+        return self.obs_dim + self.action_dim + 1
+
+    @property
+    def size(self) -> int:
+        return self.obs_dim + self.action_dim + 2
+
+    @classmethod
+    def from_spaces(cls, observation_space: spaces.Space, action_space: spaces.Space) -> TrialObsLayout:
+        """Recover the layout from a trial env's spaces (the action space is the env's own)."""
+        _check_flat_box(observation_space, "observation")
+        _check_flat_box(action_space, "action")
+        action_dim = action_space.shape[0]
+        obs_dim = observation_space.shape[0] - action_dim - 2
+        if obs_dim < 1:
+            raise ValueError(f"{observation_space} is too small to be a trial observation for actions {action_space}")
+        return cls(obs_dim, action_dim)
+
+
+def _check_flat_box(space: spaces.Space, what: str) -> None:
+    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+        raise ValueError(f"Trials need a flat Box {what} space, got {space}")
+
+
+def trial_observation_space(observation_space: spaces.Space, action_space: spaces.Space) -> spaces.Box:
+    """The observation space of a trial env built on an env with these spaces."""
+    _check_flat_box(observation_space, "observation")
+    _check_flat_box(action_space, "action")
+    low = np.concatenate([observation_space.low, action_space.low, [-np.inf, 0.0]]).astype(np.float32)
+    high = np.concatenate([observation_space.high, action_space.high, [np.inf, 1.0]]).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+class TrialWrapper(gym.Wrapper):
+    """
+    Make one episode of ``episodes_per_trial`` inner episodes on one task: a trial, or BAMDP episode.
+
+    The task is drawn once per trial (at ``reset()``); inner episode ends start the next inner episode on the same task
+    and are not terminals: the trial ends (``terminated=True``) after the last inner episode, as in the VariBAD
+    reference code, so returns and GAE run over the whole trial.
+
+    The observation is ``[obs, previous action, previous reward, done]`` (see ``TrialObsLayout``), where ``done`` is 1
+    on the first observation of a new inner episode, and the previous action and reward are zero at trial start. A
+    padded action's meaningless dimensions are zeroed.
+
+    Infos: ``info["inner_episode"] = {"r", "l", "index"}`` at each inner episode end, and at trial end
+    ``info["trial_episode_returns"]``, the list of per-episode returns. Wrap the result in ``Monitor`` so that SB3's
+    ``ep_rew_mean`` and ``evaluate_policy`` count whole trials.
+
+    :param env: the meta-env (with its time limit)
+    :param episodes_per_trial: inner episodes per trial
+    """
+
+    def __init__(self, env: gym.Env, episodes_per_trial: int) -> None:
+        super().__init__(env)
+        if not isinstance(episodes_per_trial, int | np.integer) or episodes_per_trial < 1:
+            raise ValueError(f"episodes_per_trial must be a positive integer, got {episodes_per_trial!r}")
+        self.episodes_per_trial = int(episodes_per_trial)
+        self.observation_space = trial_observation_space(env.observation_space, env.action_space)
+        self.layout = TrialObsLayout(env.observation_space.shape[0], env.action_space.shape[0])
+        try:
+            mask = env.get_wrapper_attr("action_mask")
+        except AttributeError:
+            mask = None
+        self._action_scale = None if mask is None else np.asarray(mask, dtype=np.float32)
+        self._episode_index = 0
+        self._episode_return = 0.0
+        self._episode_length = 0
+        self._episode_returns: list[float] = []
+
+    def _trial_obs(self, obs: np.ndarray, action: np.ndarray | None, reward: float, done: bool) -> np.ndarray:
+        trial_obs = np.zeros(self.layout.size, dtype=np.float32)
+        trial_obs[self.layout.obs] = obs
+        if action is not None:
+            trial_obs[self.layout.action] = action if self._action_scale is None else action * self._action_scale
+        trial_obs[self.layout.reward] = reward
+        trial_obs[self.layout.done] = float(done)
+        return trial_obs
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._episode_index = 0
+        self._episode_return = 0.0
+        self._episode_length = 0
+        self._episode_returns = []
+        return self._trial_obs(obs, None, 0.0, False), info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        reward = float(reward)
+        self._episode_return += reward
+        self._episode_length += 1
+        if not (terminated or truncated):
+            return self._trial_obs(obs, np.asarray(action), reward, False), reward, False, False, info
+        info["inner_episode"] = {"r": self._episode_return, "l": self._episode_length, "index": self._episode_index}
+        self._episode_returns.append(self._episode_return)
+        self._episode_index += 1
+        self._episode_return = 0.0
+        self._episode_length = 0
+        if self._episode_index == self.episodes_per_trial:
+            info["trial_episode_returns"] = list(self._episode_returns)
+            return self._trial_obs(obs, np.asarray(action), reward, True), reward, True, False, info
+        obs, reset_info = self.env.reset(options={KEEP_TASK: True})
+        info["inner_reset_info"] = reset_info
+        return self._trial_obs(obs, np.asarray(action), reward, True), reward, False, False, info
+
+
+class PadObservationAction(gym.Wrapper):
+    """
+    Pad the observation with zeros and widen the action space, so that bodies of different sizes share one policy
+    (cheetah <-> ant transfer, paper section 4.1). Only the first ``n`` action dimensions reach the simulator;
+    ``action_mask`` marks them, for algorithms to count log-probability and entropy over those dimensions only.
+
+    :param env: an env with flat Box observation and action spaces
+    :param obs_size: padded observation size (at least the env's)
+    :param action_size: widened action size (at least the env's)
+    """
+
+    def __init__(self, env: gym.Env, obs_size: int, action_size: int) -> None:
+        super().__init__(env)
+        obs_space, action_space = env.observation_space, env.action_space
+        if not (isinstance(obs_space, spaces.Box) and isinstance(action_space, spaces.Box)):
+            raise ValueError(f"Padding needs Box spaces, got {obs_space} and {action_space}")
+        self._obs_dim, self._action_dim = obs_space.shape[0], action_space.shape[0]
+        if obs_size < self._obs_dim or action_size < self._action_dim:
+            raise ValueError(
+                f"Cannot pad observation {self._obs_dim} -> {obs_size} and action {self._action_dim} -> {action_size}: "
+                "padded sizes must be at least the env's"
+            )
+        low = np.concatenate([obs_space.low, np.zeros(obs_size - self._obs_dim)])
+        high = np.concatenate([obs_space.high, np.zeros(obs_size - self._obs_dim)])
+        self.observation_space = spaces.Box(low, high, dtype=obs_space.dtype)
+        # Dimensions that reach no simulator keep the body's common range [-1, 1] so policies see one box.
+        extra = action_size - self._action_dim
+        self.action_space = spaces.Box(
+            np.concatenate([action_space.low, -np.ones(extra)]).astype(action_space.dtype),
+            np.concatenate([action_space.high, np.ones(extra)]).astype(action_space.dtype),
+            dtype=action_space.dtype,
+        )
+        self.action_mask = np.arange(action_size) < self._action_dim
+
+    def _pad(self, obs: np.ndarray) -> np.ndarray:
+        padded = np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype)
+        padded[: self._obs_dim] = obs
+        return padded
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._pad(obs), info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(np.asarray(action)[: self._action_dim])
+        return self._pad(obs), reward, terminated, truncated, info
