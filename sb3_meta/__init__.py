@@ -1,6 +1,7 @@
 """sb3-meta: meta-reinforcement learning and out-of-distribution adaptation for Stable-Baselines3."""
 
 from sb3_meta import envs
+from sb3_meta.consistency.metrics import consistency_rate, consistency_score
 from sb3_meta.version import __version__
 
-__all__ = ["__version__", "envs"]
+__all__ = ["__version__", "consistency_rate", "consistency_score", "envs"]

@@ -35,7 +35,8 @@ class MetaEnv:
         self._fixed_task = None if task is None else self._check_task(task)
         # Until the first reset the task is the fixed one or the split's first sample from a fixed generator, so
         # that a freshly made env is well defined.
-        self._task = self._fixed_task if self._fixed_task is not None else self.task_space.sample(np.random.default_rng(0))
+        first = self._fixed_task if self._fixed_task is not None else self.task_space.sample(np.random.default_rng(0))
+        self._task = first
 
     def _check_task(self, task: np.ndarray | Sequence[float]) -> np.ndarray:
         array = np.asarray(task, dtype=np.float64).reshape(-1)

@@ -120,7 +120,8 @@ class PointNavVecEnv(VecEnv):
 
     Behaves exactly like ``DummyVecEnv`` over ``n_envs`` copies of ``Monitor(TrialWrapper(PointNav))`` (or
     ``Monitor(PointNav)`` without trials) made by ``make_meta_vec_env``: the same seeds and actions give the same
-    observations, rewards, dones and infos (``"t"`` in the Monitor info aside, which is wall time).
+    observations, rewards, dones and infos (``"t"`` in the Monitor info aside, which is wall time). Every episode
+    lasts ``max_episode_steps`` and all envs reset together, so the envs stay in step and share one clock.
 
     :param n_envs: number of envs
     :param split: goal split, as for ``PointNavEnv``
@@ -158,17 +159,19 @@ class PointNavVecEnv(VecEnv):
         super().__init__(n_envs, observation_space, action_space)
         self._rngs: list[np.random.Generator | None] = [None] * n_envs
         self._fixed_tasks: list[np.ndarray | None] = [self._prototype.fixed_task] * n_envs
+        # Read-only task arrays, one per env, replaced (never written) when a task changes: infos can share them.
         self._tasks = [self._prototype.get_task()] * n_envs
         self._goals = np.array(self._tasks, dtype=np.float64)  # (n_envs, 2)
         self._positions = np.zeros((n_envs, 2))
+        self._delta = np.zeros((n_envs, 2))
+        self._distance = np.zeros(n_envs)
         self._obs = np.zeros((n_envs, *observation_space.shape), dtype=np.float32)
-        self._steps = np.zeros(n_envs, dtype=np.int64)  # steps in the inner episode
-        self._episode_index = np.zeros(n_envs, dtype=np.int64)
+        self._step_in_episode = 0
+        self._episode_index = 0
         self._episode_returns = np.zeros(n_envs)
         self._trial_returns: list[list[float]] = [[] for _ in range(n_envs)]
         self._monitor_returns = np.zeros(n_envs)
-        self._monitor_lengths = np.zeros(n_envs, dtype=np.int64)
-        self._monitor_start = [time.time()] * n_envs
+        self._monitor_start = time.time()
         self._actions = np.zeros((n_envs, 2), dtype=np.float32)
 
     def _set_task(self, index: int, task: np.ndarray) -> None:
@@ -185,25 +188,24 @@ class PointNavVecEnv(VecEnv):
             self._rngs[index] = np.random.default_rng()
         self._set_task(index, self.task_space.sample(self._rngs[index]))
 
-    def _start_trial(self, index: int) -> None:
-        self._draw_task(index)
-        self._positions[index] = 0.0
-        self._obs[index] = 0.0
-        self._steps[index] = 0
-        self._episode_index[index] = 0
-        self._episode_returns[index] = 0.0
-        self._trial_returns[index] = []
-        self._monitor_returns[index] = 0.0
-        self._monitor_lengths[index] = 0
-        self._monitor_start[index] = time.time()
-        self.reset_infos[index] = {"task": self._goals[index].copy()}
+    def _start_trials(self) -> None:
+        for index in range(self.num_envs):
+            self._draw_task(index)
+            self.reset_infos[index] = {"task": self._tasks[index]}
+        self._positions[:] = 0.0
+        self._obs[:] = 0.0
+        self._step_in_episode = 0
+        self._episode_index = 0
+        self._episode_returns[:] = 0.0
+        self._trial_returns = [[] for _ in range(self.num_envs)]
+        self._monitor_returns[:] = 0.0
+        self._monitor_start = time.time()
 
     def reset(self) -> VecEnvObs:
-        for index in range(self.num_envs):
-            seed = self._seeds[index]
+        for index, seed in enumerate(self._seeds):
             if seed is not None:
                 self._rngs[index] = np.random.default_rng(seed)
-            self._start_trial(index)
+        self._start_trials()
         self._reset_seeds()
         self._reset_options()
         return self._obs.copy()
@@ -212,60 +214,62 @@ class PointNavVecEnv(VecEnv):
         self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 2)
 
     def step_wait(self) -> VecEnvStepReturn:
-        positions = _move(self._positions, self._actions)
-        self._positions = positions
-        rewards = navigation_reward(positions, self._goals, self.sparse)  # (n_envs,) float64
-        self._steps += 1
+        # In place, but the same floating-point operations as PointNavEnv.step and navigation_reward.
+        move = np.clip(self._actions, -1.0, 1.0, dtype=np.float64)
+        move *= STEP_SIZE
+        self._positions += move
+        np.subtract(self._positions, self._goals, out=self._delta)
+        np.multiply(self._delta, self._delta, out=self._delta)
+        distance = np.add(self._delta[:, 0], self._delta[:, 1], out=self._distance)
+        np.sqrt(distance, out=distance)
+        rewards = np.where(distance <= GOAL_RADIUS, 1.0 - distance, 0.0) if self.sparse else -distance
         self._episode_returns += rewards
         self._monitor_returns += rewards
-        self._monitor_lengths += 1
         obs = self._obs
-        obs[:, :2] = positions
+        obs[:, :2] = self._positions
         if self.episodes_per_trial:
             obs[:, 2:4] = self._actions
             obs[:, 4] = rewards
             obs[:, 5] = 0.0
-        # Rows of one fresh copy: no info shares an array with another step's. DummyVecEnv adds "TimeLimit.truncated".
-        infos: list[dict[str, Any]] = [{"task": task, "TimeLimit.truncated": False} for task in self._goals.copy()]
-        dones = np.zeros(self.num_envs, dtype=bool)
-        episode_ends = self._steps >= self.max_episode_steps
-        if episode_ends.any():
-            for index in np.flatnonzero(episode_ends):
-                dones[index] = self._end_episode(int(index), infos[index])
-        return obs.copy(), rewards.astype(np.float32), dones, infos
+        # DummyVecEnv adds "TimeLimit.truncated" to every info.
+        infos: list[dict[str, Any]] = [{"task": task, "TimeLimit.truncated": False} for task in self._tasks]
+        self._step_in_episode += 1
+        if self._step_in_episode < self.max_episode_steps:
+            return obs.copy(), rewards.astype(np.float32), np.zeros(self.num_envs, dtype=bool), infos
+        trial_end = self._end_episodes(infos)
+        return obs.copy(), rewards.astype(np.float32), np.full(self.num_envs, trial_end), infos
 
-    def _end_episode(self, index: int, info: dict[str, Any]) -> bool:
-        """Book-keeping of an inner episode end; returns whether the SB3 episode (trial) ended."""
-        trial_end = True
+    def _end_episodes(self, infos: list[dict[str, Any]]) -> bool:
+        """Book-keeping of the envs' inner episode end; returns whether the SB3 episodes (trials) ended."""
+        length = self._step_in_episode
+        self._step_in_episode = 0
         if self.episodes_per_trial:
-            episode_return = float(self._episode_returns[index])
-            info["inner_episode"] = {
-                "r": episode_return,
-                "l": int(self._steps[index]),
-                "index": int(self._episode_index[index]),
-            }
-            self._trial_returns[index].append(episode_return)
-            self._episode_index[index] += 1
-            self._episode_returns[index] = 0.0
-            self._steps[index] = 0
-            self._obs[index, 5] = 1.0
-            trial_end = self._episode_index[index] == self.episodes_per_trial
-            if trial_end:
-                info["trial_episode_returns"] = list(self._trial_returns[index])
-            else:
+            for index, info in enumerate(infos):
+                episode_return = float(self._episode_returns[index])
+                info["inner_episode"] = {"r": episode_return, "l": length, "index": self._episode_index}
+                self._trial_returns[index].append(episode_return)
+            self._episode_returns[:] = 0.0
+            self._episode_index += 1
+            self._obs[:, 5] = 1.0
+            if self._episode_index < self.episodes_per_trial:
                 # Next inner episode on the same task: back to the origin.
-                self._positions[index] = 0.0
-                self._obs[index, :2] = 0.0
-                info["inner_reset_info"] = {"task": self._goals[index].copy()}
+                self._positions[:] = 0.0
+                self._obs[:, :2] = 0.0
+                for index, info in enumerate(infos):
+                    info["inner_reset_info"] = {"task": self._tasks[index]}
                 return False
-        info["TimeLimit.truncated"] = not self.episodes_per_trial
-        info["episode"] = {
-            "r": round(float(self._monitor_returns[index]), 6),
-            "l": int(self._monitor_lengths[index]),
-            "t": round(time.time() - self._monitor_start[index], 6),
-        }
-        info["terminal_observation"] = self._obs[index].copy()
-        self._start_trial(index)
+        wall_time = round(time.time() - self._monitor_start, 6)
+        for index, info in enumerate(infos):
+            info["TimeLimit.truncated"] = not self.episodes_per_trial
+            info["episode"] = {
+                "r": round(float(self._monitor_returns[index]), 6),
+                "l": length * (self.episodes_per_trial or 1),
+                "t": wall_time,
+            }
+            if self.episodes_per_trial:
+                info["trial_episode_returns"] = self._trial_returns[index]
+            info["terminal_observation"] = self._obs[index].copy()
+        self._start_trials()
         return True
 
     def close(self) -> None:
@@ -280,7 +284,9 @@ class PointNavVecEnv(VecEnv):
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise AttributeError(f"PointNavVecEnv does not support setting {attr_name!r}; use env_method('set_task', ...)")
 
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list:
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list:
         return [getattr(view, method_name)(*method_args, **method_kwargs) for view in self._views_at(indices)]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:

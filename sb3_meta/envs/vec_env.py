@@ -37,7 +37,7 @@ def register_envs() -> None:
 
 
 def check_env_id(env_id: str) -> str:
-    """:return: ``env_id`` if it names a meta-env of the suite; raise ``ValueError`` naming the accepted ids otherwise"""
+    """:return: ``env_id`` if it names a meta-env of the suite; else raise ``ValueError`` naming the accepted ids"""
     if env_id not in META_ENVS:
         raise ValueError(f"Unknown meta-env id {env_id!r}; accepted: {', '.join(META_ENVS)}")
     return env_id
