@@ -90,7 +90,7 @@ def main() -> None:
     rows = [("full", chunk) for chunk in args.chunk_pairs] + [("subsampled 50 x 50", DEFAULT_CHUNK_PAIRS)]
     if args.dense:
         rows.append(("dense autograd", 0))
-    print(f"| ELBO | chunk pairs | torch threads | s / update |\n|---|---|---|---|")
+    print("| ELBO | chunk pairs | torch threads | s / update |\n|---|---|---|---|")
     for threads in (1, 2):
         for variant, chunk in rows:
             seconds = seconds_per_update(variant, threads, chunk, args.repeats)
