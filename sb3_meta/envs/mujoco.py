@@ -5,9 +5,11 @@ The reference implementations used old gym bodies; these keep the v5 observation
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
+import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
@@ -17,6 +19,16 @@ from sb3_meta.envs.tasks import DIRECTION_SPLITS, VELOCITY_SPLITS, Interval, Tas
 
 #: Episode length of the MuJoCo tasks (paper appendix A).
 MAX_EPISODE_STEPS = 200
+
+
+def _forward_mujoco_warning(message: str) -> None:
+    warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+
+# Without a handler MuJoCo appends its warnings (e.g. MuJoCo 4's deprecation of gymnasium's 'settotalmass') to
+# MUJOCO_LOG.TXT in the working directory; Python warnings can be filtered and are shown once per place.
+if mujoco.get_mju_user_warning() is None:
+    mujoco.set_mju_user_warning(_forward_mujoco_warning)
 
 
 class _MujocoMetaEnv(MetaEnv):
