@@ -1,0 +1,43 @@
+"""
+Reward normalisation for the RL loss only, as the VariBAD reference code does for RL² and VariBAD.
+
+The policy still sees the raw previous reward in its trial observation and the logs report raw returns; only the
+rewards stored for the PPO update are divided by the running standard deviation of the discounted return (the scheme
+of SB3's ``VecNormalize``). The scaler is part of the algorithm, so it is saved and loaded with the model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+
+class ReturnScaler:
+    """
+    Divide rewards by the running standard deviation of the discounted return, then clip them.
+
+    :param gamma: discount of the return whose deviation is tracked
+    :param clip: rewards are clipped to ``[-clip, clip]`` after scaling
+    :param epsilon: added to the variance before the square root
+    """
+
+    def __init__(self, gamma: float, clip: float = 10.0, epsilon: float = 1e-8) -> None:
+        self.gamma, self.clip, self.epsilon = gamma, clip, epsilon
+        self.return_rms = RunningMeanStd(shape=())
+        self._returns: np.ndarray | None = None
+
+    def __call__(self, rewards: np.ndarray, dones: np.ndarray) -> np.ndarray:
+        """
+        Update the statistics with one step of every env and scale its rewards.
+
+        :param rewards: ``(n_envs,)`` raw rewards
+        :param dones: ``(n_envs,)`` SB3 episode (trial) ends, where the discounted return restarts
+        :return: the scaled rewards, float32
+        """
+        if self._returns is None or self._returns.shape != rewards.shape:
+            self._returns = np.zeros(rewards.shape)
+        self._returns = self._returns * self.gamma + rewards
+        self.return_rms.update(self._returns)
+        self._returns[dones] = 0.0
+        scaled = rewards / np.sqrt(self.return_rms.var + self.epsilon)
+        return np.clip(scaled, -self.clip, self.clip).astype(np.float32)

@@ -1,0 +1,186 @@
+"""
+Policy parts shared by the context-based algorithms (RL², VariBAD).
+
+``TrialEmbedding`` embeds the parts of a trial observation ``[obs, previous action, previous reward, done]``
+separately, as the VariBAD reference code does for its encoder and for RL².
+
+``RecurrentTrialPolicy`` is the actor-critic interface ``TrialRecurrentPPO`` trains: the SB3 ``ActorCriticPolicy``
+methods with a recurrent state (see ``sb3_meta.common.recurrent``). Subclasses build their recurrent part and
+implement two hooks: ``initial_state(n_envs)`` and ``_latents(obs, state, episode_starts)``, which maps
+observation sequences ``(n_seq, seq_len, *obs_shape)`` to the actor and critic latents ``(n_seq * seq_len, dim)``
+and the state after the sequences. Collection calls it with sequences of one step, training with whole sequences.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_meta.common.recurrent import RecurrentState
+from sb3_meta.envs.wrappers import TrialObsLayout
+
+
+class TrialEmbedding(BaseFeaturesExtractor):
+    """
+    Embed observation, previous action and previous reward of a trial observation with one ReLU layer each and append
+    the done flag. Default sizes are those of the VariBAD reference code (state 32, action 16, reward 16).
+
+    :param observation_space: the trial observation space
+    :param action_dim: size of the env's action (the trial observation's layout depends on it)
+    :param obs_embedding_dim: size of the observation embedding
+    :param action_embedding_dim: size of the previous-action embedding
+    :param reward_embedding_dim: size of the previous-reward embedding
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_dim: int,
+        obs_embedding_dim: int = 32,
+        action_embedding_dim: int = 16,
+        reward_embedding_dim: int = 16,
+    ) -> None:
+        super().__init__(observation_space, obs_embedding_dim + action_embedding_dim + reward_embedding_dim + 1)
+        self.layout = TrialObsLayout.from_spaces(
+            observation_space, spaces.Box(-np.inf, np.inf, shape=(action_dim,), dtype=np.float32)
+        )
+        self.obs_embedding = nn.Sequential(nn.Linear(self.layout.obs_dim, obs_embedding_dim), nn.ReLU())
+        self.action_embedding = nn.Sequential(nn.Linear(self.layout.action_dim, action_embedding_dim), nn.ReLU())
+        self.reward_embedding = nn.Sequential(nn.Linear(1, reward_embedding_dim), nn.ReLU())
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        layout = self.layout
+        return th.cat(
+            [
+                self.obs_embedding(observations[:, layout.obs]),
+                self.action_embedding(observations[:, layout.action]),
+                self.reward_embedding(observations[:, layout.reward : layout.reward + 1]),
+                observations[:, layout.done : layout.done + 1],
+            ],
+            dim=1,
+        )
+
+
+class RecurrentTrialPolicy(ActorCriticPolicy):
+    """
+    Base of actor-critic policies with a recurrent state that persists across the episodes of a trial.
+
+    The constructor parameters are ``ActorCriticPolicy``'s. Subclasses implement ``initial_state`` and ``_latents``.
+    """
+
+    @abstractmethod
+    def initial_state(self, n_envs: int) -> RecurrentState:
+        """:return: the zero recurrent state of ``n_envs`` envs, on the policy's device"""
+
+    @abstractmethod
+    def _latents(
+        self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor, RecurrentState]:
+        """
+        :param obs: ``(n_seq, seq_len, *obs_shape)``
+        :param state: the state before each sequence, each tensor ``(num_layers, n_seq, hidden_size)``
+        :param episode_starts: ``(n_seq, seq_len)``, nonzero only in the first column
+        :return: actor latent and critic latent, each ``(n_seq * seq_len, dim)``, and the state after the sequences
+        """
+
+    def forward(  # type: ignore[override]
+        self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor, deterministic: bool = False
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, RecurrentState]:
+        """
+        One step of every env.
+
+        :param obs: ``(n_envs, *obs_shape)``
+        :param state: the state before this step (unmasked), each ``(num_layers, n_envs, hidden_size)``
+        :param episode_starts: ``(n_envs,)``, 1 where a trial starts at this step
+        :param deterministic: take the mode of the action distribution instead of a sample
+        :return: actions, values, log-probabilities and the state after this step
+        """
+        latent_pi, latent_vf, state = self._latents(obs.unsqueeze(1), state, episode_starts.view(-1, 1))
+        distribution = self._get_action_dist_from_latent(latent_pi)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = distribution.log_prob(actions)
+        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob, state
+
+    def get_distribution(  # type: ignore[override]
+        self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
+    ) -> tuple[Distribution, RecurrentState]:
+        """One step of every env: the action distribution and the state after the step (arguments as ``forward``)."""
+        latent_pi, _, state = self._latents(obs.unsqueeze(1), state, episode_starts.view(-1, 1))
+        return self._get_action_dist_from_latent(latent_pi), state
+
+    def predict_values(  # type: ignore[override]
+        self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
+    ) -> th.Tensor:
+        """One step of every env: the values ``(n_envs, 1)`` (arguments as ``forward``)."""
+        _, latent_vf, _ = self._latents(obs.unsqueeze(1), state, episode_starts.view(-1, 1))
+        return self.value_net(latent_vf)
+
+    def evaluate_actions(  # type: ignore[override]
+        self, obs: th.Tensor, actions: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """
+        Evaluate the actions of whole sequences.
+
+        :param obs: ``(n_seq, seq_len, *obs_shape)``
+        :param actions: ``(n_seq, seq_len, *action_shape)``
+        :param state: the state before each sequence (unmasked), each ``(num_layers, n_seq, hidden_size)``
+        :param episode_starts: ``(n_seq, seq_len)``, nonzero only in the first column
+        :return: values ``(n_seq * seq_len, 1)``, log-probabilities and entropies ``(n_seq * seq_len,)``
+        """
+        latent_pi, latent_vf, _ = self._latents(obs, state, episode_starts)
+        distribution = self._get_action_dist_from_latent(latent_pi)
+        actions = actions.reshape((latent_pi.shape[0], *actions.shape[2:]))
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.long().flatten()
+        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+
+    def _predict(  # type: ignore[override]
+        self, observation: th.Tensor, state: RecurrentState, episode_starts: th.Tensor, deterministic: bool = False
+    ) -> tuple[th.Tensor, RecurrentState]:
+        distribution, state = self.get_distribution(observation, state, episode_starts)
+        return distribution.get_actions(deterministic=deterministic), state
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """
+        Get actions from observations and the recurrent state, as sb3-contrib's recurrent policies do.
+
+        :param observation: one observation, or ``(n_envs, *obs_shape)``
+        :param state: the state returned by the previous call (``None``: the zero state)
+        :param episode_start: ``(n_envs,)``, true where a trial starts (the state is zeroed there); ``None``: none
+        :param deterministic: take the mode of the action distribution instead of a sample
+        :return: the actions and the state after this step, a tuple of arrays ``(num_layers, n_envs, hidden_size)``
+        """
+        self.set_training_mode(False)
+        obs_tensor, vectorized = self.obs_to_tensor(observation)
+        n_envs = obs_tensor.shape[0]
+        with th.no_grad():
+            states = (
+                self.initial_state(n_envs)
+                if state is None
+                else tuple(th.as_tensor(tensor, dtype=th.float32, device=self.device) for tensor in state)
+            )
+            starts = th.zeros(n_envs) if episode_start is None else th.as_tensor(episode_start, dtype=th.float32)
+            actions, states = self._predict(obs_tensor, states, starts.to(self.device), deterministic)
+        numpy_actions = actions.cpu().numpy().reshape((-1, *self.action_space.shape))
+        if isinstance(self.action_space, spaces.Box):
+            numpy_actions = (
+                self.unscale_action(numpy_actions)
+                if self.squash_output
+                else np.clip(numpy_actions, self.action_space.low, self.action_space.high)
+            )
+        if not vectorized:
+            numpy_actions = numpy_actions.squeeze(axis=0)
+        return numpy_actions, tuple(tensor.cpu().numpy() for tensor in states)

@@ -1,0 +1,85 @@
+"""
+Recurrent state handling shared by the context-based algorithms (RL², VariBAD).
+
+A recurrent state is a tuple of tensors, each shaped ``(num_layers, batch, hidden_size)`` as torch's recurrent modules
+keep them: ``(h,)`` for a GRU, ``(h, c)`` for an LSTM. The state persists across the inner episodes of a trial and is
+zeroed where a trial starts (an SB3 episode start).
+
+``process_sequences`` runs a batch-first recurrent module over whole sequences in one call. It relies on the
+invariant that ``TrialRolloutBuffer`` guarantees: an episode (trial) start can only be the first step of a sequence,
+so the state needs masking once, before the call, and never inside it. During collection the sequences are one step
+long and the same function applies.
+"""
+
+from __future__ import annotations
+
+import torch as th
+from torch import nn
+
+#: ``(h,)`` for a GRU, ``(h, c)`` for an LSTM; each tensor ``(num_layers, batch, hidden_size)``.
+RecurrentState = tuple[th.Tensor, ...]
+
+#: Recurrent cells ``make_rnn`` builds.
+RNN_TYPES: dict[str, type[nn.GRU] | type[nn.LSTM]] = {"gru": nn.GRU, "lstm": nn.LSTM}
+
+
+def make_rnn(rnn_type: str, input_size: int, hidden_size: int, num_layers: int = 1) -> nn.GRU | nn.LSTM:
+    """
+    Build a batch-first recurrent module.
+
+    :param rnn_type: ``"gru"`` or ``"lstm"``
+    :param input_size: size of the input features
+    :param hidden_size: size of the hidden state
+    :param num_layers: number of stacked layers
+    :return: the module, with ``batch_first=True``
+    """
+    if rnn_type not in RNN_TYPES:
+        raise ValueError(f"Unknown rnn_type {rnn_type!r}; accepted: {', '.join(RNN_TYPES)}")
+    return RNN_TYPES[rnn_type](input_size, hidden_size, num_layers=num_layers, batch_first=True)
+
+
+def initial_state(rnn: nn.GRU | nn.LSTM, batch_size: int, device: th.device | str = "cpu") -> RecurrentState:
+    """:return: the zero state of ``rnn`` for ``batch_size`` sequences"""
+    shape = (rnn.num_layers, batch_size, rnn.hidden_size)
+    n_tensors = 2 if isinstance(rnn, nn.LSTM) else 1
+    return tuple(th.zeros(shape, device=device) for _ in range(n_tensors))
+
+
+def mask_state(state: RecurrentState, episode_starts: th.Tensor) -> RecurrentState:
+    """
+    Zero the state of the sequences that start a new episode (trial).
+
+    :param state: the state, each tensor ``(num_layers, batch, hidden_size)``
+    :param episode_starts: ``(batch,)``, 1 where a new episode starts
+    """
+    keep = (1.0 - episode_starts).view(1, -1, 1)
+    return tuple(tensor * keep for tensor in state)
+
+
+def process_sequences(
+    rnn: nn.GRU | nn.LSTM,
+    features: th.Tensor,
+    state: RecurrentState,
+    episode_starts: th.Tensor,
+) -> tuple[th.Tensor, RecurrentState]:
+    """
+    Run ``rnn`` over whole sequences in a single call.
+
+    Unlike sb3-contrib's ``RecurrentActorCriticPolicy._process_sequence``, which steps through time in Python whenever a
+    sequence holds an episode start, the state is masked once by ``1 - episode_starts[:, 0]``; an episode start later
+    in a sequence is an error, since sequences are cut at trial starts.
+
+    :param rnn: a batch-first GRU or LSTM (see ``make_rnn``)
+    :param features: ``(n_seq, seq_len, input_size)``
+    :param state: the state before the first step of each sequence, each tensor ``(num_layers, n_seq, hidden_size)``
+    :param episode_starts: ``(n_seq, seq_len)``, 1 where an episode starts (only in the first column)
+    :return: the outputs ``(n_seq, seq_len, hidden_size)`` and the state after the last step
+    """
+    if episode_starts.shape[1] > 1 and bool(episode_starts[:, 1:].any()):
+        raise ValueError("An episode starts inside a sequence: sequences must be cut at episode (trial) starts")
+    state = mask_state(state, episode_starts[:, 0])
+    if isinstance(rnn, nn.LSTM):
+        output, (hidden, cell) = rnn(features, state)
+        return output, (hidden, cell)
+    output, hidden = rnn(features, state[0])
+    return output, (hidden,)

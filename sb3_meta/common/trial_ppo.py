@@ -1,0 +1,294 @@
+"""
+``TrialRecurrentPPO``: sb3-contrib's ``RecurrentPPO`` trained on trials, the base of RL² and VariBAD.
+
+What it changes, and why:
+
+- the env is a trial env (``sb3_meta.common.env_util.make_trial_env``): an SB3 episode is a trial, so returns and GAE
+  run over the whole trial and cut only at its end, and the recurrent state is reset at trial starts only;
+- the policy is a ``RecurrentTrialPolicy`` whose recurrent state is any tuple of tensors (GRU or LSTM, or a VAE
+  encoder's), stored by ``TrialRolloutBuffer``;
+- training processes each minibatch of whole sequences with one recurrent call (``process_sequences``) instead of
+  RecurrentPPO's Python loop over time whenever a sequence holds an episode start;
+- rewards for the RL loss can be normalised (``ReturnScaler``), as in the reference code;
+- every ``learn()`` logs per-episode-index returns (``TrialLoggerCallback``).
+
+Subclasses set ``policy_aliases`` and their defaults; VariBAD adds its VAE update after ``train()``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import FloatSchedule, explained_variance, obs_as_tensor
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_meta.common.buffers import TrialRolloutBuffer
+from sb3_meta.common.callbacks import TrialLoggerCallback
+from sb3_meta.common.env_util import make_trial_env
+from sb3_meta.common.normalization import ReturnScaler
+from sb3_meta.common.policies import RecurrentTrialPolicy
+
+SelfTrialRecurrentPPO = TypeVar("SelfTrialRecurrentPPO", bound="TrialRecurrentPPO")
+
+
+class TrialRecurrentPPO(RecurrentPPO):
+    """
+    Recurrent PPO on trials (BAMDP episodes), with whole-sequence minibatches.
+
+    Parameters not listed are ``RecurrentPPO``'s (``batch_size`` counts steps: a minibatch holds whole sequences
+    totalling about that many).
+
+    :param policy: a ``RecurrentTrialPolicy`` class or a name in ``policy_aliases``
+    :param env: an env id of the suite, a trial env, or a gymnasium meta-env (see ``make_trial_env``); ``None`` when
+        loading
+    :param normalize_reward: divide the rewards of the RL loss by the running deviation of the discounted return
+    :param sequence_length: cut sequences at most this long for backpropagation through time (from the stored
+        states); ``None``: whole trial segments of the rollout
+    :param episodes_per_trial: inner episodes per trial when ``env`` is an env id or an env without trials
+    :param n_envs: number of envs built from an env id
+    :param env_kwargs: keyword arguments of ``make_meta_vec_env`` for an env id (``split``, ``task``...)
+    """
+
+    rollout_buffer: TrialRolloutBuffer
+    policy: RecurrentTrialPolicy
+
+    def __init__(
+        self,
+        policy: str | type[RecurrentTrialPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 7e-4,
+        n_steps: int = 600,
+        batch_size: int | None = 1200,
+        n_epochs: int = 2,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.9,
+        clip_range: float | Schedule = 0.1,
+        clip_range_vf: float | Schedule | None = None,
+        normalize_advantage: bool = True,
+        ent_coef: float = 1e-3,
+        vf_coef: float = 0.5,
+        max_grad_norm: float = 0.5,
+        target_kl: float | None = None,
+        normalize_reward: bool = True,
+        sequence_length: int | None = None,
+        episodes_per_trial: int | None = None,
+        n_envs: int = 16,
+        env_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if env is not None:
+            env = make_trial_env(env, episodes_per_trial, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            n_epochs=n_epochs,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            clip_range=clip_range,
+            clip_range_vf=clip_range_vf,
+            normalize_advantage=normalize_advantage,
+            ent_coef=ent_coef,
+            vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm,
+            target_kl=target_kl,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.sequence_length = sequence_length
+        # Built here, not in _setup_model, so that load() restores the saved statistics.
+        self.reward_scaler = ReturnScaler(gamma) if normalize_reward else None
+        self._last_states: tuple[th.Tensor, ...] | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        # Overridden: RecurrentPPO's builds LSTM state buffers from ``policy.lstm_actor``; ours store any state.
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, self.lr_schedule, use_sde=self.use_sde, **self.policy_kwargs
+        )
+        if not isinstance(self.policy, RecurrentTrialPolicy):
+            raise TypeError(f"{type(self).__name__} needs a RecurrentTrialPolicy, got {type(self.policy).__name__}")
+        self.policy = self.policy.to(self.device)
+        self._last_states = self.policy.initial_state(self.n_envs)
+        self.rollout_buffer = TrialRolloutBuffer(
+            self.n_steps,
+            self.observation_space,
+            self.action_space,
+            state_shapes=[(tensor.shape[0], tensor.shape[2]) for tensor in self._last_states],
+            device=self.device,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            n_envs=self.n_envs,
+            sequence_length=self.sequence_length,
+        )
+        self.clip_range = FloatSchedule(self.clip_range)
+        if self.clip_range_vf is not None:
+            if isinstance(self.clip_range_vf, float | int) and self.clip_range_vf <= 0:
+                raise ValueError(f"clip_range_vf must be positive or None, got {self.clip_range_vf!r}")
+            self.clip_range_vf = FloatSchedule(self.clip_range_vf)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        # The same rule as the constructor's: trial envs as they are, gymnasium meta-envs in trials, errors otherwise.
+        super().set_env(make_trial_env(env), force_reset=force_reset)
+        self._last_states = self.policy.initial_state(self.n_envs)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        # Per-episode-index returns are logged by every learn(), not only when the user remembers a callback.
+        callbacks = callback if isinstance(callback, list) else [callback]
+        callbacks = [item if isinstance(item, BaseCallback) else ConvertCallback(item) for item in callbacks]
+        return super()._init_callback([*callbacks, TrialLoggerCallback(self._stats_window_size)], progress_bar)
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        rollout_buffer: RolloutBuffer,
+        n_rollout_steps: int,
+    ) -> bool:
+        # Overridden: the state is a tuple of tensors, rewards are scaled, and no time-limit bootstrap is needed,
+        # since a trial end is a true terminal (TrialWrapper) and an inner episode end no SB3 done.
+        assert isinstance(rollout_buffer, TrialRolloutBuffer), f"{rollout_buffer} is not a TrialRolloutBuffer"
+        assert self._last_obs is not None and self._last_states is not None, "No previous observation was provided"
+        self.policy.set_training_mode(False)
+        n_steps = 0
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+        box = isinstance(self.action_space, spaces.Box)
+        while n_steps < n_rollout_steps:
+            with th.no_grad():
+                obs_tensor = obs_as_tensor(self._last_obs, self.device)
+                episode_starts = th.as_tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
+                actions, values, log_probs, states = self.policy(obs_tensor, self._last_states, episode_starts)
+            actions = actions.cpu().numpy()
+            clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high) if box else actions
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            self.num_timesteps += env.num_envs
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            n_steps += 1
+            if isinstance(self.action_space, spaces.Discrete):
+                actions = actions.reshape(-1, 1)
+            if self.reward_scaler is not None:
+                rewards = self.reward_scaler(rewards, dones)
+            rollout_buffer.add(
+                self._last_obs,
+                actions,
+                rewards,
+                self._last_episode_starts,
+                values,
+                log_probs,
+                states=self._last_states,
+            )
+            self._last_obs = new_obs  # type: ignore[assignment]
+            self._last_episode_starts = dones
+            self._last_states = states
+        with th.no_grad():
+            episode_starts = th.as_tensor(dones, dtype=th.float32, device=self.device)
+            values = self.policy.predict_values(obs_as_tensor(new_obs, self.device), states, episode_starts)
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def train(self) -> None:
+        # Overridden: minibatches are whole sequences, evaluated by one recurrent call; losses use the real steps.
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
+        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+        entropy_losses, pg_losses, value_losses, clip_fractions, approx_kl_divs = [], [], [], [], []
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            for batch in self.rollout_buffer.get(self.batch_size):
+                values, log_prob, entropy = self.policy.evaluate_actions(
+                    batch.observations, batch.actions, batch.states, batch.episode_starts
+                )
+                values, log_prob = values.flatten()[batch.mask], log_prob[batch.mask]  # (n_valid,)
+                advantages = batch.advantages
+                if self.normalize_advantage and len(advantages) > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+                ratio = th.exp(log_prob - batch.old_log_prob)
+                policy_loss = -th.min(advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
+                policy_loss = policy_loss.mean()
+                if clip_range_vf is not None:
+                    values = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
+                value_loss = th.nn.functional.mse_loss(batch.returns, values)
+                # Without an analytical entropy, estimate it by the log-probabilities, as SB3 does.
+                entropy_loss = th.mean(log_prob) if entropy is None else -th.mean(entropy[batch.mask])
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+
+                pg_losses.append(policy_loss.item())
+                value_losses.append(value_loss.item())
+                entropy_losses.append(entropy_loss.item())
+                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
+                with th.no_grad():
+                    log_ratio = log_prob - batch.old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).item()
+                    approx_kl_divs.append(approx_kl_div)
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
+        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        self.logger.record("train/value_loss", np.mean(value_losses))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/explained_variance", explained_var)
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
+
+    def learn(
+        self: SelfTrialRecurrentPPO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "TrialRecurrentPPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfTrialRecurrentPPO:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_last_states"]

@@ -1,0 +1,97 @@
+"""RL² policies: a recurrent net over the embedded trial observation, with actor and critic heads on its state."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from sb3_meta.common.policies import RecurrentTrialPolicy, TrialEmbedding
+from sb3_meta.common.recurrent import RecurrentState, initial_state, make_rnn, process_sequences
+
+
+class RL2Policy(RecurrentTrialPolicy):
+    """
+    The RL² actor-critic (Duan et al. 2016), with the sizes of the VariBAD reference code's RL² setting: the trial
+    observation is embedded (``TrialEmbedding``: observation 32, action 16, reward 16, plus the done flag), one
+    recurrent net of 128 units reads it, and actor and critic MLPs (128, tanh) read the recurrent output. The RL loss
+    trains the recurrent net through both heads, as in the reference code.
+
+    The default cell is an LSTM, not the reference GRU: on CPU, PyTorch runs LSTM training through a fused oneDNN
+    kernel and GRU through per-step autograd ops, which made a GRU update about 5x slower here
+    (``benchmarks/recurrent.py`` reports both). ``rnn_type="gru"`` gives the reference cell.
+
+    :param observation_space: the trial observation space
+    :param action_space: the env's action space
+    :param lr_schedule: learning rate schedule
+    :param net_arch: actor and critic MLPs on the recurrent output (default ``dict(pi=[128], vf=[128])``)
+    :param activation_fn: activation of the MLPs
+    :param rnn_type: ``"lstm"`` or ``"gru"``
+    :param hidden_size: size of the recurrent state
+    :param n_rnn_layers: number of stacked recurrent layers
+    :param features_extractor_class: embedding of the trial observation (default ``TrialEmbedding``)
+    :param features_extractor_kwargs: its keyword arguments (``action_dim`` is filled in for ``TrialEmbedding``)
+    :param kwargs: other ``ActorCriticPolicy`` parameters (``ortho_init``, ``log_std_init``, ``optimizer_class``...)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        rnn_type: str = "lstm",
+        hidden_size: int = 128,
+        n_rnn_layers: int = 1,
+        features_extractor_class: type[BaseFeaturesExtractor] = TrialEmbedding,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if kwargs.get("share_features_extractor", True) is not True:
+            raise ValueError("RL2Policy has one embedding and one recurrent net for actor and critic")
+        features_extractor_kwargs = dict(features_extractor_kwargs or {})
+        if issubclass(features_extractor_class, TrialEmbedding):
+            features_extractor_kwargs.setdefault("action_dim", action_space.shape[0])
+        self.rnn_type, self.hidden_size, self.n_rnn_layers = rnn_type, hidden_size, n_rnn_layers
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=dict(pi=[128], vf=[128]) if net_arch is None else net_arch,
+            activation_fn=activation_fn,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            **kwargs,
+        )
+
+    def _build_mlp_extractor(self) -> None:
+        # The recurrent net sits between the embedding and the MLPs: build it here, before the optimizer is made.
+        self.rnn = make_rnn(self.rnn_type, self.features_dim, self.hidden_size, self.n_rnn_layers)
+        self.mlp_extractor = MlpExtractor(
+            self.hidden_size, net_arch=self.net_arch, activation_fn=self.activation_fn, device=self.device
+        )
+
+    def initial_state(self, n_envs: int) -> RecurrentState:
+        return initial_state(self.rnn, n_envs, self.device)
+
+    def _latents(
+        self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor, RecurrentState]:
+        n_seq, seq_len = obs.shape[:2]
+        features = self.extract_features(obs.reshape(n_seq * seq_len, *obs.shape[2:]))
+        output, state = process_sequences(self.rnn, features.view(n_seq, seq_len, -1), state, episode_starts)
+        output = output.reshape(n_seq * seq_len, -1)
+        return self.mlp_extractor.forward_actor(output), self.mlp_extractor.forward_critic(output), state
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(rnn_type=self.rnn_type, hidden_size=self.hidden_size, n_rnn_layers=self.n_rnn_layers)
+        return data
+
+
+MlpRL2Policy = RL2Policy
