@@ -1,0 +1,646 @@
+"""MAML-TRPO (Finn et al. 2017) on an SB3 ``ActorCriticPolicy``, with the defaults of pytorch-maml-rl (DESIGN.md 4)."""
+
+from __future__ import annotations
+
+import copy
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any, ClassVar, NamedTuple, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.utils import conjugate_gradient_solver
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_meta.envs import get_action_mask, make_meta_vec_env
+from sb3_meta.maml.baseline import LinearFeatureBaseline
+from sb3_meta.maml.policies import (
+    FunctionalActor,
+    Params,
+    actor_forward,
+    batched_actor_forward,
+    gaussian_kl,
+    gaussian_log_prob,
+)
+
+SelfMAML = TypeVar("SelfMAML", bound="MAML")
+
+
+class EpisodeBatch(NamedTuple):
+    """One episode from every env, grouped by task; steps after an episode's end are masked out."""
+
+    observations: th.Tensor  # (n_tasks, n_steps, n_episodes, obs_dim)
+    actions: th.Tensor  # (n_tasks, n_steps, n_episodes, action_dim), as sampled (before clipping)
+    rewards: th.Tensor  # (n_tasks, n_steps, n_episodes)
+    mask: th.Tensor  # (n_tasks, n_steps, n_episodes), 1.0 on the steps of the episode
+
+    def mean_return(self) -> float:
+        """:return: the undiscounted episode return, averaged over all episodes"""
+        return float((self.rewards * self.mask).sum(1).mean())
+
+
+class TaskSamples(NamedTuple):
+    """The valid steps of one task's episodes, flattened, with their normalised advantages."""
+
+    observations: th.Tensor  # (n_samples, obs_dim)
+    actions: th.Tensor  # (n_samples, action_dim)
+    advantages: th.Tensor  # (n_samples,)
+
+
+def discounted_returns(rewards: th.Tensor, mask: th.Tensor, gamma: float) -> th.Tensor:
+    """
+    :param rewards: ``(n_tasks, n_steps, n_episodes)``
+    :param mask: same shape, 1 on the steps of an episode
+    :param gamma: discount factor
+    :return: reward-to-go ``sum_k gamma^k r_{t+k}`` within each episode, same shape
+    """
+    returns = th.zeros_like(rewards)
+    running = th.zeros_like(rewards[:, 0])
+    for step in reversed(range(rewards.shape[1])):
+        running = (rewards[:, step] + gamma * running) * mask[:, step]
+        returns[:, step] = running
+    return returns
+
+
+def gae_advantages(
+    rewards: th.Tensor, values: th.Tensor, mask: th.Tensor, gamma: float, gae_lambda: float
+) -> th.Tensor:
+    """
+    Generalised advantage estimation; an episode end is a terminal (the value after it is 0), as in pytorch-maml-rl.
+
+    :param rewards: ``(n_tasks, n_steps, n_episodes)``
+    :param values: baseline values, same shape
+    :param mask: same shape, 1 on the steps of an episode
+    :param gamma: discount factor
+    :param gae_lambda: GAE lambda (1.0: return minus baseline)
+    :return: advantages, same shape, 0 on masked-out steps
+    """
+    advantages = th.zeros_like(rewards)
+    running = th.zeros_like(rewards[:, 0])
+    next_values = th.zeros_like(rewards[:, 0])
+    for step in reversed(range(rewards.shape[1])):
+        delta = rewards[:, step] + gamma * next_values - values[:, step]
+        running = (delta + gamma * gae_lambda * running) * mask[:, step]
+        advantages[:, step] = running
+        next_values = values[:, step] * mask[:, step]
+    return advantages
+
+
+def reinforce_loss(
+    actor: FunctionalActor, params: Params, samples: TaskSamples, action_mask: th.Tensor | None
+) -> th.Tensor:
+    """:return: the inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task under ``params``"""
+    mean, log_std = actor_forward(actor, params, samples.observations)
+    return -(gaussian_log_prob(mean, log_std, samples.actions, action_mask) * samples.advantages).mean()
+
+
+def inner_update(
+    actor: FunctionalActor,
+    params: Params,
+    samples: TaskSamples,
+    fast_lr: float,
+    action_mask: th.Tensor | None,
+    create_graph: bool = False,
+) -> Params:
+    """
+    One inner gradient step ``theta' = theta - fast_lr * grad(REINFORCE loss)`` on one task.
+
+    :param actor: the functional view of the policy
+    :param params: the parameters to adapt (tensors that require grad, or part of a graph that does)
+    :param samples: the task's episodes
+    :param fast_lr: inner step size
+    :param action_mask: meaningful action dimensions (``None``: all)
+    :param create_graph: keep the step differentiable (second-order MAML)
+    :return: the adapted parameters
+    """
+    with th.enable_grad():
+        loss = reinforce_loss(actor, params, samples, action_mask)
+        grads = th.autograd.grad(loss, tuple(params.values()), create_graph=create_graph)
+    return {name: param - fast_lr * grad for (name, param), grad in zip(params.items(), grads, strict=True)}
+
+
+def _requiring_grad(params: Params) -> Params:
+    return {name: param.detach().requires_grad_() for name, param in params.items()}
+
+
+def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
+    return th.cat([tensor.reshape(-1) for tensor in tensors])
+
+
+class MetaObjective:
+    """
+    The TRPO problem of one meta-iteration at the current parameters ``theta``: the post-adaptation surrogate loss, its
+    meta-gradient, the Hessian-vector product of the mean ``KL(pi_theta' || pi_old)`` and the line-search evaluation.
+
+    Per task, ``theta'(theta)`` runs the inner steps and ``J = d theta' / d theta`` is the product over the steps of
+    ``I - fast_lr * H_k``, ``H_k`` the Hessian of the inner loss at that step's parameters. Since the KL and its
+    gradient are zero at ``theta``, its Hessian there is exactly ``J^T H_KL J`` with ``H_KL`` taken at ``theta'``; the
+    product is computed as such, with Hessian-vector products on the inner-loss and KL graphs of each task. That gives
+    what double backpropagation through the whole adaptation (pytorch-maml-rl) gives, but skips the third-order terms
+    it would multiply by the zero KL gradient, and keeps each task's tensors small enough to stay in cache.
+
+    :param actor: the functional view of the policy; its current parameters are ``theta``
+    :param train_samples: for each inner step, the episodes of every task (``[step][task]``)
+    :param valid_samples: the post-adaptation episodes of every task
+    :param fast_lr: inner step size
+    :param first_order: treat ``J`` as the identity (first-order MAML)
+    :param action_mask: meaningful action dimensions (``None``: all)
+    """
+
+    def __init__(
+        self,
+        actor: FunctionalActor,
+        train_samples: Sequence[Sequence[TaskSamples]],
+        valid_samples: Sequence[TaskSamples],
+        fast_lr: float,
+        first_order: bool,
+        action_mask: th.Tensor | None,
+    ) -> None:
+        self.actor, self.train_samples, self.valid_samples = actor, train_samples, valid_samples
+        self.fast_lr, self.first_order, self.action_mask = fast_lr, first_order, action_mask
+        theta = {name: param.detach() for name, param in actor.parameter_dict().items()}
+        self._shapes = [param.shape for param in theta.values()]
+        self._names = list(theta)
+        n_tasks = len(valid_samples)
+        # Per task: the inner steps' (parameters, differentiable gradients), the adapted leaves and their KL gradient.
+        self._inner_graphs: list[list[tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]]] = []
+        self._adapted: list[tuple[th.Tensor, ...]] = []
+        self._kl_grads: list[tuple[th.Tensor, ...]] = []
+        self._old_distributions: list[tuple[th.Tensor, th.Tensor, th.Tensor]] = []
+        losses, gradient = [], th.zeros(sum(param.numel() for param in theta.values()))
+        with th.enable_grad():
+            for task in range(n_tasks):
+                params, graphs = theta, []
+                for step_samples in train_samples:
+                    leaves = _requiring_grad(params)
+                    loss = reinforce_loss(actor, leaves, step_samples[task], action_mask)
+                    grads = th.autograd.grad(loss, tuple(leaves.values()), create_graph=not first_order)
+                    graphs.append((tuple(leaves.values()), grads))
+                    params = {
+                        name: (leaf - fast_lr * grad).detach()
+                        for (name, leaf), grad in zip(leaves.items(), grads, strict=True)
+                    }
+                adapted = _requiring_grad(params)
+                samples = valid_samples[task]
+                mean, log_std = actor_forward(actor, adapted, samples.observations)
+                log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
+                old = (mean.detach(), log_std.detach(), log_prob.detach())
+                # The ratio is 1 here; its gradient is that of the importance-sampled surrogate.
+                surrogate = -(th.exp(log_prob - old[2]) * samples.advantages).mean()
+                kl = gaussian_kl(mean, log_std, old[0], old[1], action_mask).mean()
+                surrogate_grads = th.autograd.grad(surrogate, tuple(adapted.values()), retain_graph=True)
+                self._kl_grads.append(th.autograd.grad(kl, tuple(adapted.values()), create_graph=True))
+                self._inner_graphs.append(graphs if not first_order else [])
+                self._adapted.append(tuple(adapted.values()))
+                self._old_distributions.append(old)
+                losses.append(surrogate.detach())
+                gradient += _flat(self._transpose_jacobian_product(task, surrogate_grads)) / n_tasks
+        #: the surrogate loss at ``theta``, averaged over tasks
+        self.loss = float(th.stack(losses).mean())
+        #: its gradient with respect to ``theta`` (flat), through the adaptation
+        self.gradient = gradient
+
+    def _unflatten(self, vector: th.Tensor) -> tuple[th.Tensor, ...]:
+        chunks = th.split(vector, [int(np.prod(shape)) for shape in self._shapes])
+        return tuple(chunk.view(shape) for chunk, shape in zip(chunks, self._shapes, strict=True))
+
+    def _inner_hvp(self, task: int, step: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        leaves, grads = self._inner_graphs[task][step]
+        return th.autograd.grad(grads, leaves, vector, retain_graph=True)
+
+    def _jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        # J v, the steps in order: each multiplies by (I - fast_lr * H_k).
+        for step in range(len(self._inner_graphs[task])):
+            hessian_vector = self._inner_hvp(task, step, vector)
+            vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
+        return vector
+
+    def _transpose_jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        # J^T v, the steps in reverse order; each Hessian is symmetric.
+        for step in reversed(range(len(self._inner_graphs[task]))):
+            hessian_vector = self._inner_hvp(task, step, vector)
+            vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
+        return vector
+
+    def hessian_vector_product(self, vector: th.Tensor, damping: float = 0.0) -> th.Tensor:
+        """
+        :param vector: a flat vector of the size of ``theta``
+        :param damping: added multiple of ``vector`` (conjugate-gradient damping)
+        :return: ``(H + damping I) vector``, ``H`` the Hessian of the task-averaged KL with respect to ``theta``
+        """
+        product = th.zeros_like(vector)
+        tangent = self._unflatten(vector)
+        with th.enable_grad():
+            for task in range(len(self.valid_samples)):
+                adapted_tangent = self._jacobian_product(task, tangent)
+                kl_hvp = th.autograd.grad(self._kl_grads[task], self._adapted[task], adapted_tangent, retain_graph=True)
+                product += _flat(self._transpose_jacobian_product(task, kl_hvp))
+        return product / len(self.valid_samples) + damping * vector
+
+    def evaluate(self, theta: th.Tensor) -> tuple[float, float]:
+        """
+        :param theta: candidate parameters (flat)
+        :return: the task-averaged surrogate loss and KL to the old post-adaptation policies, adapting from ``theta``
+        """
+        start = dict(zip(self._names, self._unflatten(theta), strict=True))
+        losses, kls = [], []
+        for task, samples in enumerate(self.valid_samples):
+            params = start
+            for step_samples in self.train_samples:
+                params = inner_update(
+                    self.actor, _requiring_grad(params), step_samples[task], self.fast_lr, self.action_mask
+                )
+            with th.no_grad():
+                mean, log_std = actor_forward(self.actor, params, samples.observations)
+                old_mean, old_log_std, old_log_prob = self._old_distributions[task]
+                log_prob = gaussian_log_prob(mean, log_std, samples.actions, self.action_mask)
+                losses.append(-(th.exp(log_prob - old_log_prob) * samples.advantages).mean())
+                kls.append(gaussian_kl(mean, log_std, old_mean, old_log_std, self.action_mask).mean())
+        return float(th.stack(losses).mean()), float(th.stack(kls).mean())
+
+
+class MAML(BaseAlgorithm):
+    """
+    Model-Agnostic Meta-Learning with a TRPO outer loop (Finn et al. 2017), on an SB3 ``ActorCriticPolicy``.
+
+    Each iteration draws ``meta_batch_size`` tasks from the env's split and pins ``fast_batch_size`` envs to each; all
+    envs collect one episode together, in one vectorised step at a time. Per task, ``num_inner_steps`` REINFORCE steps
+    (linear feature baseline refit per task, GAE, normalised advantages) adapt the parameters through
+    ``torch.func.functional_call`` on the policy's own layers; TRPO then updates the initial parameters on the
+    post-adaptation episodes. Only the actor is meta-learned: the policy's value head is not used (the linear baseline
+    takes its place) and keeps its initial weights. ``num_timesteps`` counts every env step of every env.
+
+    Defaults: meta_batch_size, fast_batch_size and fast_lr as in the MAML paper; the rest as pytorch-maml-rl.
+
+    :param policy: the policy model (``"MlpPolicy"``: ``ActorCriticPolicy``, net_arch 64,64, tanh)
+    :param env: a vectorised meta-env of ``meta_batch_size * fast_batch_size`` envs (``make_meta_vec_env``), or a
+        meta-env id, for which that env is made (seeded with ``seed``)
+    :param fast_lr: inner-loop step size
+    :param meta_batch_size: tasks per meta-iteration
+    :param fast_batch_size: episodes per task and per inner step (and for the post-adaptation batch)
+    :param num_inner_steps: inner gradient steps per task, each on freshly collected episodes
+    :param first_order: first-order MAML (no second derivatives through the inner steps)
+    :param gamma: discount factor
+    :param gae_lambda: GAE lambda of the advantages (1.0: return minus baseline)
+    :param normalize_advantage: normalise the advantages of each task's batch
+    :param baseline_reg_coeff: ridge coefficient of the linear feature baseline
+    :param target_kl: TRPO's trust region: the largest mean KL between old and new post-adaptation policies
+    :param cg_max_steps: conjugate-gradient iterations
+    :param cg_damping: damping added to the Hessian in the conjugate gradient
+    :param line_search_shrinking_factor: step-size factor between line-search trials
+    :param line_search_max_iter: line-search trials
+    :param stats_window_size: window of SB3's episode statistics
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: keyword arguments of the policy
+    :param verbose: 0 silent, 1 info, 2 debug
+    :param seed: seed of the task draws, the policy and the env
+    :param device: the torch device (CPU by default: these networks are small)
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[ActorCriticPolicy]]] = {"MlpPolicy": ActorCriticPolicy}
+    policy: ActorCriticPolicy
+
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str | None,
+        fast_lr: float = 0.1,
+        meta_batch_size: int = 10,
+        fast_batch_size: int = 10,
+        num_inner_steps: int = 1,
+        first_order: bool = False,
+        gamma: float = 0.99,
+        gae_lambda: float = 1.0,
+        normalize_advantage: bool = True,
+        baseline_reg_coeff: float = 1e-5,
+        target_kl: float = 0.01,
+        cg_max_steps: int = 10,
+        cg_damping: float = 1e-5,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 15,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+    ) -> None:
+        for name, value in (
+            ("meta_batch_size", meta_batch_size),
+            ("fast_batch_size", fast_batch_size),
+            ("num_inner_steps", num_inner_steps),
+            ("cg_max_steps", cg_max_steps),
+            ("line_search_max_iter", line_search_max_iter),
+        ):
+            if not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        for name, value in (("fast_lr", fast_lr), ("target_kl", target_kl)):
+            if not value > 0:
+                raise ValueError(f"{name} must be positive, got {value!r}")
+        if not 0 < line_search_shrinking_factor < 1:
+            raise ValueError(f"line_search_shrinking_factor must lie in (0, 1), got {line_search_shrinking_factor!r}")
+        if isinstance(env, str):
+            env = make_meta_vec_env(env, n_envs=meta_batch_size * fast_batch_size, seed=seed)
+        super().__init__(
+            policy,
+            env,
+            learning_rate=fast_lr,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            support_multi_env=True,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.fast_lr = fast_lr
+        self.meta_batch_size = meta_batch_size
+        self.fast_batch_size = fast_batch_size
+        self.num_inner_steps = num_inner_steps
+        self.first_order = first_order
+        self.gamma = gamma
+        self.gae_lambda = gae_lambda
+        self.normalize_advantage = normalize_advantage
+        self.baseline_reg_coeff = baseline_reg_coeff
+        self.target_kl = target_kl
+        self.cg_max_steps = cg_max_steps
+        self.cg_damping = cg_damping
+        self.line_search_shrinking_factor = line_search_shrinking_factor
+        self.line_search_max_iter = line_search_max_iter
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        )
+        self.policy = self.policy.to(self.device)
+        self.actor = FunctionalActor(self.policy)
+        self._task_rng = np.random.default_rng(self.seed)
+        if self.env is not None:
+            self._check_training_env(self.env)
+
+    def _check_training_env(self, env: VecEnv) -> None:
+        expected = self.meta_batch_size * self.fast_batch_size
+        if env.num_envs != expected:
+            raise ValueError(
+                f"MAML needs meta_batch_size * fast_batch_size = {self.meta_batch_size} * {self.fast_batch_size} = "
+                f"{expected} envs, got {env.num_envs}: make it with make_meta_vec_env(env_id, n_envs={expected})"
+            )
+        try:
+            env.get_attr("task_space", indices=[0])
+        except AttributeError:
+            raise ValueError(f"MAML needs a vectorised meta-env (make_meta_vec_env), got {env!r}") from None
+
+    def _excluded_save_params(self) -> list[str]:
+        # The functional actor shares the policy's layers; it is rebuilt with the policy.
+        return [*super()._excluded_save_params(), "actor"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # The policy's own optimizer is never stepped (TRPO sets the parameters), so it is not saved.
+        return ["policy"], []
+
+    def _action_mask(self, env: VecEnv) -> th.Tensor | None:
+        mask = get_action_mask(env)
+        return None if mask is None else th.as_tensor(mask, device=self.device)
+
+    def _collect_episodes(
+        self,
+        env: VecEnv,
+        actor: FunctionalActor,
+        params: Params,
+        n_tasks: int,
+        callback: BaseCallback | None = None,
+    ) -> EpisodeBatch | None:
+        """
+        Run one episode in every env, env ``i`` acting with the parameters of task ``i // (num_envs // n_tasks)``.
+
+        :param env: the envs, pinned to their tasks
+        :param actor: the functional view of the policy that acts
+        :param params: actor parameters with a leading task dimension ``n_tasks``
+        :param n_tasks: number of tasks (groups of consecutive envs)
+        :param callback: called after every env step, which then counts in ``num_timesteps`` (``None``: neither)
+        :return: the episodes, or ``None`` if the callback stopped training
+        """
+        n_envs = env.num_envs
+        n_episodes = n_envs // n_tasks
+        low, high = self.action_space.low, self.action_space.high
+        observations, actions, rewards, masks = [], [], [], []
+        running = np.ones(n_envs, dtype=bool)
+        obs = env.reset()
+        while running.any():
+            with th.no_grad():
+                obs_tensor = th.as_tensor(obs, dtype=th.float32, device=self.device)
+                mean, log_std = batched_actor_forward(actor, params, obs_tensor.view(n_tasks, n_episodes, -1))
+                action = (mean + th.exp(log_std) * th.randn_like(mean)).view(n_envs, -1)
+            clipped = np.clip(action.cpu().numpy(), low, high)
+            obs_next, reward, dones, infos = env.step(clipped)
+            observations.append(obs_tensor)
+            actions.append(action)
+            rewards.append(th.as_tensor(reward, dtype=th.float32))
+            masks.append(th.as_tensor(running, dtype=th.float32))
+            running &= ~dones
+            obs = obs_next
+            if callback is not None:
+                self.num_timesteps += n_envs
+                callback.update_locals(locals())
+                if not callback.on_step():
+                    return None
+
+        def by_task(steps: list[th.Tensor]) -> th.Tensor:
+            # (n_steps, n_envs, ...) -> (n_tasks, n_steps, n_episodes, ...)
+            stacked = th.stack(steps).to(self.device)
+            return stacked.view(len(steps), n_tasks, n_episodes, *stacked.shape[2:]).transpose(0, 1)
+
+        return EpisodeBatch(by_task(observations), by_task(actions), by_task(rewards), by_task(masks))
+
+    def _task_samples(self, batch: EpisodeBatch) -> list[TaskSamples]:
+        """Advantages of every task's episodes (baseline refit per task), flattened to the valid steps."""
+        returns = discounted_returns(batch.rewards, batch.mask, self.gamma)
+        baseline = LinearFeatureBaseline(self.baseline_reg_coeff).fit(batch.observations, returns, batch.mask)
+        values = baseline.predict(batch.observations, batch.mask).to(batch.rewards.dtype)
+        advantages = gae_advantages(batch.rewards, values, batch.mask, self.gamma, self.gae_lambda)
+        samples = []
+        for task in range(batch.mask.shape[0]):
+            valid = batch.mask[task].bool()
+            task_advantages = advantages[task][valid]
+            if self.normalize_advantage:
+                task_advantages = (task_advantages - task_advantages.mean()) / (task_advantages.std() + 1e-8)
+            samples.append(TaskSamples(batch.observations[task][valid], batch.actions[task][valid], task_advantages))
+        return samples
+
+    def _theta(self) -> Params:
+        return {name: param.detach() for name, param in self.actor.parameter_dict().items()}
+
+    def _sample_tasks(self, env: VecEnv) -> None:
+        task_space = env.get_attr("task_space", indices=[0])[0]
+        for task in range(self.meta_batch_size):
+            indices = list(range(task * self.fast_batch_size, (task + 1) * self.fast_batch_size))
+            env.env_method("fix_task", task_space.sample(self._task_rng), indices=indices)
+
+    def _adapt_all(
+        self,
+        actor: FunctionalActor,
+        per_task_params: list[Params],
+        samples: list[TaskSamples],
+        action_mask: th.Tensor | None,
+    ) -> list[Params]:
+        """One inner step for every task, without a graph (for acting and test-time adaptation)."""
+        adapted = []
+        for params, task_samples in zip(per_task_params, samples, strict=True):
+            step = inner_update(actor, _requiring_grad(params), task_samples, self.fast_lr, action_mask)
+            adapted.append({name: value.detach() for name, value in step.items()})
+        return adapted
+
+    @staticmethod
+    def _stack(per_task_params: list[Params]) -> Params:
+        return {name: th.stack([params[name] for params in per_task_params]) for name in per_task_params[0]}
+
+    def learn(
+        self: SelfMAML,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "MAML",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMAML:
+        """
+        Meta-train until ``total_timesteps`` env steps (pre- and post-adaptation episodes alike) have been collected.
+
+        :param total_timesteps: env steps to collect, counting every env
+        :param callback: called after every vectorised env step
+        :param log_interval: log every this many meta-iterations
+        :param tb_log_name: the name of the run for tensorboard
+        :param reset_num_timesteps: whether to reset ``num_timesteps`` (``False``: continue counting)
+        :param progress_bar: display a progress bar (tqdm and rich)
+        :return: the trained model
+        """
+        assert self.env is not None, "MAML.learn() needs an env: pass one to MAML() or set_env()"
+        self._check_training_env(self.env)
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        action_mask = self._action_mask(self.env)
+        iteration = 0
+        while self.num_timesteps < total_timesteps:
+            self._sample_tasks(self.env)
+            callback.on_rollout_start()
+            per_task_params = [self._theta()] * self.meta_batch_size
+            train_samples, pre_return = [], 0.0
+            for step in range(self.num_inner_steps + 1):
+                batch = self._collect_episodes(
+                    self.env, self.actor, self._stack(per_task_params), self.meta_batch_size, callback
+                )
+                if batch is None:
+                    callback.on_training_end()
+                    return self
+                samples = self._task_samples(batch)
+                if step == 0:
+                    pre_return = batch.mean_return()
+                if step == self.num_inner_steps:
+                    valid_samples, post_return = samples, batch.mean_return()
+                else:
+                    train_samples.append(samples)
+                    per_task_params = self._adapt_all(self.actor, per_task_params, samples, action_mask)
+            callback.on_rollout_end()
+            iteration += 1
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            self.logger.record("rollout/pre_adaptation_return", pre_return)
+            self.logger.record("rollout/post_adaptation_return", post_return)
+            self.train(train_samples, valid_samples, action_mask)
+            if log_interval is not None and iteration % log_interval == 0:
+                self._dump_logs(iteration)
+        callback.on_training_end()
+        return self
+
+    def train(
+        self,
+        train_samples: Sequence[Sequence[TaskSamples]],
+        valid_samples: Sequence[TaskSamples],
+        action_mask: th.Tensor | None = None,
+    ) -> None:
+        """
+        One TRPO step of the initial parameters on the post-adaptation surrogate: conjugate gradient with the KL's
+        Hessian-vector products through the adaptation, then a backtracking line search (Schulman et al. 2015).
+        """
+        objective = MetaObjective(self.actor, train_samples, valid_samples, self.fast_lr, self.first_order, action_mask)
+        step_direction = conjugate_gradient_solver(
+            lambda vector: objective.hessian_vector_product(vector, self.cg_damping),
+            objective.gradient,
+            max_iter=self.cg_max_steps,
+        )
+        # Scale the step so that the quadratic model of the KL reaches the trust region's boundary.
+        quadratic = 0.5 * th.dot(step_direction, objective.hessian_vector_product(step_direction, self.cg_damping))
+        full_step = step_direction * th.sqrt(self.target_kl / quadratic.clamp_min(1e-12))
+        parameters = list(self.actor.parameters())
+        theta = th.nn.utils.parameters_to_vector(parameters).detach()
+        step_size, accepted, kl, loss, trials = 1.0, False, 0.0, objective.loss, 0
+        while trials < self.line_search_max_iter and not accepted:
+            trials += 1
+            candidate = theta - step_size * full_step
+            loss, kl = objective.evaluate(candidate)
+            accepted = loss < objective.loss and kl < self.target_kl
+            step_size *= self.line_search_shrinking_factor
+        if accepted:
+            th.nn.utils.vector_to_parameters(candidate, parameters)
+        self._n_updates += 1
+        self.logger.record("train/surrogate_loss", objective.loss)
+        self.logger.record("train/surrogate_improvement", objective.loss - loss if accepted else 0.0)
+        self.logger.record("train/kl", kl if accepted else 0.0)
+        self.logger.record("train/line_search_trials", trials)
+        self.logger.record("train/line_search_accepted", float(accepted))
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+
+    def _dump_logs(self, iteration: int) -> None:
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        self.logger.record("time/iterations", iteration, exclude="tensorboard")
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    def adapt(self, env: VecEnv, n_steps: int = 1, policy: ActorCriticPolicy | None = None) -> ActorCriticPolicy:
+        """
+        Test-time adaptation: ``n_steps`` inner REINFORCE steps on one test task, each on one fresh episode per env.
+
+        :param env: envs all pinned to the test task (``make_meta_vec_env(env_id, task=..., n_envs=...)``; as many
+            envs as ``fast_batch_size`` repeats meta-training's inner step)
+        :param n_steps: inner steps (0 returns a copy of the policy)
+        :param policy: continue adapting this policy (one returned by an earlier call) instead of the meta-trained one
+        :return: a copy of the policy with the adapted weights, ready for ``predict``
+        """
+        if not isinstance(n_steps, int | np.integer) or n_steps < 0:
+            raise ValueError(f"n_steps must be a non-negative integer, got {n_steps!r}")
+        fixed_tasks = env.get_attr("fixed_task")
+        if any(task is None for task in fixed_tasks) or any(
+            not np.array_equal(task, fixed_tasks[0]) for task in fixed_tasks
+        ):
+            raise ValueError(
+                "adapt() needs every env pinned to one test task (make_meta_vec_env(..., task=...) or "
+                f"env.env_method('fix_task', task)); the envs' pinned tasks are {fixed_tasks}"
+            )
+        adapted = copy.deepcopy(self.policy if policy is None else policy)
+        actor = FunctionalActor(adapted)
+        action_mask = self._action_mask(env)
+        params = {name: param.detach() for name, param in actor.parameter_dict().items()}
+        for _ in range(n_steps):
+            batch = self._collect_episodes(env, actor, self._stack([params]), 1)
+            assert batch is not None
+            params = self._adapt_all(actor, [params], self._task_samples(batch), action_mask)[0]
+        actor.load_parameters(params)
+        adapted.set_training_mode(False)
+        return adapted

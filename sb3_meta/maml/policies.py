@@ -1,0 +1,153 @@
+"""Policy aliases of MAML and the functional forward of an SB3 actor with substituted (adapted) parameters."""
+
+from __future__ import annotations
+
+import math
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from torch import nn
+from torch.func import functional_call, vmap
+
+#: SB3's actor-critic MLP policy (net_arch 64,64 and tanh by default, as pytorch-maml-rl's Gaussian MLP).
+MlpPolicy = ActorCriticPolicy
+
+Params = dict[str, th.Tensor]
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+class FunctionalActor(nn.Module):
+    """
+    The actor of an SB3 ``ActorCriticPolicy`` as one module ``obs -> (mean, log_std)``, sharing the policy's layers,
+    so that ``torch.func.functional_call`` evaluates the policy's own network with other (adapted) parameters.
+
+    Its parameters are the actor's only: features extractor, ``mlp_extractor.policy_net``, ``action_net`` and
+    ``log_std``; the critic is not part of it. Observations must already be float tensors of a flat ``Box`` space:
+    for those SB3's ``preprocess_obs`` is only a cast to float32, and leaving it out lets the actor run in float64 too.
+
+    :param policy: an ``ActorCriticPolicy`` with diagonal Gaussian actions (no gSDE, no squashing) and an
+        ``MlpExtractor``-like ``mlp_extractor`` (one with a ``policy_net`` module)
+    """
+
+    def __init__(self, policy: ActorCriticPolicy) -> None:
+        super().__init__()
+        if not isinstance(policy, ActorCriticPolicy) or not isinstance(policy.action_dist, DiagGaussianDistribution):
+            raise ValueError(
+                f"MAML needs an ActorCriticPolicy with diagonal Gaussian actions (Box action space, use_sde=False), "
+                f"got {type(policy).__name__} with {type(getattr(policy, 'action_dist', None)).__name__}"
+            )
+        if not isinstance(policy.observation_space, spaces.Box) or len(policy.observation_space.shape) != 1:
+            raise ValueError(f"MAML needs a flat Box observation space, got {policy.observation_space}")
+        if not isinstance(getattr(policy.mlp_extractor, "policy_net", None), nn.Module):
+            raise ValueError(
+                f"MAML needs an mlp_extractor with a policy_net, got {type(policy.mlp_extractor).__name__}"
+            )
+        self.features_extractor = policy.pi_features_extractor
+        self.policy_net = policy.mlp_extractor.policy_net
+        self.action_net = policy.action_net
+        self.log_std = policy.log_std
+        # A flat Box through FlattenExtractor is already the features: skipping it keeps vmap's work minimal.
+        self._flat_features = isinstance(self.features_extractor, FlattenExtractor)
+
+    def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param obs: observations, ``(batch, obs_dim)``
+        :return: the Gaussian's mean ``(batch, action_dim)`` and log standard deviation ``(action_dim,)``
+        """
+        features = obs if self._flat_features else self.features_extractor(obs)
+        return self.action_net(self.policy_net(features)), self.log_std
+
+    def parameter_dict(self) -> Params:
+        """:return: the actor's parameters by name (the live ``nn.Parameter`` objects)"""
+        return dict(self.named_parameters())
+
+    def load_parameters(self, params: Params) -> None:
+        """Copy ``params`` (as named by ``parameter_dict``) into the actor's layers, hence into its policy."""
+        with th.no_grad():
+            for name, parameter in self.named_parameters():
+                parameter.copy_(params[name])
+
+
+def actor_forward(actor: FunctionalActor, params: Params, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The actor's output with ``params`` in place of its own parameters.
+
+    :param actor: the functional view of the policy
+    :param params: parameters named as ``actor.parameter_dict()``
+    :param obs: observations ``(batch, obs_dim)``
+    :return: mean ``(batch, action_dim)`` and log standard deviation ``(action_dim,)``
+    """
+    return functional_call(actor, params, (obs,))
+
+
+def batched_actor_forward(actor: FunctionalActor, params: Params, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The actor's output for several tasks at once, each with its own parameters (one vectorised call over tasks).
+
+    :param actor: the functional view of the policy
+    :param params: parameters named as ``actor.parameter_dict()``, each with a leading task dimension ``n_tasks``
+    :param obs: observations ``(n_tasks, batch, obs_dim)``
+    :return: mean ``(n_tasks, batch, action_dim)`` and log standard deviation ``(n_tasks, action_dim)``
+    """
+    return vmap(functional_call, in_dims=(None, 0, 0))(actor, params, (obs,))
+
+
+def _masked(values: th.Tensor, action_mask: th.Tensor | None) -> th.Tensor:
+    # Indexing (not multiplying by the mask) so that padded dimensions are out of the graph: they get no gradient.
+    return values if action_mask is None else values[..., action_mask]
+
+
+def gaussian_log_prob(
+    mean: th.Tensor, log_std: th.Tensor, actions: th.Tensor, action_mask: th.Tensor | None = None
+) -> th.Tensor:
+    """
+    Log-density of actions under a diagonal Gaussian, summed over the meaningful action dimensions.
+
+    :param mean: means ``(..., action_dim)``
+    :param log_std: log standard deviations, broadcastable to ``mean``
+    :param actions: actions ``(..., action_dim)``
+    :param action_mask: boolean ``(action_dim,)``: the dimensions that reach the simulator (``get_action_mask``);
+        ``None`` counts all
+    :return: log-probabilities ``(...)``
+    """
+    log_std = log_std.expand_as(mean)
+    z = (actions - mean) * th.exp(-log_std)
+    return _masked(-0.5 * z * z - log_std - _HALF_LOG_2PI, action_mask).sum(-1)
+
+
+def gaussian_entropy(log_std: th.Tensor, action_mask: th.Tensor | None = None) -> th.Tensor:
+    """
+    Entropy of a diagonal Gaussian over the meaningful action dimensions.
+
+    :param log_std: log standard deviations ``(..., action_dim)``
+    :param action_mask: as for ``gaussian_log_prob``
+    :return: entropies ``(...)``
+    """
+    return _masked(log_std + 0.5 + _HALF_LOG_2PI, action_mask).sum(-1)
+
+
+def gaussian_kl(
+    mean: th.Tensor,
+    log_std: th.Tensor,
+    other_mean: th.Tensor,
+    other_log_std: th.Tensor,
+    action_mask: th.Tensor | None = None,
+) -> th.Tensor:
+    """
+    ``KL(N(mean, std) || N(other_mean, other_std))`` of diagonal Gaussians over the meaningful action dimensions.
+
+    :param mean: means of the first distribution ``(..., action_dim)``
+    :param log_std: its log standard deviations, broadcastable to ``mean``
+    :param other_mean: means of the second distribution
+    :param other_log_std: its log standard deviations
+    :param action_mask: as for ``gaussian_log_prob``
+    :return: divergences ``(...)``
+    """
+    log_std, other_log_std = log_std.expand_as(mean), other_log_std.expand_as(mean)
+    variance_ratio = th.exp(2.0 * (log_std - other_log_std))
+    z = (mean - other_mean) * th.exp(-other_log_std)
+    return _masked(0.5 * (variance_ratio + z * z - 1.0) - (log_std - other_log_std), action_mask).sum(-1)
