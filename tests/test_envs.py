@@ -19,6 +19,7 @@ from sb3_meta.envs import (
     Interval,
     PointNavVecEnv,
     TrialObsLayout,
+    describe_meta_vec_env,
     get_action_mask,
     make_meta_env,
     make_meta_vec_env,
@@ -413,3 +414,23 @@ def test_subproc_vec_env():
     _, rewards, _, infos = env.step(np.zeros((2, 6), dtype=np.float32))
     assert rewards.shape == (2,) and "task" in infos[0]
     env.close()
+
+
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [
+        ("sb3_meta/PointNav-v0", {"split": "left", "episodes_per_trial": 2}),
+        ("sb3_meta/SparsePointNav-v0", {"task": [0.0, 1.0]}),
+        ("sb3_meta/HalfCheetahVel-v0", {"split": "[1,2]", "vec_env_cls": DummyVecEnv}),
+        ("sb3_meta/HalfCheetahDir-v0", {"pad_to": "sb3_meta/AntDir-v0", "episodes_per_trial": 2, "task": [-1.0]}),
+    ],
+)
+def test_describe_meta_vec_env_rebuilds_the_same_tasks(env_id, kwargs):
+    env = make_meta_vec_env(env_id, n_envs=2, seed=0, **kwargs)
+    description = describe_meta_vec_env(env)
+    assert description["env_id"] == env_id
+    twin = make_meta_vec_env(**description, n_envs=3, seed=1)
+    assert twin.observation_space == env.observation_space and twin.action_space == env.action_space
+    assert twin.get_attr("task_space")[0] == env.get_attr("task_space")[0]
+    assert_same(twin.get_attr("fixed_task")[0], env.get_attr("fixed_task")[0])
+    assert_same(get_action_mask(twin), get_action_mask(env))

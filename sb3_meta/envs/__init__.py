@@ -16,6 +16,7 @@ from sb3_meta.envs.tasks import (
 from sb3_meta.envs.vec_env import (
     META_ENVS,
     check_env_id,
+    describe_meta_vec_env,
     env_sizes,
     get_action_mask,
     make_meta_env,
@@ -48,6 +49,7 @@ __all__ = [
     "TrialObsLayout",
     "TrialWrapper",
     "check_env_id",
+    "describe_meta_vec_env",
     "env_sizes",
     "get_action_mask",
     "make_meta_env",

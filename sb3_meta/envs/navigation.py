@@ -94,6 +94,7 @@ class _TaskView:
         self._vec_env, self._index = vec_env, index
         self.task_space = vec_env.task_space
         self.split = vec_env.split
+        self.env_id = vec_env.env_id
         self.episodes_per_trial = vec_env.episodes_per_trial
         self.render_mode = None
 
@@ -146,6 +147,7 @@ class PointNavVecEnv(VecEnv):
             raise ValueError(f"episodes_per_trial must be a positive integer or None, got {episodes_per_trial!r}")
         self._prototype = (SparsePointNavEnv if sparse else PointNavEnv)(split=split, task=task)
         self.task_space, self.split, self.sparse = self._prototype.task_space, self._prototype.split, sparse
+        self.env_id = "sb3_meta/SparsePointNav-v0" if sparse else "sb3_meta/PointNav-v0"
         self.episodes_per_trial = episodes_per_trial
         self.max_episode_steps = max_episode_steps
         action_space = self._prototype.action_space

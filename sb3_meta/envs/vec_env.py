@@ -144,6 +144,39 @@ def make_meta_vec_env(
     return vec_env
 
 
+def describe_meta_vec_env(env: VecEnv) -> dict[str, Any]:
+    """
+    How to build another VecEnv of the same tasks: ``make_meta_vec_env(**describe_meta_vec_env(env), n_envs=...)``
+    gives envs with the same env id, task space, pinned task, trials and padding (evaluation envs are made so).
+
+    :param env: a VecEnv made by ``make_meta_vec_env``
+    """
+    if isinstance(env, PointNavVecEnv):
+        env_id = env.env_id
+    else:
+        spec = env.get_attr("spec", indices=[0])[0]
+        if spec is None or spec.id not in META_ENVS:
+            raise ValueError(f"{type(env).__name__} does not hold meta-envs of the suite ({', '.join(META_ENVS)})")
+        env_id = spec.id
+    episodes_per_trial = env.get_attr("episodes_per_trial", indices=[0])[0] if _runs_trials(env) else None
+    description: dict[str, Any] = {
+        "env_id": env_id,
+        "split": env.get_attr("task_space", indices=[0])[0],
+        "episodes_per_trial": episodes_per_trial,
+    }
+    fixed_task = env.get_attr("fixed_task", indices=[0])[0]
+    if fixed_task is not None:
+        description["task"] = fixed_task
+    if get_action_mask(env) is not None:
+        obs_size = env.observation_space.shape[0] - (env.action_space.shape[0] + 2 if episodes_per_trial else 0)
+        description["pad_to"] = (obs_size, env.action_space.shape[0])
+    return description
+
+
+def _runs_trials(env: VecEnv) -> bool:
+    return bool(env.env_is_wrapped(TrialWrapper, indices=[0])[0])
+
+
 def get_action_mask(env: VecEnv | gym.Env) -> np.ndarray | None:
     """:return: the padding wrapper's mask of meaningful action dimensions, or ``None`` for an unpadded env"""
     try:

@@ -1,0 +1,99 @@
+"""
+What every sb3-meta algorithm adds to its SB3 base class: ``adapt_ood`` and loading that refuses a checkpoint of
+another algorithm.
+
+``class RL2(MetaAlgorithmMixin, RecurrentPPO)``: the mixin comes first so that its ``load`` runs before SB3's.
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.vec_env import VecEnv
+
+if TYPE_CHECKING:
+    from sb3_meta.adaptation import AdaptationResult
+
+#: Key of the algorithm's class name in a saved checkpoint's data.
+ALGORITHM_KEY = "meta_algorithm"
+
+
+class MetaAlgorithmMixin:
+    """
+    Mixin for sb3-meta algorithms.
+
+    Subclasses may override ``adaptation_modes`` (the modes ``adapt_ood`` accepts).
+    """
+
+    adaptation_modes: ClassVar[tuple[str, ...]] = ("in_context", "gradient", "cmt")
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # An instance attribute, so that SB3's save() writes it with the rest of the data.
+        setattr(self, ALGORITHM_KEY, type(self).__name__)
+
+    def adapt_ood(
+        self,
+        env: VecEnv,
+        mode: str,
+        total_timesteps: int,
+        eval_freq: int | None = None,
+        n_eval_trials: int = 10,
+        callback: BaseCallback | list[BaseCallback] | None = None,
+        progress_bar: bool = False,
+        eval_env: VecEnv | None = None,
+    ) -> AdaptationResult:
+        """
+        Adapt this meta-trained model to an out-of-distribution task or split; see ``sb3_meta.adaptation.adapt_ood``.
+
+        :param env: the env to adapt on: a single test task for ``"gradient"``, the test split for ``"cmt"``
+        :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
+        :param total_timesteps: the adaptation budget in frames
+        :param eval_freq: frames between evaluations (``None``: 20 evaluations over the budget)
+        :param n_eval_trials: trials (episodes for MAML) per evaluation
+        :param callback: extra callbacks for the adaptation's training
+        :param progress_bar: show a progress bar
+        :param eval_env: the env to evaluate on (``None``: a copy of ``env``'s tasks)
+        """
+        # Imported here: adaptation builds on the algorithms (DESIGN.md section 2), not the other way round.
+        from sb3_meta.adaptation import adapt_ood
+
+        return adapt_ood(
+            self,
+            env,
+            mode,
+            total_timesteps,
+            eval_freq=eval_freq,
+            n_eval_trials=n_eval_trials,
+            callback=callback,
+            progress_bar=progress_bar,
+            eval_env=eval_env,
+        )
+
+    @classmethod
+    def load(cls, path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any) -> Any:
+        """As SB3's ``load``, after checking that the checkpoint was saved by this algorithm."""
+        check_checkpoint_algorithm(path, cls.__name__)
+        if isinstance(path, io.BufferedIOBase):
+            path.seek(0)
+        return super().load(path, *args, **kwargs)  # type: ignore[misc]
+
+
+def checkpoint_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
+    """:return: the sb3-meta algorithm that saved a checkpoint, or ``None`` for a checkpoint of another package"""
+    data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    return None if data is None else data.get(ALGORITHM_KEY)
+
+
+def check_checkpoint_algorithm(path: str | pathlib.Path | io.BufferedIOBase, expected: str) -> None:
+    """Raise ``ValueError`` naming both algorithms if the checkpoint at ``path`` was not saved by ``expected``."""
+    found = checkpoint_algorithm(path)
+    if found == expected:
+        return
+    if found is None:
+        raise ValueError(f"{path} is not an sb3-meta checkpoint (saved by another package); {expected}.load needs one")
+    raise ValueError(f"{path} holds a {found} checkpoint, not {expected}: load it with {found}.load")
