@@ -1,0 +1,286 @@
+"""
+``VariBAD`` (Zintgraf et al. 2020): recurrent PPO on trials whose recurrent part is a VAE encoder, trained by the ELBO.
+
+Each iteration collects a rollout (whole trials also go to the VAE's ``TrialBuffer``), runs the PPO update of
+``TrialRecurrentPPO`` with the posterior detached, then ``vae_updates`` VAE updates on ``vae_batch_trials`` trials
+each, with its own Adam optimiser, as the reference code orders them. Until ``vae_precollect_frames`` frames have been
+collected, no update runs: the first trials come from the untrained policy.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TensorDict
+
+from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
+from sb3_meta.common.trial_ppo import TrialRecurrentPPO
+from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
+from sb3_meta.varibad.vae import DEFAULT_CHUNK_PAIRS, TrialBuffer, VariBADVAE, sample_elbo_indices
+
+SelfVariBAD = TypeVar("SelfVariBAD", bound="VariBAD")
+
+#: The VariBAD reference code's settings (DESIGN.md section 4): ``VariBAD.from_preset(name, env)``. ``pointrobot``
+#: (sparse navigation) gives the defaults; ``mujoco`` is cheetah-vel/dir's (ant-dir: override ``n_steps=200``,
+#: ``batch_size=400``). Episodes per trial come from the env id (3 for navigation, 2 for MuJoCo), as there.
+VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
+    "pointrobot": dict(
+        n_steps=200,
+        batch_size=400,
+        n_epochs=2,
+        clip_range=0.1,
+        learning_rate=7e-4,
+        ent_coef=1e-3,
+        gamma=0.99,
+        gae_lambda=0.9,
+        vae_learning_rate=1e-3,
+        vae_buffer_size=10_000,
+        vae_batch_trials=15,
+        vae_updates=3,
+        kl_weight=1.0,
+        elbo_terms=None,
+        decode_steps=None,
+        policy_kwargs=dict(net_arch=dict(pi=[128] * 3, vf=[128] * 3)),
+    ),
+    "mujoco": dict(
+        n_steps=400,
+        batch_size=800,
+        n_epochs=2,
+        clip_range=0.1,
+        learning_rate=7e-4,
+        ent_coef=1e-2,
+        gamma=0.97,
+        gae_lambda=0.9,
+        vae_learning_rate=1e-3,
+        vae_buffer_size=10_000,
+        vae_batch_trials=10,
+        vae_updates=1,
+        kl_weight=0.1,
+        elbo_terms=50,
+        decode_steps=50,
+        policy_kwargs=dict(net_arch=dict(pi=[128] * 2, vf=[128] * 2)),
+    ),
+}
+
+
+class _TrialRecorder(BaseCallback):
+    """Assemble each env's trial observations during collection and store every finished trial in the VAE buffer."""
+
+    def __init__(self, buffer: TrialBuffer, open_trials: list[list[np.ndarray]]) -> None:
+        super().__init__()
+        self.buffer, self.open_trials = buffer, open_trials
+
+    def _on_training_start(self) -> None:
+        # A fresh env reset (learn() with reset_num_timesteps, or a new env) starts new trials.
+        if not self.open_trials or self.model._last_episode_starts.all():
+            self.open_trials[:] = [[obs] for obs in np.array(self.model._last_obs)]
+
+    def _on_step(self) -> bool:
+        new_obs, dones, infos = np.array(self.locals["new_obs"]), self.locals["dones"], self.locals["infos"]
+        for index, trial in enumerate(self.open_trials):
+            if dones[index]:
+                trial.append(infos[index]["terminal_observation"])
+                self.buffer.add(np.stack(trial))
+                self.open_trials[index] = [new_obs[index]]
+            else:
+                trial.append(new_obs[index])
+        return True
+
+
+class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
+    """
+    VariBAD: Bayes-adaptive deep RL via meta-learning (Zintgraf et al. 2020). Defaults are the reference code's
+    pointrobot settings (``VARIBAD_PRESETS["pointrobot"]``); ``VariBAD.from_preset("mujoco", env)`` gives the MuJoCo
+    ones. Parameters not listed are ``TrialRecurrentPPO``'s.
+
+    :param policy: ``"MlpVariBADPolicy"`` or a ``VariBADPolicy`` class (the VAE's sizes go in
+        ``policy_kwargs["vae_kwargs"]``)
+    :param env: an env id of the suite, a trial env, or a gymnasium meta-env; ``None`` when loading
+    :param episodes_per_trial: inner episodes per trial for an env id or an env without trials (``None``: 3 for
+        navigation, 2 for MuJoCo, as in the reference code)
+    :param vae_learning_rate: Adam learning rate of the VAE (1e-3)
+    :param vae_buffer_size: trials kept for the VAE updates (10,000)
+    :param vae_batch_trials: trials per VAE update (15 for pointrobot, 10 for MuJoCo)
+    :param vae_updates: VAE updates per PPO update (3 for pointrobot, 1 for MuJoCo)
+    :param vae_precollect_frames: frames collected by the untrained policy before the first update (5,000)
+    :param kl_weight: weight of the KL term of the ELBO (1.0 for pointrobot, 0.1 for MuJoCo)
+    :param state_loss_coef: weight of the state reconstruction (with ``vae_kwargs["decode_state"]``)
+    :param elbo_terms: ELBO terms per trial in a VAE update, drawn at random (``None``: all; 50 for MuJoCo)
+    :param decode_steps: decode steps per ELBO term, drawn at random (``None``: all; 50 for MuJoCo)
+    :param elbo_chunk_pairs: (latent, step) pairs per chunk of the ELBO's decoder passes (a speed setting)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpVariBADPolicy": MlpVariBADPolicy}
+    policy: VariBADPolicy
+
+    def __init__(
+        self,
+        policy: str | type[VariBADPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 7e-4,
+        n_steps: int = 200,
+        batch_size: int | None = 400,
+        n_epochs: int = 2,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.9,
+        clip_range: float | Schedule = 0.1,
+        ent_coef: float = 1e-3,
+        episodes_per_trial: int | None = None,
+        vae_learning_rate: float = 1e-3,
+        vae_buffer_size: int = 10_000,
+        vae_batch_trials: int = 15,
+        vae_updates: int = 3,
+        vae_precollect_frames: int = 5_000,
+        kl_weight: float = 1.0,
+        state_loss_coef: float = 1.0,
+        elbo_terms: int | None = None,
+        decode_steps: int | None = None,
+        elbo_chunk_pairs: int = DEFAULT_CHUNK_PAIRS,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        for name, value in (("vae_batch_trials", vae_batch_trials), ("vae_buffer_size", vae_buffer_size)):
+            if not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(vae_updates, int | np.integer) or vae_updates < 0:
+            raise ValueError(f"vae_updates must be a non-negative integer, got {vae_updates!r}")
+        sample_elbo_indices(th.ones(1, dtype=th.long), elbo_terms, decode_steps)  # validates both
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            n_epochs=n_epochs,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            clip_range=clip_range,
+            ent_coef=ent_coef,
+            episodes_per_trial=episodes_per_trial,
+            _init_setup_model=False,
+            **kwargs,
+        )
+        self.vae_learning_rate, self.vae_buffer_size = vae_learning_rate, vae_buffer_size
+        self.vae_batch_trials, self.vae_updates = vae_batch_trials, vae_updates
+        self.vae_precollect_frames, self.kl_weight, self.state_loss_coef = (
+            vae_precollect_frames,
+            kl_weight,
+            state_loss_coef,
+        )
+        self.elbo_terms, self.decode_steps, self.elbo_chunk_pairs = elbo_terms, decode_steps, elbo_chunk_pairs
+        if _init_setup_model:
+            self._setup_model()
+
+    @classmethod
+    def from_preset(cls: type[SelfVariBAD], preset: str, env: GymEnv | str | None, **kwargs: Any) -> SelfVariBAD:
+        """
+        Build VariBAD with the reference settings of ``preset`` (``VARIBAD_PRESETS``), overridden by ``kwargs``.
+
+        :param preset: ``"pointrobot"`` or ``"mujoco"``
+        :param env: as for ``VariBAD``
+        """
+        if preset not in VARIBAD_PRESETS:
+            raise ValueError(f"Unknown VariBAD preset {preset!r}; accepted: {', '.join(VARIBAD_PRESETS)}")
+        return cls(kwargs.pop("policy", "MlpVariBADPolicy"), env, **{**VARIBAD_PRESETS[preset], **kwargs})
+
+    @property
+    def vae(self) -> VariBADVAE:
+        """The VAE (encoder and decoders), held by the policy."""
+        return self.policy.vae
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.vae_optimizer = th.optim.Adam(self.vae.parameters(), lr=self.vae_learning_rate)
+        self.vae_buffer = TrialBuffer(self.policy.layout, self.vae_buffer_size)
+        self._open_trials: list[list[np.ndarray]] = []
+        self._vae_rng = np.random.default_rng(self.seed)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        callbacks = callback if isinstance(callback, list) else [callback]
+        recorder = _TrialRecorder(self.vae_buffer, self._open_trials)
+        return super()._init_callback([recorder, *(item for item in callbacks if item is not None)], progress_bar)
+
+    def train(self) -> None:
+        # The PPO update, then the VAE updates, then the normalisers' statistics: the old log-probabilities of the PPO
+        # update were computed with the encoder and statistics of the collection, so both change only afterwards.
+        if self.num_timesteps < self.vae_precollect_frames:
+            return
+        super().train()
+        self.train_vae()
+        samples = next(self.rollout_buffer.get(None))
+        self.policy.update_normalizers(samples.observations, samples.states, samples.episode_starts, samples.mask)
+
+    def train_vae(self) -> None:
+        """Run ``vae_updates`` VAE updates on trials of the VAE buffer and log the ELBO terms."""
+        if len(self.vae_buffer) == 0 or self.vae_updates == 0:
+            return
+        self.vae.train()
+        logs: dict[str, list[float]] = {"vae_loss": [], "reward_reconstruction_loss": [], "kl": []}
+        if self.vae.state_decoder is not None:
+            logs["state_reconstruction_loss"] = []
+        for _ in range(self.vae_updates):
+            batch = self.vae_buffer.sample(self.vae_batch_trials, self._vae_rng, self.device)
+            elbo_index, decode_index = sample_elbo_indices(batch.lengths, self.elbo_terms, self.decode_steps)
+            terms = self.vae.elbo(
+                batch,
+                kl_weight=self.kl_weight,
+                state_loss_coef=self.state_loss_coef,
+                elbo_index=elbo_index,
+                decode_index=decode_index,
+                chunk_pairs=self.elbo_chunk_pairs,
+            )
+            self.vae_optimizer.zero_grad()
+            terms.loss.backward()
+            self.vae_optimizer.step()
+            values = {
+                "vae_loss": terms.loss,
+                "reward_reconstruction_loss": terms.reward_reconstruction,
+                "kl": terms.kl,
+                "state_reconstruction_loss": terms.state_reconstruction,
+            }
+            for key, log in logs.items():
+                log.append(values[key].item())
+        for key, log in logs.items():
+            self.logger.record(f"vae/{key}", float(np.mean(log)))
+        self.logger.record("vae/buffer_trials", len(self.vae_buffer))
+
+    def learn(
+        self: SelfVariBAD,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "VariBAD",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfVariBAD:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "vae", "vae_optimizer"], variables
+
+    def get_parameters(self) -> dict[str, dict]:
+        # The VAE lives in the policy; its weights are listed once, under "vae", not inside "policy".
+        params = super().get_parameters()
+        params["policy"] = {key: value for key, value in params["policy"].items() if not key.startswith("vae.")}
+        return params
+
+    def set_parameters(
+        self, load_path_or_dict: str | TensorDict, exact_match: bool = True, device: th.device | str = "auto"
+    ) -> None:
+        if isinstance(load_path_or_dict, dict):
+            params = dict(load_path_or_dict)
+        else:
+            _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        if "policy" in params and "vae" in params:
+            vae = {f"vae.{key}": value for key, value in params["vae"].items()}
+            params["policy"] = {**params["policy"], **vae}
+        super().set_parameters(params, exact_match, device)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "vae_buffer", "_open_trials", "_vae_rng"]

@@ -1,0 +1,146 @@
+"""VariBAD: the posterior's resets, sequence processing, save/load, presets and learning."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_meta.common.evaluation import evaluate_meta
+from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.varibad.varibad import VARIBAD_PRESETS, VariBAD
+
+SMALL = dict(
+    n_steps=50,
+    batch_size=100,
+    vae_batch_trials=4,
+    vae_updates=1,
+    vae_precollect_frames=0,
+    policy_kwargs=dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16)),
+)
+
+
+def short_trials(n_envs=4, seed=0, **kwargs):
+    """PointNav trials of 2 episodes of 100 steps."""
+    return make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=n_envs, seed=seed, episodes_per_trial=2, **kwargs)
+
+
+def collect(model: VariBAD, n_rollouts: int = 1) -> None:
+    model._setup_learn(n_rollouts * model.n_steps * model.n_envs, callback=None)
+    callback = model._init_callback(None)
+    callback.on_training_start(locals(), globals())
+    for _ in range(n_rollouts):
+        model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+
+
+def test_posterior_resets_at_trial_starts_only():
+    model = VariBAD("MlpVariBADPolicy", short_trials(n_envs=2), seed=0, **{**SMALL, "n_steps": 250})
+    collect(model)
+    buffer = model.rollout_buffer
+    states = buffer.states[0][:, 0]  # (n_steps, n_envs, hidden): the state fed at each step
+    obs_done = buffer.observations[:, :, model.policy.layout.done]
+    trial_starts = np.argwhere(buffer.episode_starts[:-1] > 0)
+    inner_starts = np.argwhere((obs_done[:-1] > 0) & (buffer.episode_starts[:-1] == 0))
+    assert trial_starts[:, 0].tolist() == [0, 0, 200, 200] and inner_starts[:, 0].tolist() == [100, 100]
+    for step, env in trial_starts:
+        # After a trial's first observation the hidden state is zero: its posterior is the prior.
+        assert np.abs(states[step + 1, env]).max() == 0
+        assert step == 0 or np.abs(states[step, env]).max() > 0
+    for step, env in inner_starts:
+        assert np.abs(states[step + 1, env]).max() > 0
+        assert not np.allclose(states[step + 1, env], states[step, env])
+
+
+@pytest.mark.parametrize("sequence_length", [None, 7])
+def test_sequences_reproduce_collection(sequence_length):
+    # The whole-sequence encoder call in training gives the log-probabilities and values of step-by-step collection.
+    model = VariBAD(
+        "MlpVariBADPolicy", short_trials(), seed=1, sequence_length=sequence_length, **{**SMALL, "n_steps": 230}
+    )
+    collect(model)
+    buffer = model.rollout_buffer
+    samples = buffer.get_sequences(np.arange(len(buffer.sequence_starts().T.nonzero()[0])))
+    with th.no_grad():
+        values, log_prob, _ = model.policy.evaluate_actions(
+            samples.observations, samples.actions, samples.states, samples.episode_starts
+        )
+    th.testing.assert_close(log_prob[samples.mask], samples.old_log_prob, rtol=1e-4, atol=1e-4)
+    th.testing.assert_close(values.flatten()[samples.mask], samples.old_values, rtol=1e-4, atol=1e-4)
+
+
+def test_trials_reach_the_vae_buffer_whole():
+    model = VariBAD("MlpVariBADPolicy", short_trials(n_envs=2), seed=0, **{**SMALL, "n_steps": 250})
+    collect(model)
+    assert len(model.vae_buffer) == 2  # one trial of 200 steps per env in 250 steps
+    trial = model.vae_buffer._trials[0]
+    layout = model.policy.layout
+    assert trial.shape == (201, layout.size)
+    assert trial[0, layout.done] == 0 and trial[100, layout.done] == 1 and trial[200, layout.done] == 1
+    np.testing.assert_array_equal(trial[0], np.zeros(layout.size))
+    np.testing.assert_array_equal(trial[1:, layout.action], model.rollout_buffer.actions[:200, 0].clip(-1, 1))
+
+
+def test_save_load_round_trip(tmp_path):
+    model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **SMALL)
+    model.learn(2 * model.n_steps * model.n_envs + 1000)
+    params = model.get_parameters()
+    assert {"policy", "vae", "policy.optimizer", "vae_optimizer"} <= set(params)
+    assert not any(key.startswith("vae.") for key in params["policy"])
+    assert params["vae_optimizer"]["state"], "the VAE optimiser has stepped"
+    model.save(tmp_path / "varibad")
+    loaded = VariBAD.load(tmp_path / "varibad", env=short_trials())
+    loaded_params = loaded.get_parameters()
+    for name in ("policy", "vae"):
+        assert params[name].keys() == loaded_params[name].keys()
+        for key, tensor in params[name].items():
+            th.testing.assert_close(loaded_params[name][key], tensor, rtol=0, atol=0, msg=f"{name}.{key}")
+    for name in ("policy.optimizer", "vae_optimizer"):
+        for index, state in params[name]["state"].items():
+            for key, tensor in state.items():
+                th.testing.assert_close(loaded_params[name]["state"][index][key], tensor, rtol=0, atol=0)
+    assert loaded.kl_weight == model.kl_weight and loaded.vae_batch_trials == 4
+    obs = short_trials().reset()
+    starts = np.ones(4, dtype=bool)
+    actions, state = model.predict(obs, episode_start=starts, deterministic=True)
+    loaded_actions, loaded_state = loaded.predict(obs, episode_start=starts, deterministic=True)
+    np.testing.assert_array_equal(actions, loaded_actions)
+    np.testing.assert_array_equal(state[0], loaded_state[0])
+
+
+def test_presets_and_errors():
+    model = VariBAD.from_preset("mujoco", short_trials(), _init_setup_model=False)
+    assert model.kl_weight == 0.1 and model.elbo_terms == 50 and model.n_steps == 400
+    assert VARIBAD_PRESETS["pointrobot"]["vae_updates"] == VariBAD("MlpVariBADPolicy", short_trials()).vae_updates
+    with pytest.raises(ValueError, match="Unknown VariBAD preset 'cheetah'; accepted: pointrobot, mujoco"):
+        VariBAD.from_preset("cheetah", short_trials())
+    with pytest.raises(ValueError, match="vae_batch_trials must be a positive integer, got 0"):
+        VariBAD("MlpVariBADPolicy", short_trials(), vae_batch_trials=0)
+    with pytest.raises(ValueError, match="n_elbo_terms must be a positive integer or None"):
+        VariBAD("MlpVariBADPolicy", short_trials(), elbo_terms=-1)
+
+
+def test_rl_loss_through_encoder_trains_the_encoder():
+    kwargs = {**SMALL, "vae_updates": 0}
+    for through, changes in ((False, False), (True, True)):
+        kwargs["policy_kwargs"] = {**SMALL["policy_kwargs"], "rl_loss_through_encoder": through}
+        model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **kwargs)
+        before = [param.clone() for param in model.vae.encoder.parameters()]
+        model.learn(model.n_steps * model.n_envs)
+        changed = any(not th.equal(a, b) for a, b in zip(before, model.vae.encoder.parameters(), strict=True))
+        assert changed == changes
+
+
+@pytest.mark.slow
+def test_learns_dense_navigation():
+    returns, reconstruction = [], []
+    for seed in (0, 1):
+        env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=16, seed=seed, episodes_per_trial=2)
+        model = VariBAD("MlpVariBADPolicy", env, seed=seed, n_steps=200, batch_size=800, vae_precollect_frames=0)
+        eval_env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=16, seed=100 + seed, episodes_per_trial=2)
+        untrained = evaluate_meta(model, eval_env, n_trials=32)[0].mean()
+        losses = []
+        model.learn(80_000, callback=lambda _locals, _globals: True)
+        losses.append(model.logger.name_to_value.get("vae/reward_reconstruction_loss"))
+        trained = evaluate_meta(model, eval_env, n_trials=32)[0].mean()
+        returns.append((untrained, trained))
+        reconstruction.append(losses)
+    for untrained, trained in returns:
+        assert trained > untrained + 10, returns
