@@ -173,7 +173,7 @@ class MetaObjective:
         self._adapted: list[tuple[th.Tensor, ...]] = []
         self._kl_grads: list[tuple[th.Tensor, ...]] = []
         self._old_distributions: list[tuple[th.Tensor, th.Tensor, th.Tensor]] = []
-        losses, gradient = [], th.zeros(sum(param.numel() for param in theta.values()))
+        losses, gradient = [], th.zeros_like(_flat(list(theta.values())))
         with th.enable_grad():
             for task in range(n_tasks):
                 params, graphs = theta, []

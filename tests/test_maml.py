@@ -1,0 +1,306 @@
+"""MAML: functional adaptation, meta-gradients, Hessian-vector products, baseline, action masks, SB3 API, learning."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective
+from sb3_meta.maml.maml import TaskSamples, discounted_returns, gae_advantages, inner_update
+from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_entropy, gaussian_kl, gaussian_log_prob
+
+NAV = "sb3_meta/PointNav-v0"
+
+
+def small_model(**kwargs) -> MAML:
+    env = make_meta_vec_env(NAV, n_envs=4, seed=0)
+    return MAML("MlpPolicy", env, meta_batch_size=2, fast_batch_size=2, seed=0, **kwargs)
+
+
+def tiny_actor(seed: int = 0) -> FunctionalActor:
+    """A float64 policy with one hidden layer of 3 units: small enough for finite differences and full Hessians."""
+    th.manual_seed(seed)
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    policy = ActorCriticPolicy(box, spaces.Box(-1, 1, (2,), np.float32), lambda _: 1e-3, net_arch=[3]).double()
+    return FunctionalActor(policy)
+
+
+def random_samples(generator: th.Generator, n_tasks: int, n_samples: int = 12) -> list[TaskSamples]:
+    return [
+        TaskSamples(
+            th.randn(n_samples, 2, generator=generator, dtype=th.float64),
+            th.randn(n_samples, 2, generator=generator, dtype=th.float64),
+            th.randn(n_samples, generator=generator, dtype=th.float64),
+        )
+        for _ in range(n_tasks)
+    ]
+
+
+def flat_theta(actor: FunctionalActor) -> th.Tensor:
+    return th.nn.utils.parameters_to_vector(actor.parameters()).detach()
+
+
+def test_functional_adaptation_matches_policy_updated_by_hand():
+    model = small_model()
+    batch = model._collect_episodes(model.env, model.actor, model._stack([model._theta()] * 2), 2)
+    samples = model._task_samples(batch)[0]
+    leaves = {name: param.detach().requires_grad_() for name, param in model._theta().items()}
+    adapted = inner_update(model.actor, leaves, samples, model.fast_lr, None)
+
+    by_hand = copy.deepcopy(model.policy)
+    _, log_prob, _ = by_hand.evaluate_actions(samples.observations, samples.actions)
+    (-(log_prob * samples.advantages).mean()).backward()
+    with th.no_grad():
+        for param in by_hand.parameters():
+            if param.grad is not None:
+                param -= model.fast_lr * param.grad
+
+    mean, log_std = actor_forward(model.actor, adapted, samples.observations)
+    distribution = by_hand.get_distribution(samples.observations)
+    th.testing.assert_close(mean, distribution.distribution.mean)
+    th.testing.assert_close(
+        gaussian_log_prob(mean, log_std, samples.actions), distribution.log_prob(samples.actions), rtol=1e-5, atol=1e-5
+    )
+    # The functional result loaded into a copy acts as the policy updated by hand.
+    loaded = copy.deepcopy(model.policy)
+    FunctionalActor(loaded).load_parameters(adapted)
+    obs = samples.observations[:16].numpy()
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], by_hand.predict(obs, deterministic=True)[0])
+    assert not np.allclose(
+        model.policy.predict(obs, deterministic=True)[0], by_hand.predict(obs, deterministic=True)[0]
+    )
+
+
+@pytest.mark.parametrize("num_inner_steps", [1, 2])
+def test_second_order_meta_gradient_matches_finite_differences(num_inner_steps):
+    generator = th.Generator().manual_seed(1)
+    actor = tiny_actor()
+    train = [random_samples(generator, 2) for _ in range(num_inner_steps)]
+    valid = random_samples(generator, 2)
+    second = MetaObjective(actor, train, valid, fast_lr=0.5, first_order=False, action_mask=None)
+    first = MetaObjective(actor, train, valid, fast_lr=0.5, first_order=True, action_mask=None)
+
+    theta, eps = flat_theta(actor), 1e-6
+    numeric = th.zeros_like(theta)
+    for index in range(theta.numel()):
+        step = th.zeros_like(theta)
+        step[index] = eps
+        numeric[index] = (second.evaluate(theta + step)[0] - second.evaluate(theta - step)[0]) / (2 * eps)
+    th.testing.assert_close(second.gradient, numeric, rtol=1e-5, atol=1e-7)
+    # The first-order gradient leaves out the inner Hessians: a visibly different vector.
+    assert (first.gradient - second.gradient).norm() > 0.05 * second.gradient.norm()
+
+
+@pytest.mark.parametrize("num_inner_steps", [1, 2])
+def test_hessian_vector_product_matches_full_hessian(num_inner_steps):
+    generator = th.Generator().manual_seed(2)
+    actor = tiny_actor(seed=3)
+    train = [random_samples(generator, 3) for _ in range(num_inner_steps)]
+    valid = random_samples(generator, 3)
+    objective = MetaObjective(actor, train, valid, fast_lr=0.3, first_order=False, action_mask=None)
+    theta = flat_theta(actor)
+    names = list(actor.parameter_dict())
+    shapes = [param.shape for param in actor.parameters()]
+    old = []
+    for task, samples in enumerate(valid):
+        params = {name: param.detach().requires_grad_() for name, param in actor.parameter_dict().items()}
+        for step_samples in train:
+            params = inner_update(actor, params, step_samples[task], 0.3, None)
+        old.append(tuple(out.detach() for out in actor_forward(actor, params, samples.observations)))
+
+    def mean_kl(vector: th.Tensor) -> th.Tensor:
+        chunks = th.split(vector, [int(np.prod(shape)) for shape in shapes])
+        start = {name: chunk.view(shape) for name, chunk, shape in zip(names, chunks, shapes, strict=True)}
+        kls = []
+        for task, samples in enumerate(valid):
+            params = start
+            for step_samples in train:
+                params = inner_update(actor, params, step_samples[task], 0.3, None, create_graph=True)
+            mean, log_std = actor_forward(actor, params, samples.observations)
+            kls.append(gaussian_kl(mean, log_std, *old[task]).mean())
+        return th.stack(kls).mean()
+
+    hessian = th.autograd.functional.hessian(mean_kl, theta)
+    for _ in range(3):
+        vector = th.randn(theta.shape, generator=generator, dtype=th.float64)
+        th.testing.assert_close(objective.hessian_vector_product(vector), hessian @ vector, rtol=1e-6, atol=1e-9)
+        th.testing.assert_close(objective.hessian_vector_product(vector, damping=0.1), hessian @ vector + 0.1 * vector)
+
+
+def test_linear_baseline_equals_numpy_least_squares():
+    generator = th.Generator().manual_seed(0)
+    n_tasks, n_steps, n_episodes = 2, 7, 3
+    observations = th.randn(n_tasks, n_steps, n_episodes, 2, generator=generator)
+    returns = th.randn(n_tasks, n_steps, n_episodes, generator=generator)
+    mask = th.ones(n_tasks, n_steps, n_episodes)
+    mask[0, 5:, 1] = 0.0  # an episode that ended early
+    baseline = LinearFeatureBaseline(reg_coeff=1e-5).fit(observations, returns, mask)
+    values = baseline.predict(observations, mask)
+    for task in range(n_tasks):
+        rows = []
+        for step in range(n_steps):
+            for episode in range(n_episodes):
+                if mask[task, step, episode]:
+                    obs = observations[task, step, episode].double().numpy()
+                    t = step / 100.0
+                    rows.append(
+                        (np.concatenate([obs, obs**2, [t, t**2, t**3, 1.0]]), float(returns[task, step, episode]))
+                    )
+        features = np.array([row[0] for row in rows])
+        targets = np.array([row[1] for row in rows])
+        # Ridge regression as an ordinary least-squares problem on the system stacked with sqrt(reg) * I.
+        ridge = np.sqrt(1e-5) * np.eye(features.shape[1])
+        expected, *_ = np.linalg.lstsq(np.vstack([features, ridge]), np.concatenate([targets, np.zeros(len(ridge))]))
+        np.testing.assert_allclose(baseline.weights[task].numpy(), expected, rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(values[task][mask[task].bool()].numpy(), features @ expected, rtol=1e-6, atol=1e-8)
+    assert float(values[0, 5:, 1].abs().sum()) == 0.0
+
+
+def test_returns_and_gae():
+    rewards = th.tensor([[[1.0], [2.0], [3.0], [5.0]]])  # (1 task, 4 steps, 1 episode)
+    mask = th.tensor([[[1.0], [1.0], [1.0], [0.0]]])
+    returns = discounted_returns(rewards, mask, 0.5)
+    th.testing.assert_close(returns.flatten(), th.tensor([1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3.0, 0.0]))
+    values = th.tensor([[[0.5], [1.0], [-1.0], [7.0]]])
+    th.testing.assert_close(gae_advantages(rewards, values, mask, 0.5, 1.0), (returns - values) * mask)
+    one_step = gae_advantages(rewards, values, mask, 0.5, 0.0)
+    th.testing.assert_close(one_step.flatten(), th.tensor([1 + 0.5 * 1.0 - 0.5, 2 + 0.5 * -1.0 - 1.0, 3 + 1.0, 0.0]))
+
+
+def test_masked_action_dimensions_get_no_gradient():
+    generator = th.Generator().manual_seed(0)
+    mask = th.tensor([True, False, True])
+    mean = th.randn(5, 3, generator=generator, requires_grad=True)
+    log_std = th.randn(3, generator=generator, requires_grad=True)
+    actions = th.randn(5, 3, generator=generator)
+    other_mean, other_log_std = th.randn(5, 3, generator=generator), th.randn(3, generator=generator)
+    total = (
+        gaussian_log_prob(mean, log_std, actions, mask).sum()
+        + gaussian_entropy(log_std, mask)
+        + gaussian_kl(mean, log_std, other_mean, other_log_std, mask).sum()
+    )
+    total.backward()
+    assert th.all(mean.grad[:, 1] == 0) and log_std.grad[1] == 0
+    assert th.all(mean.grad[:, [0, 2]] != 0) and th.all(log_std.grad[[0, 2]] != 0)
+    # Counting only the meaningful dimensions equals the log-density of those dimensions alone.
+    th.testing.assert_close(
+        gaussian_log_prob(mean, log_std, actions, mask),
+        th.distributions.Normal(mean[:, [0, 2]], log_std[[0, 2]].exp()).log_prob(actions[:, [0, 2]]).sum(-1),
+    )
+
+    # Through an inner step the padded action's weights stay as they were.
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    actor = FunctionalActor(ActorCriticPolicy(box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3))
+    samples = TaskSamples(th.randn(8, 2, generator=generator), th.randn(8, 3, generator=generator), th.randn(8))
+    theta = {name: param.detach().requires_grad_() for name, param in actor.parameter_dict().items()}
+    adapted = inner_update(actor, theta, samples, 0.1, mask)
+    for name in ("action_net.weight", "action_net.bias", "log_std"):
+        assert th.equal(adapted[name][1], theta[name][1]), name
+        assert not th.equal(adapted[name][0], theta[name][0]), name
+
+
+class CountSteps(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def _on_step(self) -> bool:
+        self.calls += 1
+        return True
+
+
+def test_learn_counts_frames_logs_and_round_trips(tmp_path):
+    model = small_model(first_order=True)
+    callback = CountSteps()
+    model.learn(1600, callback=callback)
+    # Two iterations of (pre- and post-adaptation) episodes of 100 steps in 4 envs.
+    assert model.num_timesteps == 1600 and callback.calls == 400
+    assert model._n_updates == 2
+    model.learn(800, reset_num_timesteps=False)
+    assert model.num_timesteps == 2400
+
+    obs = np.random.default_rng(0).normal(size=(6, 2)).astype(np.float32)
+    model.save(tmp_path / "maml")
+    loaded = MAML.load(tmp_path / "maml", env=make_meta_vec_env(NAV, n_envs=4, seed=1))
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    assert (loaded.meta_batch_size, loaded.fast_batch_size, loaded.first_order) == (2, 2, True)
+    loaded.learn(800)
+
+
+def test_logger_records_adaptation_returns(tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    model = small_model()
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(800)
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"rollout/pre_adaptation_return", "rollout/post_adaptation_return", "train/kl", "time/fps"} <= set(header)
+
+
+def test_adapt_returns_adapted_policy_copy():
+    model = small_model()
+    test_env = make_meta_vec_env(NAV, n_envs=3, seed=5, task=[0.0, 1.0])
+    obs = np.zeros((1, 2), dtype=np.float32)
+    before = model.predict(obs, deterministic=True)[0]
+    adapted = model.adapt(test_env, n_steps=2)
+    assert isinstance(adapted, ActorCriticPolicy) and adapted is not model.policy
+    assert not np.allclose(adapted.predict(obs, deterministic=True)[0], before)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], before)
+    further = model.adapt(test_env, n_steps=1, policy=adapted)
+    assert not np.allclose(further.predict(obs, deterministic=True)[0], adapted.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(model.adapt(test_env, n_steps=0).predict(obs, deterministic=True)[0], before)
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match=r"2 \* 2 = 4 envs, got 3"):
+        MAML("MlpPolicy", make_meta_vec_env(NAV, n_envs=3), meta_batch_size=2, fast_batch_size=2)
+    with pytest.raises(ValueError, match=r"fast_lr must be positive, got -0\.1"):
+        MAML("MlpPolicy", make_meta_vec_env(NAV, n_envs=4), meta_batch_size=2, fast_batch_size=2, fast_lr=-0.1)
+    with pytest.raises(ValueError, match="num_inner_steps must be a positive integer, got 0"):
+        MAML("MlpPolicy", make_meta_vec_env(NAV, n_envs=4), meta_batch_size=2, fast_batch_size=2, num_inner_steps=0)
+    model = small_model()
+    with pytest.raises(ValueError, match="pinned to one test task"):
+        model.adapt(make_meta_vec_env(NAV, n_envs=2, seed=0), n_steps=1)
+
+
+def test_env_id_builds_the_vectorised_env():
+    model = MAML("MlpPolicy", NAV, meta_batch_size=2, fast_batch_size=3, seed=0)
+    assert model.env.num_envs == 6
+
+
+def test_mujoco_padded_env_runs():
+    env = make_meta_vec_env("sb3_meta/HalfCheetahVel-v0", n_envs=2, seed=0, pad_to="sb3_meta/AntDir-v0")
+    model = MAML("MlpPolicy", env, meta_batch_size=1, fast_batch_size=2, seed=0, first_order=True)
+    assert model._action_mask(env).sum() == 6
+    model.learn(1)
+    assert model.num_timesteps == 2 * 2 * 200
+
+
+def evaluate_on_goals(model: MAML, goals: list[list[float]], adapt: bool) -> float:
+    returns = []
+    for index, goal in enumerate(goals):
+        env = make_meta_vec_env(NAV, n_envs=model.fast_batch_size, seed=100 + index, task=goal)
+        policy = model.adapt(env, n_steps=1) if adapt else model.policy
+        mean_return, _ = evaluate_policy(policy, env, n_eval_episodes=model.fast_batch_size, deterministic=False)
+        returns.append(mean_return)
+    return float(np.mean(returns))
+
+
+@pytest.mark.slow
+def test_maml_learns_pointnav():
+    th.manual_seed(0)
+    goals = [[np.cos(angle), np.sin(angle)] for angle in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
+    model = MAML("MlpPolicy", make_meta_vec_env(NAV, n_envs=100, seed=0), seed=0)
+    untrained = evaluate_on_goals(model, goals, adapt=False)
+    model.learn(30 * 20_000)
+    pre = evaluate_on_goals(model, goals, adapt=False)
+    post = evaluate_on_goals(model, goals, adapt=True)
+    assert post > pre > untrained, (untrained, pre, post)
