@@ -1,8 +1,9 @@
 """
-What every sb3-meta algorithm adds to its SB3 base class: ``adapt_ood`` and loading that refuses a checkpoint of
-another algorithm.
+What every sb3-meta algorithm adds to its SB3 base class: ``adapt_ood`` with the hooks it runs through, and loading
+that refuses a checkpoint of another algorithm.
 
-``class RL2(MetaAlgorithmMixin, RecurrentPPO)``: the mixin comes first so that its ``load`` runs before SB3's.
+``class RL2(MetaAlgorithmMixin, TrialRecurrentPPO)``: the mixin comes first so that its methods run before SB3's.
+The hooks' defaults fit the algorithms trained on trials by SB3's ``learn`` (RL², VariBAD); MAML overrides them.
 """
 
 from __future__ import annotations
@@ -11,9 +12,12 @@ import io
 import pathlib
 from typing import TYPE_CHECKING, Any, ClassVar
 
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_meta.common.evaluation import evaluate_meta
 
 if TYPE_CHECKING:
     from sb3_meta.adaptation import AdaptationResult
@@ -72,6 +76,46 @@ class MetaAlgorithmMixin:
             callback=callback,
             progress_bar=progress_bar,
             eval_env=eval_env,
+        )
+
+    def evaluate_return(self, env: VecEnv, n_eval_trials: int, meta_test: bool = True) -> tuple[float, np.ndarray]:
+        """
+        The evaluation return of adaptation curves and of best-model selection: the mean return of an episode of a
+        trial (deterministic actions, recurrent state reset at each trial).
+
+        :param env: a trial env of the tasks to evaluate on
+        :param n_eval_trials: trials to run
+        :param meta_test: run the algorithm's meta-test procedure on each task first (context-based methods adapt in
+            context either way, so it changes nothing here)
+        :return: the return, and the mean return of each episode index within the trial
+        """
+        per_episode, _ = evaluate_meta(self, env, n_eval_trials, deterministic=True)
+        return float(np.mean(per_episode)), per_episode
+
+    def prepare_adaptation(self, env: VecEnv, mode: str) -> None:
+        """
+        Make ``env`` the training env of an adaptation; an env of another size rebuilds the rollout storage, keeping
+        every weight and optimiser state.
+
+        :param env: the adaptation env
+        :param mode: ``"gradient"`` or ``"cmt"``
+        """
+        if env.num_envs != self.n_envs:  # type: ignore[attr-defined]
+            parameters = self.get_parameters()  # type: ignore[attr-defined]
+            self.n_envs = env.num_envs
+            self._setup_model()  # type: ignore[attr-defined]
+            self.set_parameters(parameters, exact_match=True)  # type: ignore[attr-defined]
+        self.set_env(env)  # type: ignore[attr-defined]
+
+    def adaptation_learn(
+        self, total_timesteps: int, callback: list[BaseCallback], progress_bar: bool, mode: str
+    ) -> None:
+        """
+        Train for an adaptation (``"gradient"`` or ``"cmt"``): by default the algorithm's own ``learn``, with the frame
+        counter restarted so that the curve starts at frame 0.
+        """
+        self.learn(  # type: ignore[attr-defined]
+            total_timesteps, callback=callback, reset_num_timesteps=True, progress_bar=progress_bar
         )
 
     @classmethod

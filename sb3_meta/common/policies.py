@@ -13,18 +13,21 @@ and the state after the sequences. Collection calls it with sequences of one ste
 
 from __future__ import annotations
 
+import math
 from abc import abstractmethod
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from sb3_meta.common.recurrent import RecurrentState
 from sb3_meta.envs.wrappers import TrialObsLayout
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class TrialEmbedding(BaseFeaturesExtractor):
@@ -51,21 +54,16 @@ class TrialEmbedding(BaseFeaturesExtractor):
         self.layout = TrialObsLayout.from_spaces(
             observation_space, spaces.Box(-np.inf, np.inf, shape=(action_dim,), dtype=np.float32)
         )
-        self.obs_embedding = nn.Sequential(nn.Linear(self.layout.obs_dim, obs_embedding_dim), nn.ReLU())
-        self.action_embedding = nn.Sequential(nn.Linear(self.layout.action_dim, action_embedding_dim), nn.ReLU())
-        self.reward_embedding = nn.Sequential(nn.Linear(1, reward_embedding_dim), nn.ReLU())
+        self.obs_embedding = nn.Linear(self.layout.obs_dim, obs_embedding_dim)
+        self.action_embedding = nn.Linear(self.layout.action_dim, action_embedding_dim)
+        self.reward_embedding = nn.Linear(1, reward_embedding_dim)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        layout = self.layout
-        return th.cat(
-            [
-                self.obs_embedding(observations[:, layout.obs]),
-                self.action_embedding(observations[:, layout.action]),
-                self.reward_embedding(observations[:, layout.reward : layout.reward + 1]),
-                observations[:, layout.done : layout.done + 1],
-            ],
-            dim=1,
-        )
+        # The three embeddings as one block-diagonal layer: one matrix product instead of three, and no slicing.
+        weight = th.block_diag(self.obs_embedding.weight, self.action_embedding.weight, self.reward_embedding.weight)
+        bias = th.cat([self.obs_embedding.bias, self.action_embedding.bias, self.reward_embedding.bias])
+        done = self.layout.done
+        return th.cat([th.relu(nn.functional.linear(observations[:, :done], weight, bias)), observations[:, done:]], 1)
 
 
 class RecurrentTrialPolicy(ActorCriticPolicy):
@@ -103,10 +101,23 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         :return: actions, values, log-probabilities and the state after this step
         """
         latent_pi, latent_vf, state = self._latents(obs.unsqueeze(1), state, episode_starts.view(-1, 1))
+        values = self.value_net(latent_vf)
+        if isinstance(self.action_dist, DiagGaussianDistribution):
+            # The same Gaussian as SB3's distribution object, in a third of the tensor operations: this runs at every
+            # collection step, where the per-operation overhead dominates.
+            mean = self.action_net(latent_pi)
+            if deterministic:
+                noise = th.zeros_like(mean)
+                actions = mean
+            else:
+                noise = th.randn_like(mean)
+                actions = mean + noise * self.log_std.exp()
+            log_prob = (-0.5 * noise.square() - self.log_std).sum(dim=1) - _HALF_LOG_2PI * mean.shape[1]
+            return actions, values, log_prob, state
         distribution = self._get_action_dist_from_latent(latent_pi)
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
-        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob, state
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob, state
 
     def get_distribution(  # type: ignore[override]
         self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor

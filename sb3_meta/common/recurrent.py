@@ -78,8 +78,26 @@ def process_sequences(
     if episode_starts.shape[1] > 1 and bool(episode_starts[:, 1:].any()):
         raise ValueError("An episode starts inside a sequence: sequences must be cut at episode (trial) starts")
     state = mask_state(state, episode_starts[:, 0])
+    if features.shape[1] == 1:
+        return _single_step(rnn, features[:, 0], state)
     if isinstance(rnn, nn.LSTM):
         output, (hidden, cell) = rnn(features, state)
         return output, (hidden, cell)
     output, hidden = rnn(features, state[0])
     return output, (hidden,)
+
+
+def _single_step(rnn: nn.GRU | nn.LSTM, features: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+    # One step through the cell functions: the same arithmetic as the module, without the module's per-call set-up
+    # (for an LSTM on CPU, oneDNN's, which cost about twice the step itself at collection sizes).
+    hidden, cell = [], []
+    for layer in range(rnn.num_layers):
+        weights = [getattr(rnn, f"{name}_l{layer}") for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")]
+        if isinstance(rnn, nn.LSTM):
+            features, layer_cell = th.lstm_cell(features, (state[0][layer], state[1][layer]), *weights)
+            cell.append(layer_cell)
+        else:
+            features = th.gru_cell(features, state[0][layer], *weights)
+        hidden.append(features)
+    new_state = (th.stack(hidden), th.stack(cell)) if cell else (th.stack(hidden),)
+    return features.unsqueeze(1), new_state

@@ -1,0 +1,95 @@
+"""
+Frames per second of sb3-contrib's RecurrentPPO and of RL2 at the official RL² point-robot sizes, in one process.
+
+SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 600 steps per update, 2 epochs of 8 minibatches
+(batch 1200), recurrent state 128, MLPs 128, one torch thread. Each run first learns one update untimed (start-up),
+then learns ``--frames`` frames timed; collection and training are timed apart by a callback.
+
+    python benchmarks/recurrent.py --frames 48000
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import torch as th
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.rl2 import RL2
+
+ENV_ID = "sb3_meta/SparsePointNav-v0"
+N_ENVS, N_STEPS, BATCH_SIZE, N_EPOCHS, EPISODES_PER_TRIAL = 16, 600, 1200, 2, 3
+FRAMES_PER_UPDATE = N_ENVS * N_STEPS
+
+
+class CollectionTimer(BaseCallback):
+    """Sum the wall time spent between rollout start and rollout end."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seconds = 0.0
+        self._start = 0.0
+
+    def _on_rollout_start(self) -> None:
+        self._start = time.perf_counter()
+
+    def _on_rollout_end(self) -> None:
+        self.seconds += time.perf_counter() - self._start
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _make_env(seed: int):
+    return make_meta_vec_env(ENV_ID, n_envs=N_ENVS, seed=seed, episodes_per_trial=EPISODES_PER_TRIAL)
+
+
+def _common(seed: int) -> dict[str, Any]:
+    return dict(n_steps=N_STEPS, batch_size=BATCH_SIZE, n_epochs=N_EPOCHS, gamma=0.99, gae_lambda=0.9, seed=seed)
+
+
+def build(name: str, seed: int):
+    """:return: the model of a benchmark row"""
+    if name == "RecurrentPPO":
+        policy_kwargs = dict(lstm_hidden_size=128, net_arch=dict(pi=[128], vf=[128]))
+        env = _make_env(seed)
+        return RecurrentPPO("MlpLstmPolicy", env, clip_range=0.1, policy_kwargs=policy_kwargs, **_common(seed))
+    rnn_type = {"RL2 (LSTM)": "lstm", "RL2 (GRU)": "gru"}[name]
+    return RL2("MlpRL2Policy", _make_env(seed), policy_kwargs=dict(rnn_type=rnn_type), **_common(seed))
+
+
+def measure(name: str, frames: int, seed: int) -> tuple[float, float, float]:
+    """:return: frames/s, collection seconds and training seconds per update"""
+    model = build(name, seed)
+    model.learn(FRAMES_PER_UPDATE)
+    timer = CollectionTimer()
+    start = time.perf_counter()
+    model.learn(frames, callback=timer, reset_num_timesteps=False)
+    seconds = time.perf_counter() - start
+    updates = frames / FRAMES_PER_UPDATE
+    return frames / seconds, timer.seconds / updates, (seconds - timer.seconds) / updates
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=4 * FRAMES_PER_UPDATE, help="timed frames per row")
+    parser.add_argument("--rows", nargs="+", default=["RecurrentPPO", "RL2 (LSTM)", "RL2 (GRU)"])
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    results = {name: measure(name, args.frames, args.seed) for name in args.rows}
+    baseline = results.get("RecurrentPPO", (float("nan"),))[0]
+    print(f"{ENV_ID}, {N_ENVS} envs x {N_STEPS} steps, {N_EPOCHS} epochs, batch {BATCH_SIZE}, {args.frames} frames")
+    columns = f"{'frames/s':>9} | {'collect s/update':>16} | {'train s/update':>14} | {'x stock':>7}"
+    print(f"| {'algorithm':<14} | {columns} |")
+    print(f"|{'-' * 16}|{'-' * 11}|{'-' * 18}|{'-' * 16}|{'-' * 9}|")
+    for name, (fps, collect, train) in results.items():
+        print(f"| {name:<14} | {fps:>9.0f} | {collect:>16.2f} | {train:>14.2f} | {fps / baseline:>7.1f} |")
+
+
+if __name__ == "__main__":
+    main()
