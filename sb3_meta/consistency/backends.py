@@ -1,0 +1,232 @@
+"""
+Where a study's jobs run, and ``run_study``, which feeds them to a backend in dependency order.
+
+- ``LocalBackend`` (default): a process pool over the machine's cores, one torch thread per worker.
+- ``RayBackend``: Ray tasks of ``num_cpus`` each, retried when their worker dies; on a cluster the output folder must
+  be on a filesystem that every node sees.
+
+Workers write each result themselves (``execute_job``), so a result survives the driver, and a rerun skips it.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
+from concurrent.futures import wait as wait_futures
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tqdm.auto import tqdm
+
+from sb3_meta.consistency.study import Job, JobFunction, ResultStore, StudySpec, execute_job, run_job, write_atomic
+
+BACKENDS = ("local", "ray")
+
+
+class StudyError(RuntimeError):
+    """Some jobs of a study failed; the others' results are stored, and a rerun retries the failed ones."""
+
+
+class Backend(ABC):
+    """Runs jobs asynchronously: ``submit`` returns a handle, ``wait`` returns the handles that have finished."""
+
+    #: How many jobs run at once.
+    n_workers: int
+
+    @abstractmethod
+    def submit(self, job: Job, root: str, job_fn: JobFunction, progress_bar: bool) -> Any:
+        """Start ``execute_job(job, root, job_fn, progress_bar)``; :return: a handle"""
+
+    @abstractmethod
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        """Block until at least one of ``handles`` has finished; :return: the finished ones"""
+
+    @abstractmethod
+    def result(self, handle: Any) -> str:
+        """:return: the finished job's name; raises the job's exception if it failed"""
+
+    def close(self) -> None:
+        """Release the workers."""
+
+    def __enter__(self) -> Backend:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+class LocalBackend(Backend):
+    """
+    A process pool on this machine.
+
+    :param n_workers: worker processes (``None``: one per core)
+    """
+
+    def __init__(self, n_workers: int | None = None) -> None:
+        if n_workers is not None and (not isinstance(n_workers, int) or n_workers < 1):
+            raise ValueError(f"n_workers must be a positive integer or None, got {n_workers!r}")
+        self.n_workers = n_workers or os.cpu_count() or 1
+        # Spawned workers start clean: forking a process that already runs torch threads can deadlock.
+        self._pool = ProcessPoolExecutor(
+            self.n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
+        )
+
+    def submit(self, job: Job, root: str, job_fn: JobFunction, progress_bar: bool) -> Future:
+        return self._pool.submit(execute_job, job, root, job_fn, progress_bar)
+
+    def wait(self, handles: Sequence[Future]) -> list[Future]:
+        done, _ = wait_futures(handles, return_when=FIRST_COMPLETED)
+        return list(done)
+
+    def result(self, handle: Future) -> str:
+        return handle.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayBackend(Backend):
+    """
+    Ray tasks: started on a cluster (``address="auto"``) or on a local one that this backend starts and stops.
+
+    :param address: the cluster's address (``None``: start a local cluster)
+    :param num_cpus: CPUs reserved by each job
+    :param max_retries: times a job is retried when its worker process dies
+    :param n_workers: CPUs of the local cluster (``None``: Ray's default, every core); unused with an address
+    """
+
+    def __init__(
+        self, address: str | None = None, num_cpus: float = 1, max_retries: int = 3, n_workers: int | None = None
+    ) -> None:
+        import ray
+
+        self._ray = ray
+        self._owns_cluster = not ray.is_initialized()
+        if self._owns_cluster:
+            options: dict[str, Any] = {"address": address, "include_dashboard": False, "log_to_driver": True}
+            if address is None and n_workers is not None:
+                options["num_cpus"] = n_workers
+            ray.init(**options)
+        self.n_workers = max(1, int(ray.cluster_resources().get("CPU", 1) // num_cpus))
+        self._execute = ray.remote(num_cpus=num_cpus, max_retries=max_retries)(execute_job)
+
+    def submit(self, job: Job, root: str, job_fn: JobFunction, progress_bar: bool) -> Any:
+        return self._execute.remote(job, root, job_fn, progress_bar)
+
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        done, _ = self._ray.wait(list(handles), num_returns=1)
+        return done
+
+    def result(self, handle: Any) -> str:
+        return self._ray.get(handle)
+
+    def close(self) -> None:
+        if self._owns_cluster:
+            self._ray.shutdown()
+
+
+def make_backend(name: str = "local", n_workers: int | None = None, address: str | None = None) -> Backend:
+    """
+    :param name: ``"local"`` or ``"ray"``
+    :param n_workers: jobs at once (local workers, or the CPUs of a local Ray cluster)
+    :param address: Ray cluster address (``"auto"`` for the running one); only for ``"ray"``
+    """
+    if name == "local":
+        if address is not None:
+            raise ValueError(f"address {address!r} is only for the ray backend")
+        return LocalBackend(n_workers)
+    if name == "ray":
+        return RayBackend(address=address, n_workers=n_workers)
+    raise ValueError(f"Unknown backend {name!r}; accepted: {', '.join(BACKENDS)}")
+
+
+def run_study(
+    spec: StudySpec,
+    root: str | os.PathLike,
+    backend: str | Backend = "local",
+    n_workers: int | None = None,
+    address: str | None = None,
+    job_fn: JobFunction = run_job,
+    progress_bar: bool = True,
+) -> ResultStore:
+    """
+    Run every job of a study that has no stored result, each ``adapt`` job once its checkpoint exists.
+
+    Failed jobs (and the adaptations of a failed meta-training) are reported together at the end, after every other
+    job has run; rerunning the study retries only them.
+
+    :param spec: the study
+    :param root: the output folder (results, checkpoints, a copy of the spec)
+    :param backend: ``"local"``, ``"ray"`` or a ``Backend``
+    :param n_workers: jobs at once (``None``: one per core)
+    :param address: Ray cluster address (``"auto"`` for the running one)
+    :param job_fn: the job function (``run_job``; tests inject their own)
+    :param progress_bar: a progress bar across jobs; each job's training shows its own when one worker runs
+    :return: the store of the results
+    """
+    root = Path(root)
+    store = ResultStore(root)
+    text = yaml.safe_dump(spec_summary(spec), sort_keys=False)
+    write_atomic(root / "study.yml", lambda temporary: Path(temporary).write_text(text))
+    jobs = spec.jobs()
+    done = {job.name for job in jobs if store.has(job)}
+    pending = [job for job in jobs if job.name not in done]
+    failed: dict[str, str] = {}
+    runner = make_backend(backend, n_workers, address) if isinstance(backend, str) else backend
+    bar = tqdm(total=len(jobs), initial=len(done), desc=f"study {spec.name}", unit="job", disable=not progress_bar)
+    try:
+        job_bars = progress_bar and runner.n_workers == 1
+        running: dict[Any, Job] = {}
+        while pending or running:
+            blocked = [job for job in pending if job.parent is not None and job.parent in failed]
+            for job in blocked:
+                failed[job.name] = f"its meta-training {job.parent} failed"
+                pending.remove(job)
+            for job in [job for job in pending if job.parent is None or job.parent in done]:
+                running[runner.submit(job, str(root), job_fn, job_bars)] = job
+                pending.remove(job)
+            if not running:
+                continue
+            for handle in runner.wait(list(running)):
+                job = running.pop(handle)
+                try:
+                    done.add(runner.result(handle))
+                except Exception as error:
+                    failed[job.name] = f"{type(error).__name__}: {error}"
+                bar.update()
+                bar.set_postfix(failed=len(failed), submitted=len(running))
+    finally:
+        bar.close()
+        if isinstance(backend, str):
+            runner.close()
+    if failed:
+        lines = "\n".join(f"  {name}: {reason}" for name, reason in sorted(failed.items()))
+        raise StudyError(f"{len(failed)} of {len(jobs)} jobs failed (rerun the study to retry them):\n{lines}")
+    return store
+
+
+def spec_summary(spec: StudySpec) -> dict[str, Any]:
+    """The parts of a spec that the report needs to lay out its grids (written to ``ROOT/study.yml``)."""
+    return {
+        "name": spec.name,
+        "description": spec.description,
+        "train": [condition.to_dict() for condition in spec.train],
+        "test": [condition.to_dict() for condition in spec.test],
+        "algorithms": {a.name: list(a.modes) for a in spec.algorithms},
+        "seeds": list(spec.seeds),
+        "budgets": {
+            a.name: {"meta_train": a.meta_train_budget, "adaptation": a.adaptation_budget,
+                     "multi_task": a.multi_task_budget}
+            for a in spec.algorithms
+        },  # fmt: skip
+    }

@@ -1,0 +1,25 @@
+# The quick navigation study: every algorithm and mode on a 3 x 3 grid with tiny budgets and smaller batches, one
+# seed; it runs on 2 cores in a few minutes. Its numbers show the pipeline, not the paper's results: for those run
+# studies/navigation.yml.
+name: navigation-quick
+description: Quick 2D navigation study (tiny budgets, 3 x 3 grid, one seed) to check the whole pipeline.
+train: {env: sb3_meta/PointNav-v0, splits: [right, up, left]}
+algorithms:
+  maml:
+    modes: [in_context, gradient, cmt]
+  rl2:
+    modes: [in_context, gradient, cmt]
+  varibad:
+    modes: [in_context, gradient, cmt]
+seeds: [0]
+budgets: {meta_train: 2e4, adaptation: 1e4, multi_task: 2e4}
+n_evaluations: 5
+n_eval_trials: 4
+n_test_tasks: 1
+hyperparams:
+  rl2:
+    sb3_meta/PointNav-v0: {n_envs: 4, episodes_per_trial: 2, n_steps: 400, batch_size: 400}
+  varibad:
+    sb3_meta/PointNav-v0: {n_envs: 4, episodes_per_trial: 2, n_steps: 200, batch_size: 200}
+  maml:
+    sb3_meta/PointNav-v0: {n_envs: 20, meta_batch_size: 4, fast_batch_size: 5}

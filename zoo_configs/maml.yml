@@ -1,0 +1,95 @@
+# MAML hyper-parameters in rl-baselines3-zoo format: one entry per env id of the suite.
+# Reference: pytorch-maml-rl's defaults with the paper's batch sizes (meta_batch_size = fast_batch_size = 10,
+# DESIGN.md section 4); n_timesteps are the paper's meta-training budgets (its Table 3). n_envs = meta_batch_size *
+# fast_batch_size: every episode of a meta-batch steps in one vectorised call. fast_lr is tuned per domain in
+# {0.1, 0.05, 0.02, 0.01} by the paper; 0.1 is pytorch-maml-rl's value for navigation and MuJoCo alike.
+
+sb3_meta/PointNav-v0:
+  n_timesteps: !!float 1e7
+  policy: MlpPolicy
+  n_envs: 100
+  meta_batch_size: 10
+  fast_batch_size: 10
+  fast_lr: 0.1
+  num_inner_steps: 1
+  first_order: false
+  gamma: 0.99
+  gae_lambda: 1.0
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+
+sb3_meta/SparsePointNav-v0:
+  n_timesteps: !!float 2e7
+  policy: MlpPolicy
+  n_envs: 100
+  meta_batch_size: 10
+  fast_batch_size: 10
+  fast_lr: 0.1
+  num_inner_steps: 1
+  first_order: false
+  gamma: 0.99
+  gae_lambda: 1.0
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+
+sb3_meta/HalfCheetahVel-v0:
+  n_timesteps: !!float 1e7
+  policy: MlpPolicy
+  n_envs: 100
+  meta_batch_size: 10
+  fast_batch_size: 10
+  fast_lr: 0.1
+  num_inner_steps: 1
+  first_order: false
+  gamma: 0.99
+  gae_lambda: 1.0
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+
+sb3_meta/HalfCheetahDir-v0:
+  n_timesteps: !!float 1e7
+  policy: MlpPolicy
+  n_envs: 100
+  meta_batch_size: 10
+  fast_batch_size: 10
+  fast_lr: 0.1
+  num_inner_steps: 1
+  first_order: false
+  gamma: 0.99
+  gae_lambda: 1.0
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+
+sb3_meta/AntDir-v0:
+  n_timesteps: !!float 2e7
+  policy: MlpPolicy
+  n_envs: 100
+  meta_batch_size: 10
+  fast_batch_size: 10
+  fast_lr: 0.1
+  num_inner_steps: 1
+  first_order: false
+  gamma: 0.99
+  gae_lambda: 1.0
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"

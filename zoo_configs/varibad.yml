@@ -1,0 +1,80 @@
+# VariBAD hyper-parameters in rl-baselines3-zoo format: one entry per env id of the suite.
+# Reference: the official VariBAD code (DESIGN.md section 4: "pointrobot" for navigation, "mujoco" for the MuJoCo
+# envs); n_timesteps are the paper's meta-training budgets (its Table 3). Keys n_envs, env_kwargs and
+# episodes_per_trial build the envs; the rest go to VariBAD(...). batch_size is the minibatch size in steps:
+# n_envs * n_steps / number of minibatches. The VAE keeps VariBAD's own defaults (its pointrobot / mujoco presets).
+
+sb3_meta/PointNav-v0:
+  n_timesteps: !!float 5e6
+  policy: MlpVariBADPolicy
+  n_envs: 16
+  episodes_per_trial: 3
+  n_steps: 200
+  batch_size: 400
+  n_epochs: 2
+  learning_rate: !!float 7e-4
+  gamma: 0.99
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: !!float 1e-3
+  max_grad_norm: 0.5
+
+sb3_meta/SparsePointNav-v0:
+  n_timesteps: !!float 2e7
+  policy: MlpVariBADPolicy
+  n_envs: 16
+  episodes_per_trial: 3
+  n_steps: 200
+  batch_size: 400
+  n_epochs: 2
+  learning_rate: !!float 7e-4
+  gamma: 0.99
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: !!float 1e-3
+  max_grad_norm: 0.5
+
+sb3_meta/HalfCheetahVel-v0:
+  n_timesteps: !!float 1e7
+  policy: MlpVariBADPolicy
+  n_envs: 16
+  episodes_per_trial: 2
+  n_steps: 400
+  batch_size: 800
+  n_epochs: 2
+  learning_rate: !!float 7e-4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: !!float 1e-2
+  max_grad_norm: 0.5
+
+sb3_meta/HalfCheetahDir-v0:
+  n_timesteps: !!float 1e7
+  policy: MlpVariBADPolicy
+  n_envs: 16
+  episodes_per_trial: 2
+  n_steps: 400
+  batch_size: 800
+  n_epochs: 2
+  learning_rate: !!float 7e-4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: !!float 1e-2
+  max_grad_norm: 0.5
+
+sb3_meta/AntDir-v0:
+  n_timesteps: !!float 2e7
+  policy: MlpVariBADPolicy
+  n_envs: 16
+  episodes_per_trial: 2
+  n_steps: 200
+  batch_size: 3200
+  n_epochs: 2
+  learning_rate: !!float 7e-4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: !!float 1e-2
+  max_grad_norm: 0.5
