@@ -49,6 +49,7 @@ class Backend(ABC):
     def result(self, handle: Any) -> str:
         """:return: the finished job's name; raises the job's exception if it failed"""
 
+    @abstractmethod
     def close(self) -> None:
         """Release the workers."""
 
@@ -225,8 +226,11 @@ def spec_summary(spec: StudySpec) -> dict[str, Any]:
         "algorithms": {a.name: list(a.modes) for a in spec.algorithms},
         "seeds": list(spec.seeds),
         "budgets": {
-            a.name: {"meta_train": a.meta_train_budget, "adaptation": a.adaptation_budget,
-                     "multi_task": a.multi_task_budget}
+            a.name: {
+                "meta_train": a.meta_train_budget,
+                "adaptation": a.adaptation_budget,
+                "multi_task": a.multi_task_budget,
+            }
             for a in spec.algorithms
-        },  # fmt: skip
+        },
     }

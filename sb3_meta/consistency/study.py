@@ -1,9 +1,9 @@
 """
 Consistency studies: the paper's protocol (section 3.2) over a train x test grid, as a graph of resumable jobs.
 
-A study spec (YAML, ``studies/*.yml``) names the train and test task distributions ("conditions": an env id and a split),
-the algorithms and their adaptation modes, the seeds, the frame budgets and the hyper-parameters (rl-zoo format files,
-``zoo_configs/``). It expands to four kinds of jobs:
+A study spec (YAML, ``studies/*.yml``) names the train and test task distributions ("conditions": an env id and a
+split), the algorithms and their adaptation modes, the seeds, the frame budgets and the hyper-parameters (rl-zoo
+format files, ``zoo_configs/``). It expands to four kinds of jobs:
 
 - ``meta_train``: algorithm x train condition x seed; keeps the best checkpoint.
 - ``expert``: a freshly initialised model trained (``mode="gradient"``) on one test task, per algorithm x test task x
@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
-from sb3_meta.envs import META_ENVS, check_env_id, make_meta_vec_env, unwrapped_meta_env
+from sb3_meta.envs import check_env_id, make_meta_vec_env, unwrapped_meta_env
 
 #: Registered algorithms: name -> (module, class), imported when first needed.
 ALGORITHMS: dict[str, tuple[str, str]] = {
@@ -206,9 +206,21 @@ class AlgorithmSpec:
 
 _BUDGET_KEYS = {"meta_train": "meta_train_budget", "adaptation": "adaptation_budget", "multi_task": "multi_task_budget"}
 _SPEC_KEYS = {
-    "name", "description", "train", "test", "pad_to", "algorithms", "seeds", "budgets", "n_evaluations",
-    "n_eval_trials", "n_test_tasks", "task_seed", "zoo_config", "hyperparams",
-}  # fmt: skip
+    "name",
+    "description",
+    "train",
+    "test",
+    "pad_to",
+    "algorithms",
+    "seeds",
+    "budgets",
+    "n_evaluations",
+    "n_eval_trials",
+    "n_test_tasks",
+    "task_seed",
+    "zoo_config",
+    "hyperparams",
+}
 
 
 @dataclass(frozen=True)
@@ -348,8 +360,14 @@ class StudySpec:
         jobs: list[Job] = []
         trained: dict[Condition, Job] = {}
         for train in self.train:
-            job = Job("meta_train", name, seed, algorithm.meta_train_budget, self._settings(algorithm, train.env_id),
-                      train=train)  # fmt: skip
+            job = Job(
+                "meta_train",
+                name,
+                seed,
+                algorithm.meta_train_budget,
+                self._settings(algorithm, train.env_id),
+                train=train,
+            )
             trained[train] = job
             jobs.append(job)
         for test in self.test:
@@ -363,11 +381,34 @@ class StudySpec:
                 parent = trained[train].name
                 for mode in algorithm.single_task_modes:
                     for task in tasks:
-                        jobs.append(Job("adapt", name, seed, algorithm.adaptation_budget, settings, train=train,
-                                        test=test, mode=mode, task=task, parent=parent))  # fmt: skip
+                        jobs.append(
+                            Job(
+                                "adapt",
+                                name,
+                                seed,
+                                algorithm.adaptation_budget,
+                                settings,
+                                train=train,
+                                test=test,
+                                mode=mode,
+                                task=task,
+                                parent=parent,
+                            )
+                        )
                 for mode in algorithm.multi_task_modes:
-                    jobs.append(Job("adapt", name, seed, algorithm.multi_task_budget, settings, train=train,
-                                    test=test, mode=mode, parent=parent))  # fmt: skip
+                    jobs.append(
+                        Job(
+                            "adapt",
+                            name,
+                            seed,
+                            algorithm.multi_task_budget,
+                            settings,
+                            train=train,
+                            test=test,
+                            mode=mode,
+                            parent=parent,
+                        )
+                    )
         return jobs
 
 
