@@ -1,0 +1,83 @@
+"""Frames per second of VariBAD at the reference pointrobot settings, and where the time goes; prints a table.
+
+    python benchmarks/varibad.py [--frames 32000] [--threads 1 2]
+
+SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 200 steps per update, 2 epochs of 8 minibatches,
+3 VAE updates of 15 trials per PPO update (the package defaults), with the full ELBO (15 x 301 x 300 decoder passes
+per VAE update) and with the ELBO subsampled 50 x 50. Every iteration updates (no pre-collection), so the figures are
+those of steady training. Rows run one after another in this process, so ratios between rows of one run are the
+figures to quote on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+
+import torch as th
+
+from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.varibad import VariBAD
+
+
+class TimedVariBAD(VariBAD):
+    """VariBAD that accumulates the wall time of collection, PPO update and VAE updates."""
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.timings: dict[str, float] = defaultdict(float)
+        self.n_vae_updates = 0
+
+    def collect_rollouts(self, *args, **kwargs) -> bool:
+        start = time.perf_counter()
+        result = super().collect_rollouts(*args, **kwargs)
+        self.timings["collection"] += time.perf_counter() - start
+        return result
+
+    def train(self) -> None:
+        start = time.perf_counter()
+        super().train()
+        self.timings["PPO update and normalisers"] += time.perf_counter() - start - self._vae_time
+
+    def train_vae(self) -> None:
+        start = time.perf_counter()
+        if len(self.vae_buffer):
+            self.n_vae_updates += self.vae_updates
+        super().train_vae()
+        self._vae_time = time.perf_counter() - start
+        self.timings["VAE updates"] += self._vae_time
+
+
+def run(elbo: str, threads: int, frames: int) -> tuple[float, TimedVariBAD]:
+    th.set_num_threads(threads)
+    subsample = {"full": {}, "subsampled 50 x 50": {"elbo_terms": 50, "decode_steps": 50}}[elbo]
+    env = make_meta_vec_env("sb3_meta/SparsePointNav-v0", n_envs=16, seed=0, episodes_per_trial=3)
+    model = TimedVariBAD("MlpVariBADPolicy", env, seed=0, vae_precollect_frames=0, **subsample)
+    model._vae_time = 0.0
+    start = time.perf_counter()
+    model.learn(frames)
+    return time.perf_counter() - start, model
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=32_000, help="frames per row (10 updates of 3,200)")
+    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="torch threads of each row")
+    args = parser.parse_args()
+    print("| ELBO | torch threads | frames/s | s / VAE update | collection | PPO update | VAE updates |")
+    print("|---|---|---|---|---|---|---|")
+    for threads in args.threads:
+        for elbo in ("full", "subsampled 50 x 50"):
+            seconds, model = run(elbo, threads, args.frames)
+            share = {key: f"{100 * value / seconds:.0f}%" for key, value in model.timings.items()}
+            per_update = model.timings["VAE updates"] / max(model.n_vae_updates, 1)
+            print(
+                f"| {elbo} | {threads} | {model.num_timesteps / seconds:,.0f} | {per_update:.3f} | "
+                f"{share['collection']} | {share['PPO update and normalisers']} | {share['VAE updates']} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
