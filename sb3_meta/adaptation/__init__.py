@@ -1,0 +1,16 @@
+"""Out-of-distribution adaptation of meta-trained models: ``adapt_ood``, its adapter callback and its result."""
+
+from sb3_meta.adaptation.adapt import ADAPTATION_MODES, adapt_ood, check_adaptation_spaces, pinned_task
+from sb3_meta.adaptation.callbacks import AdaptationCallback, BestModelCallback
+from sb3_meta.adaptation.result import AdaptationResult, write_json_atomic
+
+__all__ = [
+    "ADAPTATION_MODES",
+    "AdaptationCallback",
+    "AdaptationResult",
+    "BestModelCallback",
+    "adapt_ood",
+    "check_adaptation_spaces",
+    "pinned_task",
+    "write_json_atomic",
+]

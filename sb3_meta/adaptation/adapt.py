@@ -1,0 +1,147 @@
+"""
+``adapt_ood``: adapt a meta-trained model to an out-of-distribution task or split and record its learning curve
+(paper section 3, DESIGN.md section 5).
+
+- ``"in_context"``: weights frozen; the recurrent state adapts within each trial (RL², VariBAD "default"); for MAML its
+  meta-test procedure (the inner steps it was meta-trained with). Nothing is learnt, so the curve is flat: one
+  evaluation, at frame 0 and at the budget.
+- ``"gradient"`` (GA): keep training every component on the single test task (RL²'s whole network, VariBAD's VAE and
+  policy, MAML's inner-loop policy gradient from the meta-learned initialisation); the recurrent state still resets
+  at every trial.
+- ``"cmt"``: continue the algorithm's own meta-training on the test split; evaluations use fresh test tasks.
+
+The baselines of the consistency metrics are adaptations too: the "expert" is a freshly initialised model adapted
+with ``"gradient"`` on the test task, "scratch" meta-learning a fresh model adapted with ``"cmt"`` on the test split,
+and the untrained return is the first point of either curve.
+
+The model is adapted in place, as ``learn()`` trains in place: load the checkpoint again for another test task.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_meta.adaptation.callbacks import AdaptationCallback
+from sb3_meta.adaptation.result import AdaptationResult
+from sb3_meta.consistency.metrics import LearningCurve
+from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env
+
+#: The adaptation modes, in the paper's order.
+ADAPTATION_MODES = ("in_context", "gradient", "cmt")
+#: Evaluations over the budget when ``eval_freq`` is not given.
+DEFAULT_EVALUATIONS = 20
+
+
+def check_adaptation_spaces(model: Any, env: VecEnv) -> None:
+    """Raise ``ValueError`` naming both spaces if ``env`` does not have the model's observation and action spaces."""
+    for kind, model_space, env_space in [
+        ("observation", model.observation_space, env.observation_space),
+        ("action", model.action_space, env.action_space),
+    ]:
+        if model_space != env_space:
+            raise ValueError(
+                f"The env's {kind} space {env_space} differs from the checkpoint's {model_space}. To adapt across "
+                "bodies, train and adapt on envs padded to one size: make_meta_vec_env(..., pad_to=OTHER_ENV_ID) "
+                "(sb3_meta.envs.PadObservationAction)"
+            )
+
+
+def pinned_task(env: VecEnv) -> np.ndarray | None:
+    """:return: the task all of ``env``'s envs are pinned to, or ``None`` if they draw tasks from their split"""
+    tasks = env.get_attr("fixed_task")
+    if any(task is None for task in tasks):
+        return None
+    if any(not np.array_equal(task, tasks[0]) for task in tasks):
+        raise ValueError(f"The envs are pinned to different tasks {tasks}: adaptation runs on one task or one split")
+    return np.asarray(tasks[0])
+
+
+def adapt_ood(
+    model: Any,
+    env: VecEnv,
+    mode: str,
+    total_timesteps: int,
+    eval_freq: int | None = None,
+    n_eval_trials: int = 10,
+    callback: BaseCallback | list[BaseCallback] | None = None,
+    progress_bar: bool = False,
+    eval_env: VecEnv | None = None,
+    seed: int | None = None,
+) -> AdaptationResult:
+    """
+    Adapt ``model`` on ``env`` and return the learning curve.
+
+    :param model: an sb3-meta algorithm (RL2, VariBAD, MAML), usually loaded from a meta-trained checkpoint
+    :param env: the test env, with the model's spaces: pinned to one test task (``make_meta_vec_env(..., task=...)``)
+        for ``"gradient"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``
+    :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
+    :param total_timesteps: the adaptation budget in frames
+    :param eval_freq: frames between evaluations (``None``: ``DEFAULT_EVALUATIONS`` over the budget)
+    :param n_eval_trials: trials (episodes for MAML) per evaluation
+    :param callback: extra callbacks for the adaptation's training
+    :param progress_bar: show a progress bar over the budget
+    :param eval_env: env to evaluate on (``None``: one of ``env``'s tasks, seeded apart from it)
+    :param seed: seed of the adaptation (the model's random generators and the evaluation env)
+    :return: the curve and what it was run on
+    """
+    modes = getattr(model, "adaptation_modes", ADAPTATION_MODES)
+    if mode not in modes:
+        raise ValueError(f"Unknown adaptation mode {mode!r} for {type(model).__name__}; accepted: {', '.join(modes)}")
+    if not isinstance(total_timesteps, int | np.integer) or total_timesteps < 1:
+        raise ValueError(f"total_timesteps must be a positive integer, got {total_timesteps!r}")
+    if not isinstance(env, VecEnv):
+        raise TypeError(f"adapt_ood needs a VecEnv (sb3_meta.envs.make_meta_vec_env), got {type(env).__name__}")
+    check_adaptation_spaces(model, env)
+    task = pinned_task(env)
+    if mode == "gradient" and task is None:
+        raise ValueError(
+            "Gradient adaptation trains on a single test task: pin the env to it, e.g. "
+            "make_meta_vec_env(env_id, task=TASK, ...) or env.env_method('fix_task', TASK)"
+        )
+    if mode == "cmt" and task is not None:
+        raise ValueError(
+            f"Continued meta-training needs tasks drawn from the test split, but the env is pinned to task {task}; "
+            "use mode='gradient' for a single task"
+        )
+    description = describe_meta_vec_env(env)
+    if eval_env is None:
+        eval_seed = None if seed is None else seed + 10_000
+        eval_env = make_meta_vec_env(**description, n_envs=min(env.num_envs, n_eval_trials), seed=eval_seed)
+    check_adaptation_spaces(model, eval_env)
+    eval_freq = eval_freq or max(1, total_timesteps // DEFAULT_EVALUATIONS)
+
+    started = time.perf_counter()
+    if mode != "in_context":
+        model.prepare_adaptation(env, mode)
+    if seed is not None:
+        model.set_random_seed(seed)
+    if mode == "in_context":
+        value, per_episode = model.evaluate_return(eval_env, n_eval_trials, meta_test=True)
+        curve = LearningCurve.flat(float(value), float(total_timesteps))
+        episode_returns = [[float(item) for item in per_episode]] * 2
+        frames_used = 0
+    else:
+        adapter = AdaptationCallback(eval_env, eval_freq, n_eval_trials, meta_test=mode == "cmt")
+        callbacks = [adapter, *(callback if isinstance(callback, list) else [callback] if callback else [])]
+        model.adaptation_learn(total_timesteps, callbacks, progress_bar, mode)
+        curve = LearningCurve(adapter.frames, adapter.returns)
+        episode_returns = adapter.episode_returns
+        frames_used = int(adapter.frames[-1])
+    split = env.get_attr("split", indices=[0])[0]
+    return AdaptationResult(
+        curve=curve,
+        episode_returns=episode_returns,
+        mode=mode,
+        budget=int(total_timesteps),
+        algorithm=type(model).__name__,
+        env_id=description["env_id"],
+        split=split,
+        task=None if task is None else [float(item) for item in task],
+        seed=seed,
+        info={"wall_time_s": time.perf_counter() - started, "frames": frames_used, "eval_freq": eval_freq},
+    )

@@ -1,0 +1,86 @@
+"""``AdaptationResult``: what an adaptation run measured, with a JSON round trip and atomic writes."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tempfile
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from sb3_meta.consistency.metrics import LearningCurve
+
+
+def write_json_atomic(path: str | pathlib.Path, data: Any) -> None:
+    """
+    Write ``data`` as JSON so that a reader sees the old file or the whole new one, never a part: a temporary file in
+    the same folder, flushed to disk, then renamed over ``path``.
+    """
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(descriptor, "w") as file:
+            json.dump(data, file, indent=1)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        pathlib.Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+@dataclass
+class AdaptationResult:
+    """
+    The learning curve of an adaptation (or of a from-scratch baseline) and what it was run on.
+
+    :param curve: evaluation return (mean return of an episode of a trial; of an episode for MAML) against frames of
+        adaptation, from frame 0 to the budget; flat for in-context adaptation
+    :param episode_returns: at each evaluation, the mean return of each episode index within the trial
+    :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
+    :param budget: the adaptation budget in frames
+    :param algorithm: the algorithm's class name
+    :param env_id: the env id adapted on
+    :param split: the task split adapted on (its name, or the task space's repr)
+    :param task: the single test task (``"gradient"``), or ``None``
+    :param seed: the seed of the adaptation run
+    :param info: anything else worth keeping (wall time, frames actually used...)
+    """
+
+    curve: LearningCurve
+    episode_returns: list[list[float]]
+    mode: str
+    budget: int
+    algorithm: str
+    env_id: str | None = None
+    split: str | None = None
+    task: list[float] | None = None
+    seed: int | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def final_return(self) -> float:
+        """The last evaluation's return."""
+        return self.curve.returns[-1]
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["curve"] = self.curve.to_dict()
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> AdaptationResult:
+        fields = dict(data)
+        fields["curve"] = LearningCurve.from_dict(fields["curve"])
+        return cls(**fields)
+
+    def save(self, path: str | pathlib.Path) -> None:
+        """Write the result as JSON, atomically."""
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | pathlib.Path) -> AdaptationResult:
+        with open(path) as file:
+            return cls.from_dict(json.load(file))
