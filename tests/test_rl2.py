@@ -167,3 +167,24 @@ def test_learns_dense_navigation(seed):
     after, _ = evaluate_meta(model, eval_env, n_trials=32)
     # A random walk stays near the origin (about -100 per episode); reaching the goal side is a clear margin.
     assert after.mean() > before.mean() + 25, (before, after)
+
+
+def test_padded_actions_count_meaningful_dimensions_only():
+    env = make_meta_vec_env(NAV, n_envs=2, seed=0, episodes_per_trial=2, pad_to=(3, 4))
+    model = RL2("MlpRL2Policy", env, n_steps=250, batch_size=250, seed=0)
+    np.testing.assert_array_equal(model.policy.action_mask.numpy(), [1, 1, 0, 0])
+    _collect(model)
+    batch = next(iter(model.rollout_buffer.get(None)))
+    other_actions = batch.actions.clone()
+    other_actions[..., 2:] += 5.0  # dimensions that reach no simulator
+    with th.no_grad():
+        _, log_prob, entropy = model.policy.evaluate_actions(
+            batch.observations, batch.actions, batch.states, batch.episode_starts
+        )
+        _, other_log_prob, _ = model.policy.evaluate_actions(
+            batch.observations, other_actions, batch.states, batch.episode_starts
+        )
+    th.testing.assert_close(log_prob, other_log_prob)
+    th.testing.assert_close(log_prob[batch.mask], batch.old_log_prob, atol=1e-4, rtol=1e-4)
+    log_std = model.policy.log_std[:2]
+    th.testing.assert_close(entropy, (0.5 + 0.5 * np.log(2 * np.pi) + log_std).sum().expand_as(entropy))

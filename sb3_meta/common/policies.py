@@ -9,6 +9,8 @@ methods with a recurrent state (see ``sb3_meta.common.recurrent``). Subclasses b
 implement two hooks: ``initial_state(n_envs)`` and ``_latents(obs, state, episode_starts)``, which maps
 observation sequences ``(n_seq, seq_len, *obs_shape)`` to the actor and critic latents ``(n_seq * seq_len, dim)``
 and the state after the sequences. Collection calls it with sequences of one step, training with whole sequences.
+For padded envs (cheetah <-> ant), ``set_action_mask`` makes log-probabilities and entropies count the meaningful
+action dimensions only.
 """
 
 from __future__ import annotations
@@ -73,6 +75,9 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
     The constructor parameters are ``ActorCriticPolicy``'s. Subclasses implement ``initial_state`` and ``_latents``.
     """
 
+    #: Float mask of the meaningful action dimensions of a padded env (see ``set_action_mask``), or ``None``.
+    action_mask: th.Tensor | None = None
+
     @abstractmethod
     def initial_state(self, n_envs: int) -> RecurrentState:
         """:return: the zero recurrent state of ``n_envs`` envs, on the policy's device"""
@@ -112,8 +117,10 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
             else:
                 noise = th.randn_like(mean)
                 actions = mean + noise * self.log_std.exp()
-            log_prob = (-0.5 * noise.square() - self.log_std).sum(dim=1) - _HALF_LOG_2PI * mean.shape[1]
-            return actions, values, log_prob, state
+            log_prob_per_dim = -0.5 * noise.square() - self.log_std - _HALF_LOG_2PI
+            if self.action_mask is not None:
+                log_prob_per_dim = log_prob_per_dim * self.action_mask
+            return actions, values, log_prob_per_dim.sum(dim=1), state
         distribution = self._get_action_dist_from_latent(latent_pi)
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
@@ -150,7 +157,29 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         actions = actions.reshape((latent_pi.shape[0], *actions.shape[2:]))
         if isinstance(self.action_space, spaces.Discrete):
             actions = actions.long().flatten()
-        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+        if self.action_mask is None:
+            return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+        normal = distribution.distribution  # per-dimension Gaussian: count the meaningful dimensions only
+        log_prob = (normal.log_prob(actions) * self.action_mask).sum(dim=1)
+        return self.value_net(latent_vf), log_prob, (normal.entropy() * self.action_mask).sum(dim=1)
+
+    def set_action_mask(self, action_mask: np.ndarray | None) -> None:
+        """
+        Count only the meaningful action dimensions of a padded env (``sb3_meta.envs.get_action_mask``) in
+        log-probabilities and entropies. The mask belongs to the env, not to the weights: it is not saved.
+
+        :param action_mask: bool ``(action_dim,)``, or ``None`` for an unpadded env
+        """
+        if action_mask is None or np.all(action_mask):
+            self.action_mask = None
+            return
+        action_mask = np.asarray(action_mask, dtype=bool)
+        if not isinstance(self.action_dist, DiagGaussianDistribution) or action_mask.shape != self.action_space.shape:
+            raise ValueError(
+                f"An action mask needs a Gaussian policy and shape {self.action_space.shape}, got {action_mask.shape} "
+                f"for {type(self.action_dist).__name__}"
+            )
+        self.action_mask = th.as_tensor(action_mask, dtype=th.float32, device=self.device)
 
     def _predict(  # type: ignore[override]
         self, observation: th.Tensor, state: RecurrentState, episode_starts: th.Tensor, deterministic: bool = False

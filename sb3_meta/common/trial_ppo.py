@@ -10,6 +10,7 @@ What it changes, and why:
 - training processes each minibatch of whole sequences with one recurrent call (``process_sequences``) instead of
   RecurrentPPO's Python loop over time whenever a sequence holds an episode start;
 - rewards for the RL loss can be normalised (``ReturnScaler``), as in the reference code;
+- on a padded env (``pad_to``), log-probabilities and entropies count the meaningful action dimensions only;
 - every ``learn()`` logs per-episode-index returns (``TrialLoggerCallback``).
 
 Subclasses set ``policy_aliases`` and their defaults; VariBAD adds its VAE update after ``train()``.
@@ -34,6 +35,7 @@ from sb3_meta.common.callbacks import TrialLoggerCallback
 from sb3_meta.common.env_util import make_trial_env
 from sb3_meta.common.normalization import ReturnScaler
 from sb3_meta.common.policies import RecurrentTrialPolicy
+from sb3_meta.envs import get_action_mask
 
 SelfTrialRecurrentPPO = TypeVar("SelfTrialRecurrentPPO", bound="TrialRecurrentPPO")
 
@@ -132,6 +134,7 @@ class TrialRecurrentPPO(RecurrentPPO):
         if not isinstance(self.policy, RecurrentTrialPolicy):
             raise TypeError(f"{type(self).__name__} needs a RecurrentTrialPolicy, got {type(self.policy).__name__}")
         self.policy = self.policy.to(self.device)
+        self.policy.set_action_mask(None if self.env is None else get_action_mask(self.env))
         self._last_states = self.policy.initial_state(self.n_envs)
         self.rollout_buffer = TrialRolloutBuffer(
             self.n_steps,
@@ -153,6 +156,7 @@ class TrialRecurrentPPO(RecurrentPPO):
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         # The same rule as the constructor's: trial envs as they are, gymnasium meta-envs in trials, errors otherwise.
         super().set_env(make_trial_env(env), force_reset=force_reset)
+        self.policy.set_action_mask(get_action_mask(self.env))
         self._last_states = self.policy.initial_state(self.n_envs)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
