@@ -274,6 +274,9 @@ def test_bad_input_is_named():
 def test_env_id_builds_the_vectorised_env():
     model = MAML("MlpPolicy", NAV, meta_batch_size=2, fast_batch_size=3, seed=0)
     assert model.env.num_envs == 6
+    # Unequal task and episode counts: each task's standard deviation broadcasts over its own episodes.
+    model.learn(1)
+    assert model.num_timesteps == 2 * 6 * 100
 
 
 def test_mujoco_padded_env_runs():

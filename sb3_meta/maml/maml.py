@@ -14,11 +14,14 @@ from gymnasium import spaces
 from sb3_contrib.common.utils import conjugate_gradient_solver
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.envs import get_action_mask, make_meta_vec_env
+from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
+from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env
 from sb3_meta.maml.baseline import LinearFeatureBaseline
 from sb3_meta.maml.policies import (
     FunctionalActor,
@@ -265,7 +268,7 @@ class MetaObjective:
         return float(th.stack(losses).mean()), float(th.stack(kls).mean())
 
 
-class MAML(BaseAlgorithm):
+class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     """
     Model-Agnostic Meta-Learning with a TRPO outer loop (Finn et al. 2017), on an SB3 ``ActorCriticPolicy``.
 
@@ -442,8 +445,9 @@ class MAML(BaseAlgorithm):
         while running.any():
             with th.no_grad():
                 obs_tensor = th.as_tensor(obs, dtype=th.float32, device=self.device)
+                # mean (n_tasks, n_episodes, action_dim), log_std (n_tasks, action_dim)
                 mean, log_std = batched_actor_forward(actor, params, obs_tensor.view(n_tasks, n_episodes, -1))
-                action = (mean + th.exp(log_std) * th.randn_like(mean)).view(n_envs, -1)
+                action = (mean + th.exp(log_std).unsqueeze(1) * th.randn_like(mean)).view(n_envs, -1)
             clipped = np.clip(action.cpu().numpy(), low, high)
             obs_next, reward, dones, infos = env.step(clipped)
             observations.append(obs_tensor)
@@ -612,6 +616,85 @@ class MAML(BaseAlgorithm):
         self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(step=self.num_timesteps)
+
+    def evaluate_return(self, env: VecEnv, n_eval_trials: int, meta_test: bool = True) -> tuple[float, np.ndarray]:
+        """
+        The evaluation return of adaptation curves and best-model selection (deterministic actions).
+
+        :param env: envs of the tasks to evaluate on (without trials)
+        :param n_eval_trials: episodes of the current policy (``meta_test=False``), or tasks to adapt to
+            (``meta_test=True``; only the one task when ``env`` is pinned to one)
+        :param meta_test: MAML's meta-test procedure: on each task, the ``num_inner_steps`` inner steps of
+            meta-training from the current weights (``fast_batch_size`` episodes each), then the adapted policy's
+            return on ``fast_batch_size`` episodes of the task; ``False`` evaluates the current policy as it is
+        :return: the mean return, and the same as a 1-element array (MAML's episodes have no index in a trial)
+        """
+        if not meta_test:
+            returns, _ = evaluate_policy(
+                self.policy, env, n_eval_trials, deterministic=True, return_episode_rewards=True
+            )
+            value = float(np.mean(returns))
+            return value, np.array([value])
+        description = describe_meta_vec_env(env)
+        pinned = description.pop("task", None)
+        task_env = make_meta_vec_env(
+            **description, n_envs=self.fast_batch_size, seed=int(self._task_rng.integers(2**31))
+        )
+        tasks = (
+            [pinned]
+            if pinned is not None
+            else [description["split"].sample(self._task_rng) for _ in range(n_eval_trials)]
+        )
+        returns = []
+        for task in tasks:
+            task_env.env_method("fix_task", task)
+            adapted = self.adapt(task_env, n_steps=self.num_inner_steps)
+            returns += evaluate_policy(
+                adapted, task_env, task_env.num_envs, deterministic=True, return_episode_rewards=True
+            )[0]
+        task_env.close()
+        value = float(np.mean(returns))
+        return value, np.array([value])
+
+    def prepare_adaptation(self, env: VecEnv, mode: str) -> None:
+        """
+        Make ``env`` the adaptation env: for ``"cmt"`` a meta-training env (``meta_batch_size * fast_batch_size``
+        envs), for ``"gradient"`` any number of envs pinned to the test task, one episode each per inner step.
+        """
+        check_for_correct_spaces(env, self.observation_space, self.action_space)
+        if mode == "cmt":
+            self._check_training_env(env)
+        # Not SB3's set_env, which insists on the training env's size: gradient adaptation uses its own.
+        self.env, self.n_envs, self._last_obs = env, env.num_envs, None
+
+    def adaptation_learn(
+        self, total_timesteps: int, callback: list[BaseCallback], progress_bar: bool, mode: str
+    ) -> None:
+        """
+        ``"cmt"``: meta-training on the test split. ``"gradient"``: the inner REINFORCE step of meta-training, repeated
+        on the test task from the current weights, each step on one fresh episode per env (paper section 3.3: MAML
+        adapts by policy gradient; here for the whole budget).
+        """
+        if mode != "gradient":
+            super().adaptation_learn(total_timesteps, callback, progress_bar, mode)
+            return
+        assert self.env is not None, "prepare_adaptation() sets the adaptation env"
+        total_timesteps, callback_list = self._setup_learn(total_timesteps, callback, True, "MAML_GA", progress_bar)
+        callback_list.on_training_start(locals(), globals())
+        action_mask = self._action_mask(self.env)
+        step = 0
+        while self.num_timesteps < total_timesteps:
+            params = self._theta()
+            batch = self._collect_episodes(self.env, self.actor, self._stack([params]), 1, callback_list)
+            if batch is None:
+                break
+            self.actor.load_parameters(self._adapt_all(self.actor, [params], self._task_samples(batch), action_mask)[0])
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            step += 1
+            self.logger.record("rollout/adaptation_return", batch.mean_return())
+            if step % 10 == 0:
+                self._dump_logs(step)
+        callback_list.on_training_end()
 
     def adapt(self, env: VecEnv, n_steps: int = 1, policy: ActorCriticPolicy | None = None) -> ActorCriticPolicy:
         """
