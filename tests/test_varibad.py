@@ -1,11 +1,14 @@
 """VariBAD: the posterior's resets, sequence processing, save/load, presets and learning."""
 
+import functools
+
 import numpy as np
 import pytest
 import torch as th
 
 from sb3_meta.common.evaluation import evaluate_meta
 from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.varibad.vae import VariBADVAE
 from sb3_meta.varibad.varibad import VARIBAD_PRESETS, VariBAD
 
 SMALL = dict(
@@ -129,18 +132,22 @@ def test_rl_loss_through_encoder_trains_the_encoder():
 
 
 @pytest.mark.slow
-def test_learns_dense_navigation():
-    returns, reconstruction = [], []
-    for seed in (0, 1):
-        env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=16, seed=seed, episodes_per_trial=2)
-        model = VariBAD("MlpVariBADPolicy", env, seed=seed, n_steps=200, batch_size=800, vae_precollect_frames=0)
-        eval_env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=16, seed=100 + seed, episodes_per_trial=2)
-        untrained = evaluate_meta(model, eval_env, n_trials=32)[0].mean()
-        losses = []
-        model.learn(80_000, callback=lambda _locals, _globals: True)
-        losses.append(model.logger.name_to_value.get("vae/reward_reconstruction_loss"))
-        trained = evaluate_meta(model, eval_env, n_trials=32)[0].mean()
-        returns.append((untrained, trained))
-        reconstruction.append(losses)
-    for untrained, trained in returns:
-        assert trained > untrained + 10, returns
+@pytest.mark.parametrize("seed", [0, 1])
+def test_learns_dense_navigation(seed):
+    # Goals on the right quarter of the circle: a budget of a minute is enough to learn where they lie.
+    make = functools.partial(make_meta_vec_env, "sb3_meta/PointNav-v0", split="right", n_envs=16, episodes_per_trial=2)
+    model = VariBAD("MlpVariBADPolicy", make(seed=seed), seed=seed, vae_precollect_frames=0)
+    eval_env = make(seed=100 + seed)
+    untrained = evaluate_meta(model, eval_env, n_trials=32)[0].mean()
+    untrained_vae = VariBADVAE(2, 2)
+    untrained_vae.load_state_dict(model.vae.state_dict())
+    model.learn(64_000)
+    trained = evaluate_meta(model, eval_env, n_trials=32)[0].mean()
+    assert trained > untrained + 10, (untrained, trained)
+    # The same trials and latent noise through the VAE before and after training.
+    batch = model.vae_buffer.sample(15, np.random.default_rng(0))
+    noise = th.randn(batch.obs.shape[0], batch.obs.shape[1], 5, generator=th.Generator().manual_seed(0))
+    with th.no_grad():
+        before = untrained_vae.elbo(batch, noise=noise).reward_reconstruction
+        after = model.vae.elbo(batch, noise=noise).reward_reconstruction
+    assert after < 0.5 * before, (before, after)
