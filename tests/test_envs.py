@@ -284,6 +284,9 @@ def test_trial_semantics(vec_env_cls):
             assert source[layout.done] == float(inner_end)
             if inner_end and not dones[index]:
                 assert_same(source[layout.obs], np.zeros(2, dtype=np.float32))  # a new inner episode starts at 0
+                last = info["inner_terminal_observation"]
+                assert last[layout.done] == 1.0 and last[layout.reward] == np.float32(rewards[index])
+                assert np.linalg.norm(last[layout.obs]) > 0  # where the episode ended, not the origin
             if dones[index]:
                 returns = info["trial_episode_returns"]
                 assert len(returns) == episodes

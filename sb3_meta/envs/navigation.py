@@ -254,11 +254,12 @@ class PointNavVecEnv(VecEnv):
             self._episode_index += 1
             self._obs[:, 5] = 1.0
             if self._episode_index < self.episodes_per_trial:
+                for index, info in enumerate(infos):
+                    info["inner_terminal_observation"] = self._obs[index].copy()
+                    info["inner_reset_info"] = {"task": self._tasks[index]}
                 # Next inner episode on the same task: back to the origin.
                 self._positions[:] = 0.0
                 self._obs[:, :2] = 0.0
-                for index, info in enumerate(infos):
-                    info["inner_reset_info"] = {"task": self._tasks[index]}
                 return False
         wall_time = round(time.time() - self._monitor_start, 6)
         for index, info in enumerate(infos):

@@ -77,12 +77,14 @@ class TrialWrapper(gym.Wrapper):
     reference code, so returns and GAE run over the whole trial.
 
     The observation is ``[obs, previous action, previous reward, done]`` (see ``TrialObsLayout``), where ``done`` is 1
-    on the first observation of a new inner episode, and the previous action and reward are zero at trial start. A
-    padded action's meaningless dimensions are zeroed.
+    when the previous step ended an inner episode (on the first observation of the next inner episode, and in the
+    terminal observations below), and the previous action and reward are zero at trial start. A padded action's
+    meaningless dimensions are zeroed.
 
-    Infos: ``info["inner_episode"] = {"r", "l", "index"}`` at each inner episode end, and at trial end
-    ``info["trial_episode_returns"]``, the list of per-episode returns. Wrap the result in ``Monitor`` so that SB3's
-    ``ep_rew_mean`` and ``evaluate_policy`` count whole trials.
+    Infos: at each inner episode end ``info["inner_episode"] = {"r", "l", "index"}``; at an inner end within the
+    trial, ``info["inner_terminal_observation"]``, the episode's last observation (the returned one starts the next
+    episode); at trial end ``info["trial_episode_returns"]``, the list of per-episode returns. Wrap the result in
+    ``Monitor`` so that SB3's ``ep_rew_mean`` and ``evaluate_policy`` count whole trials.
 
     :param env: the meta-env (with its time limit)
     :param episodes_per_trial: inner episodes per trial
@@ -137,6 +139,8 @@ class TrialWrapper(gym.Wrapper):
         if self._episode_index == self.episodes_per_trial:
             info["trial_episode_returns"] = list(self._episode_returns)
             return self._trial_obs(obs, np.asarray(action), reward, True), reward, True, False, info
+        # The last observation of the inner episode, as SB3 keeps "terminal_observation" at an episode end.
+        info["inner_terminal_observation"] = self._trial_obs(obs, np.asarray(action), reward, True)
         obs, reset_info = self.env.reset(options={KEEP_TASK: True})
         info["inner_reset_info"] = reset_info
         return self._trial_obs(obs, np.asarray(action), reward, True), reward, False, False, info
