@@ -37,7 +37,9 @@ class ReturnScaler:
         if self._returns is None or self._returns.shape != rewards.shape:
             self._returns = np.zeros(rewards.shape)
         self._returns = self._returns * self.gamma + rewards
-        self.return_rms.update(self._returns)
+        # The batch moments by hand: np.var's generic path costs more than the rest of this call.
+        batch_mean = self._returns.mean()
+        self.return_rms.update_from_moments(batch_mean, np.square(self._returns - batch_mean).mean(), len(rewards))
         self._returns[dones] = 0.0
         scaled = rewards / np.sqrt(self.return_rms.var + self.epsilon)
         return np.clip(scaled, -self.clip, self.clip).astype(np.float32)

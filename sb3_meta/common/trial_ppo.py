@@ -181,13 +181,15 @@ class TrialRecurrentPPO(RecurrentPPO):
         rollout_buffer.reset()
         callback.on_rollout_start()
         box = isinstance(self.action_space, spaces.Box)
+        low, high = (self.action_space.low, self.action_space.high) if box else (None, None)
         while n_steps < n_rollout_steps:
             with th.no_grad():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
                 episode_starts = th.as_tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
                 actions, values, log_probs, states = self.policy(obs_tensor, self._last_states, episode_starts)
             actions = actions.cpu().numpy()
-            clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high) if box else actions
+            # np.minimum/np.maximum: the same as np.clip at a fraction of its dispatch cost on arrays this small.
+            clipped_actions = np.minimum(np.maximum(actions, low), high) if box else actions
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             self.num_timesteps += env.num_envs
             callback.update_locals(locals())
