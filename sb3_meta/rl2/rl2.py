@@ -8,16 +8,18 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
+from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 from sb3_meta.rl2.policies import MlpRL2Policy, RL2Policy
 
 SelfRL2 = TypeVar("SelfRL2", bound="RL2")
 
 
-class RL2(TrialRecurrentPPO):
+class RL2(MetaAlgorithmMixin, TrialRecurrentPPO):
     """
     RL²: the recurrent state of the policy carries what it learnt about the task across the episodes of a trial and
-    is reset only when a new task is drawn; the RL loss over whole trials trains the recurrent net.
+    is reset only when a new task is drawn; the RL loss over whole trials trains the recurrent net. ``adapt_ood``
+    (``MetaAlgorithmMixin``) adapts a trained model in context, by gradient or by continued meta-training.
 
     Defaults are the RL² settings of the VariBAD reference code for the point robot (DESIGN.md section 4): 16 envs of
     600 steps per update, 2 epochs of 8 minibatches (``batch_size=1200``), clip 0.1, lr 7e-4, gamma 0.99, GAE lambda
