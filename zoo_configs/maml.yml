@@ -15,11 +15,12 @@ sb3_meta/PointNav-v0:
   first_order: false
   gamma: 0.99
   gae_lambda: 1.0
-  max_kl: 0.01
-  cg_iters: 10
+  target_kl: 0.01
+  cg_max_steps: 10
   cg_damping: !!float 1e-5
-  ls_max_steps: 15
-  ls_backtrack_ratio: 0.8
+  line_search_max_iter: 15
+  line_search_shrinking_factor: 0.8
+  baseline_reg_coeff: !!float 1e-5
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
 
 sb3_meta/SparsePointNav-v0:
@@ -33,11 +34,12 @@ sb3_meta/SparsePointNav-v0:
   first_order: false
   gamma: 0.99
   gae_lambda: 1.0
-  max_kl: 0.01
-  cg_iters: 10
+  target_kl: 0.01
+  cg_max_steps: 10
   cg_damping: !!float 1e-5
-  ls_max_steps: 15
-  ls_backtrack_ratio: 0.8
+  line_search_max_iter: 15
+  line_search_shrinking_factor: 0.8
+  baseline_reg_coeff: !!float 1e-5
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
 
 sb3_meta/HalfCheetahVel-v0:
@@ -51,11 +53,12 @@ sb3_meta/HalfCheetahVel-v0:
   first_order: false
   gamma: 0.99
   gae_lambda: 1.0
-  max_kl: 0.01
-  cg_iters: 10
+  target_kl: 0.01
+  cg_max_steps: 10
   cg_damping: !!float 1e-5
-  ls_max_steps: 15
-  ls_backtrack_ratio: 0.8
+  line_search_max_iter: 15
+  line_search_shrinking_factor: 0.8
+  baseline_reg_coeff: !!float 1e-5
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
 
 sb3_meta/HalfCheetahDir-v0:
@@ -69,11 +72,12 @@ sb3_meta/HalfCheetahDir-v0:
   first_order: false
   gamma: 0.99
   gae_lambda: 1.0
-  max_kl: 0.01
-  cg_iters: 10
+  target_kl: 0.01
+  cg_max_steps: 10
   cg_damping: !!float 1e-5
-  ls_max_steps: 15
-  ls_backtrack_ratio: 0.8
+  line_search_max_iter: 15
+  line_search_shrinking_factor: 0.8
+  baseline_reg_coeff: !!float 1e-5
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
 
 sb3_meta/AntDir-v0:
@@ -87,9 +91,10 @@ sb3_meta/AntDir-v0:
   first_order: false
   gamma: 0.99
   gae_lambda: 1.0
-  max_kl: 0.01
-  cg_iters: 10
+  target_kl: 0.01
+  cg_max_steps: 10
   cg_damping: !!float 1e-5
-  ls_max_steps: 15
-  ls_backtrack_ratio: 0.8
+  line_search_max_iter: 15
+  line_search_shrinking_factor: 0.8
+  baseline_reg_coeff: !!float 1e-5
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"

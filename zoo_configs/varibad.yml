@@ -1,8 +1,8 @@
 # VariBAD hyper-parameters in rl-baselines3-zoo format: one entry per env id of the suite.
-# Reference: the official VariBAD code (DESIGN.md section 4: "pointrobot" for navigation, "mujoco" for the MuJoCo
-# envs); n_timesteps are the paper's meta-training budgets (its Table 3). Keys n_envs, env_kwargs and
-# episodes_per_trial build the envs; the rest go to VariBAD(...). batch_size is the minibatch size in steps:
-# n_envs * n_steps / number of minibatches. The VAE keeps VariBAD's own defaults (its pointrobot / mujoco presets).
+# Reference: the official VariBAD code (DESIGN.md section 4; VARIBAD_PRESETS "pointrobot" for navigation, "mujoco" for
+# the MuJoCo envs, ant with 200 steps and 1 minibatch); n_timesteps are the paper's meta-training budgets (its
+# Table 3). Keys n_envs, env_kwargs and episodes_per_trial build the envs; the rest go to VariBAD(...). batch_size is
+# the minibatch size in steps: n_envs * n_steps / number of minibatches.
 
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 5e6
@@ -17,7 +17,12 @@ sb3_meta/PointNav-v0:
   gae_lambda: 0.9
   clip_range: 0.1
   ent_coef: !!float 1e-3
-  max_grad_norm: 0.5
+  vae_learning_rate: !!float 1e-3
+  vae_buffer_size: 10000
+  vae_batch_trials: 15
+  vae_updates: 3
+  kl_weight: 1.0
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128, 128], vf=[128, 128, 128]))"
 
 sb3_meta/SparsePointNav-v0:
   n_timesteps: !!float 2e7
@@ -32,7 +37,12 @@ sb3_meta/SparsePointNav-v0:
   gae_lambda: 0.9
   clip_range: 0.1
   ent_coef: !!float 1e-3
-  max_grad_norm: 0.5
+  vae_learning_rate: !!float 1e-3
+  vae_buffer_size: 10000
+  vae_batch_trials: 15
+  vae_updates: 3
+  kl_weight: 1.0
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128, 128], vf=[128, 128, 128]))"
 
 sb3_meta/HalfCheetahVel-v0:
   n_timesteps: !!float 1e7
@@ -47,7 +57,14 @@ sb3_meta/HalfCheetahVel-v0:
   gae_lambda: 0.9
   clip_range: 0.1
   ent_coef: !!float 1e-2
-  max_grad_norm: 0.5
+  vae_learning_rate: !!float 1e-3
+  vae_buffer_size: 10000
+  vae_batch_trials: 10
+  vae_updates: 1
+  kl_weight: 0.1
+  elbo_terms: 50
+  decode_steps: 50
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]))"
 
 sb3_meta/HalfCheetahDir-v0:
   n_timesteps: !!float 1e7
@@ -62,7 +79,14 @@ sb3_meta/HalfCheetahDir-v0:
   gae_lambda: 0.9
   clip_range: 0.1
   ent_coef: !!float 1e-2
-  max_grad_norm: 0.5
+  vae_learning_rate: !!float 1e-3
+  vae_buffer_size: 10000
+  vae_batch_trials: 10
+  vae_updates: 1
+  kl_weight: 0.1
+  elbo_terms: 50
+  decode_steps: 50
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]))"
 
 sb3_meta/AntDir-v0:
   n_timesteps: !!float 2e7
@@ -77,4 +101,11 @@ sb3_meta/AntDir-v0:
   gae_lambda: 0.9
   clip_range: 0.1
   ent_coef: !!float 1e-2
-  max_grad_norm: 0.5
+  vae_learning_rate: !!float 1e-3
+  vae_buffer_size: 10000
+  vae_batch_trials: 10
+  vae_updates: 1
+  kl_weight: 0.1
+  elbo_terms: 50
+  decode_steps: 50
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]))"

@@ -19,10 +19,9 @@ from concurrent.futures import wait as wait_futures
 from pathlib import Path
 from typing import Any
 
-import yaml
 from tqdm.auto import tqdm
 
-from sb3_meta.consistency.study import Job, JobFunction, ResultStore, StudySpec, execute_job, run_job, write_atomic
+from sb3_meta.consistency.study import Job, JobFunction, ResultStore, StudySpec, execute_job, run_job
 
 BACKENDS = ("local", "ray")
 
@@ -175,10 +174,11 @@ def run_study(
     :param progress_bar: a progress bar across jobs; each job's training shows its own when one worker runs
     :return: the store of the results
     """
+    from sb3_meta.adaptation import write_json_atomic  # see run_job: sb3_meta.adaptation imports this package
+
     root = Path(root)
     store = ResultStore(root)
-    text = yaml.safe_dump(spec_summary(spec), sort_keys=False)
-    write_atomic(root / "study.yml", lambda temporary: Path(temporary).write_text(text))
+    write_json_atomic(root / "study.json", spec_summary(spec))
     jobs = spec.jobs()
     done = {job.name for job in jobs if store.has(job)}
     pending = [job for job in jobs if job.name not in done]
@@ -217,7 +217,7 @@ def run_study(
 
 
 def spec_summary(spec: StudySpec) -> dict[str, Any]:
-    """The parts of a spec that the report needs to lay out its grids (written to ``ROOT/study.yml``)."""
+    """The parts of a spec that the report needs to lay out its grids (written to ``ROOT/study.json``)."""
     return {
         "name": spec.name,
         "description": spec.description,

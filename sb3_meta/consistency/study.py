@@ -544,26 +544,6 @@ class Job:
         return f"Job({self.kind}: {self.name})"
 
 
-def write_atomic(path: str | os.PathLike, write: Callable[[str], None]) -> None:
-    """
-    Write a file so that it appears whole or not at all: ``write`` fills a temporary file in the same folder, which is
-    then renamed over ``path`` (``os.replace`` is atomic on one filesystem).
-
-    :param path: the final path
-    :param write: called with the temporary path
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
-    os.close(descriptor)
-    try:
-        write(temporary)
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.remove(temporary)
-
-
 class ResultStore:
     """
     The results of a study's jobs: ``ROOT/results/KIND/NAME.json`` with ``{"job": ..., "result": ...}``, and the
@@ -590,8 +570,9 @@ class ResultStore:
             return json.load(file)["result"]
 
     def save(self, job: Job, result: Mapping[str, Any]) -> None:
-        text = json.dumps({"job": job.to_dict(), "result": result}, indent=1, sort_keys=True)
-        write_atomic(self.path(job), lambda temporary: Path(temporary).write_text(text))
+        from sb3_meta.adaptation import write_json_atomic
+
+        write_json_atomic(self.path(job), {"job": job.to_dict(), "result": result})
 
     def records(self) -> Iterable[tuple[Job, dict[str, Any]]]:
         """:return: every stored (job, result), in file-name order"""
@@ -663,9 +644,8 @@ def make_model(algorithm: str, hyperparams: Mapping[str, Any], env: Any, seed: i
     return algorithm_class(algorithm)(hyperparams["policy"], env, seed=seed, verbose=verbose, **kwargs)
 
 
-def _eval_freq(job: Job, n_envs: int) -> int:
-    # Callbacks count calls (one per vectorised step), so the frame interval is divided by the number of envs.
-    return max(1, job.budget // job.settings["n_evaluations"] // n_envs)
+def _eval_freq(job: Job) -> int:
+    return max(1, job.budget // job.settings["n_evaluations"])
 
 
 def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[str, Any]:
@@ -677,6 +657,8 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
     :param store: the study's result store (checkpoint paths)
     :param progress_bar: show the job's training progress bar
     """
+    # Imported here, not above: sb3_meta.adaptation imports this package's metrics, so a module-level import would be
+    # circular once sb3_meta.consistency exports the study.
     from sb3_meta.adaptation import BestModelCallback, adapt_ood
 
     hyperparams = job.settings["hyperparams"]
@@ -685,19 +667,28 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
         eval_env = make_env(job, job.train, job.seed + 10_000)
         model = make_model(job.algorithm, hyperparams, env, job.seed)
         checkpoint = store.checkpoint(job.name)
-        with tempfile.TemporaryDirectory(dir=store.root) as folder:
-            callback = BestModelCallback(eval_env, eval_freq=_eval_freq(job, env.num_envs), save_path=folder)
+        store.root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=store.root, prefix=".train-") as folder:
+            callback = BestModelCallback(
+                eval_env, eval_freq=_eval_freq(job), save_path=folder, n_eval_trials=job.settings["n_eval_trials"]
+            )
             model.learn(job.budget, callback=callback, progress_bar=progress_bar)
             best = Path(folder) / "best_model.zip"
             if not best.exists():
                 # A budget shorter than one evaluation period: the final model is the only one there is.
                 model.save(best)
-            write_atomic(checkpoint, lambda temporary: os.replace(best, temporary))
-        return {"checkpoint": str(checkpoint.relative_to(store.root)), "num_timesteps": int(model.num_timesteps)}
+            evaluations = Path(folder) / "evaluations.npz"
+            curve = None
+            if evaluations.exists():
+                with np.load(evaluations) as data:
+                    curve = {"frames": data["timesteps"].tolist(), "returns": data["results"].mean(axis=1).tolist()}
+            checkpoint.parent.mkdir(parents=True, exist_ok=True)
+            # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
+            os.replace(best, checkpoint)
+        return {"checkpoint": checkpoint.name, "num_timesteps": int(model.num_timesteps), "curve": curve}
     if job.kind == "adapt":
         env = make_env(job, job.test, job.seed, task=job.task)
         model = algorithm_class(job.algorithm).load(store.checkpoint(job.parent), env=env)
-        model.set_random_seed(job.seed)
         mode = job.mode
     else:
         task = job.task if job.kind == "expert" else None
@@ -709,9 +700,10 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
         env,
         mode,
         job.budget,
-        eval_freq=_eval_freq(job, env.num_envs),
+        eval_freq=_eval_freq(job),
         n_eval_trials=job.settings["n_eval_trials"],
         progress_bar=progress_bar,
+        seed=job.seed,
     )
     return result.to_dict()
 

@@ -1,0 +1,410 @@
+"""
+The report of a study: consistency score and rate of every train x test pair, their heatmaps, the summary tables of
+the paper (Tables 1 and 2: the mean over out-of-distribution pairs), the adaptation curves, and an index page.
+
+Per seed and pair, the single-task modes compare each test task's adaptation curve with that task's expert, whose
+first evaluation (frame 0, untrained) is ``R_init``; the pair's value is the mean over the test tasks. The multi-task
+mode compares with meta-learning from scratch on the test split. Summaries average, per seed, the pairs whose train and
+test conditions differ, then report the mean over seeds with a bootstrap interval (``summarize``). An undefined score
+(``R_scratch == R_init``: the baseline learnt nothing) is NaN, left out of the means and counted in the tables. Rates
+are not computed for in-context adaptation, whose curve is flat by construction (the paper omits them too).
+
+Files written under the study folder (``report/`` by default)::
+
+    index.html            links everything, shows the tables and heatmaps
+    summary.md            the summary tables, per setting (single-task, multi-task)
+    summary.csv           the same numbers, one row per algorithm x mode x metric
+    pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init
+    heatmaps/METRIC-ALGORITHM-MODE.png
+    curves/ALGORITHM-MODE.png   adaptation curves of every pair with their baselines
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+import math
+import os
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_meta.consistency.metrics import LearningCurve, consistency_rate, consistency_score, peak_return, summarize
+from sb3_meta.consistency.study import MULTI_TASK_MODES, Condition, Job, ResultStore
+
+METRICS = ("score", "rate")
+ALGORITHM_NAMES = {"maml": "MAML", "rl2": "RL²", "varibad": "VariBAD"}
+MODE_NAMES = {"in_context": "default", "gradient": "GA", "cmt": "CMT"}
+
+
+def method_name(algorithm: str, mode: str) -> str:
+    """The paper's name of an algorithm in a mode: ``RL²-GA``, ``VariBAD-default``, ``MAML-CMT``..."""
+    return f"{ALGORITHM_NAMES.get(algorithm, algorithm)}-{MODE_NAMES.get(mode, mode)}"
+
+
+def setting_of(mode: str) -> str:
+    return "multi-task" if mode in MULTI_TASK_MODES else "single-task"
+
+
+@dataclass(frozen=True)
+class PairValue:
+    """The consistency of one algorithm x mode on one train -> test pair for one seed (mean over its test tasks)."""
+
+    algorithm: str
+    mode: str
+    train: Condition
+    test: Condition
+    seed: int
+    score: float
+    rate: float
+    adapted_return: float
+    baseline_return: float
+    init_return: float
+    n_tasks: int
+
+    @property
+    def ood(self) -> bool:
+        """Whether the pair is out of distribution (train and test conditions differ)."""
+        return self.train != self.test
+
+
+def _nanmean(values: Sequence[float]) -> float:
+    defined = [value for value in values if not math.isnan(value)]
+    return float(np.mean(defined)) if defined else math.nan
+
+
+def _baseline_key(job: Job) -> tuple:
+    task = None if job.task is None else tuple(job.task)
+    return job.algorithm, job.test, job.seed, task
+
+
+def pair_values(store: ResultStore) -> list[PairValue]:
+    """
+    Compute score and rate for every stored adaptation whose baseline is stored too.
+
+    :param store: the study's results
+    :return: one value per algorithm x mode x train x test x seed
+    """
+    baselines: dict[tuple, LearningCurve] = {}
+    adaptations: list[tuple[Job, LearningCurve]] = []
+    for job, result in store.records():
+        if job.kind in ("expert", "scratch"):
+            baselines[_baseline_key(job)] = LearningCurve.from_dict(result["curve"])
+        elif job.kind == "adapt":
+            adaptations.append((job, LearningCurve.from_dict(result["curve"])))
+    per_task: dict[tuple, list[tuple[float, ...]]] = defaultdict(list)
+    for job, curve in adaptations:
+        baseline = baselines.get(_baseline_key(job))
+        if baseline is None:
+            continue
+        init = baseline.returns[0]
+        score = consistency_score(curve, baseline, init)
+        rate = math.nan if job.mode == "in_context" else consistency_rate(curve, baseline, init, job.budget)
+        key = (job.algorithm, job.mode, job.train, job.test, job.seed)
+        per_task[key].append((score, rate, peak_return(curve), peak_return(baseline), init))
+    values = []
+    for (algorithm, mode, train, test, seed), rows in per_task.items():
+        columns = [_nanmean(column) for column in zip(*rows, strict=True)]
+        values.append(PairValue(algorithm, mode, train, test, seed, *columns, n_tasks=len(rows)))
+    return values
+
+
+@dataclass(frozen=True)
+class SummaryRow:
+    """One line of a summary table: a method's metric averaged over OOD pairs per seed, then over seeds."""
+
+    setting: str
+    algorithm: str
+    mode: str
+    metric: str
+    mean: float
+    low: float
+    high: float
+    n_seeds: int
+    n_pairs: int
+    n_undefined: int
+
+    @property
+    def method(self) -> str:
+        return method_name(self.algorithm, self.mode)
+
+
+def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) -> list[SummaryRow]:
+    """
+    The paper's summary (Tables 1 and 2): per seed, the mean over OOD pairs; then ``summarize`` over seeds.
+
+    :param values: the pair values
+    :param order: (algorithm, mode) in the order of the table's rows
+    """
+    rows = []
+    for algorithm, mode in order:
+        ood = [v for v in values if v.algorithm == algorithm and v.mode == mode and v.ood]
+        for metric in METRICS:
+            if metric == "rate" and mode == "in_context":
+                continue
+            per_seed: dict[int, list[float]] = defaultdict(list)
+            for value in ood:
+                per_seed[value.seed].append(getattr(value, metric))
+            n_undefined = sum(math.isnan(x) for seeds in per_seed.values() for x in seeds)
+            summary = summarize([_nanmean(per_seed[seed]) for seed in sorted(per_seed)])
+            n_pairs = len({(v.train, v.test) for v in ood})
+            rows.append(
+                SummaryRow(setting_of(mode), algorithm, mode, metric, *summary[:3], summary.n, n_pairs, n_undefined)
+            )
+    return rows
+
+
+def _format(value: float) -> str:
+    return "NaN" if math.isnan(value) else f"{value:.2f}"
+
+
+def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
+    """:return: the summary tables as Markdown, one per setting, as the paper's Tables 1 and 2"""
+    lines = [f"# Consistency study `{name}`", ""]
+    for setting, title in (("single-task", "Table 1"), ("multi-task", "Table 2")):
+        selected = [row for row in rows if row.setting == setting]
+        if not selected:
+            continue
+        lines += [
+            f"## {setting.capitalize()} setting (as the paper's {title}): mean over OOD pairs",
+            "",
+            "Per seed the mean over out-of-distribution (train != test) pairs, then the mean over seeds "
+            "[95% bootstrap interval over seeds].",
+            "",
+            "| method | score | rate | seeds | OOD pairs | undefined |",
+            "|---|---|---|---|---|---|",
+        ]
+        methods = dict.fromkeys((row.algorithm, row.mode) for row in selected)
+        for algorithm, mode in methods:
+            cells = {row.metric: row for row in selected if (row.algorithm, row.mode) == (algorithm, mode)}
+            text = []
+            for metric in METRICS:
+                row = cells.get(metric)
+                text.append("n/a" if row is None else f"{_format(row.mean)} [{_format(row.low)}, {_format(row.high)}]")
+            score = cells["score"]
+            undefined = sum(row.n_undefined for row in cells.values())
+            lines.append(
+                f"| {method_name(algorithm, mode)} | {text[0]} | {text[1]} | {score.n_seeds} | "
+                f"{score.n_pairs} | {undefined} |"
+            )
+        lines.append("")
+    lines += [
+        "Rates are n/a for in-context adaptation (a flat curve). 'undefined' counts pair values whose expert or "
+        "scratch baseline learnt nothing (R_baseline == R_init), left out of the means.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _grid(
+    values: Sequence[PairValue], metric: str, train: Sequence[Condition], test: Sequence[Condition]
+) -> np.ndarray:
+    cells: dict[tuple, list[float]] = defaultdict(list)
+    for value in values:
+        cells[(value.train, value.test)].append(getattr(value, metric))
+    grid = np.full((len(train), len(test)), math.nan)
+    for i, row in enumerate(train):
+        for j, column in enumerate(test):
+            if cells.get((row, column)):
+                grid[i, j] = _nanmean(cells[(row, column)])
+    return grid
+
+
+def _heatmap(path: Path, grid: np.ndarray, metric: str, title: str, rows: list[str], columns: list[str]) -> None:
+    from matplotlib import colors
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(1.2 + 0.9 * len(columns), 1.0 + 0.8 * len(rows)), layout="constrained")
+    axes = figure.subplots()
+    axes.set_facecolor("lightgrey")
+    if metric == "score":
+        # Darker is better, as in the paper's score figures; 0 and 1 always lie on the scale.
+        finite = grid[np.isfinite(grid)]
+        low, high = min(0.0, *finite) if finite.size else 0.0, max(1.0, *finite) if finite.size else 1.0
+        image = axes.imshow(grid, cmap="Blues", vmin=low, vmax=high)
+    else:
+        # Green above 1 (positive transfer), red below, on a log scale: the rate lies in (0, 100].
+        image = axes.imshow(grid, cmap="RdYlGn", norm=colors.LogNorm(vmin=1e-2, vmax=1e2))
+    for (i, j), value in np.ndenumerate(grid):
+        axes.text(j, i, _format(value), ha="center", va="center", fontsize=8)
+    axes.set_xticks(range(len(columns)), columns, rotation=30, ha="right")
+    axes.set_yticks(range(len(rows)), rows)
+    axes.set_xlabel("test")
+    axes.set_ylabel("meta-train")
+    axes.set_title(title, fontsize=10)
+    figure.colorbar(image, ax=axes, shrink=0.8)
+    figure.savefig(path, dpi=100)
+
+
+def _curves(path: Path, store_records: list[tuple[Job, dict]], algorithm: str, mode: str, layout: dict) -> None:
+    from matplotlib.figure import Figure
+
+    train, test, with_env = layout["train"], layout["test"], layout["with_env"]
+    figure = Figure(figsize=(2.6 * len(test), 2.0 * len(train)), layout="constrained")
+    axes = np.atleast_2d(figure.subplots(len(train), len(test), squeeze=False))
+    baselines = {
+        _baseline_key(job): result["curve"] for job, result in store_records if job.kind in ("expert", "scratch")
+    }
+    for job, result in store_records:
+        if job.kind != "adapt" or (job.algorithm, job.mode) != (algorithm, mode):
+            continue
+        panel = axes[train.index(job.train), test.index(job.test)]
+        panel.plot(result["curve"]["frames"], result["curve"]["returns"], color="tab:orange", alpha=0.8)
+        baseline = baselines.get(_baseline_key(job))
+        if baseline is not None:
+            panel.plot(baseline["frames"], baseline["returns"], color="tab:blue", linestyle="--", alpha=0.8)
+    for i, row in enumerate(train):
+        for j, column in enumerate(test):
+            axes[i, j].set_title(f"{row.label(with_env)} → {column.label(with_env)}", fontsize=8)
+            axes[i, j].tick_params(labelsize=6)
+    baseline_name = "scratch" if mode in MULTI_TASK_MODES else "expert"
+    figure.suptitle(f"{method_name(algorithm, mode)} (orange) and {baseline_name} (blue, dashed): return vs frames")
+    figure.savefig(path, dpi=80)
+
+
+def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+    """
+    Write the report of a study folder.
+
+    :param root: the study's output folder (``results/``, ``study.json``)
+    :param out: where to write (``None``: ``ROOT/report``)
+    :return: the report folder (its ``index.html`` links the rest)
+    """
+    root = Path(root)
+    spec_path = root / "study.json"
+    if not spec_path.exists():
+        raise FileNotFoundError(f"{root} is not a study folder: it has no study.json (run `sb3-meta study` first)")
+    study = json.loads(spec_path.read_text())
+    out = root / "report" if out is None else Path(out)
+    (out / "heatmaps").mkdir(parents=True, exist_ok=True)
+    (out / "curves").mkdir(parents=True, exist_ok=True)
+    store = ResultStore(root)
+    records = list(store.records())
+    values = pair_values(store)
+    train = [Condition.from_dict(c) for c in study["train"]]
+    test = [Condition.from_dict(c) for c in study["test"]]
+    with_env = len({c.env_id for c in train + test}) > 1
+    layout = {"train": train, "test": test, "with_env": with_env}
+    order = [(algorithm, mode) for algorithm, modes in study["algorithms"].items() for mode in modes]
+    rows = summary_rows(values, order)
+
+    markdown = summary_markdown(study["name"], rows)
+    (out / "summary.md").write_text(markdown)
+    with open(out / "summary.csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(
+            [
+                "setting",
+                "method",
+                "algorithm",
+                "mode",
+                "metric",
+                "mean",
+                "low",
+                "high",
+                "n_seeds",
+                "n_pairs",
+                "n_undefined",
+            ]
+        )
+        for row in rows:
+            writer.writerow(
+                [
+                    row.setting,
+                    row.method,
+                    row.algorithm,
+                    row.mode,
+                    row.metric,
+                    row.mean,
+                    row.low,
+                    row.high,
+                    row.n_seeds,
+                    row.n_pairs,
+                    row.n_undefined,
+                ]
+            )
+    with open(out / "pairs.csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(
+            [
+                "algorithm",
+                "mode",
+                "train_env",
+                "train_split",
+                "test_env",
+                "test_split",
+                "seed",
+                "ood",
+                "score",
+                "rate",
+                "adapted_return",
+                "baseline_return",
+                "init_return",
+                "n_tasks",
+            ]
+        )
+        for v in sorted(values, key=lambda v: (v.algorithm, v.mode, str(v.train), str(v.test), v.seed)):
+            writer.writerow(
+                [
+                    v.algorithm,
+                    v.mode,
+                    v.train.env_id,
+                    v.train.split,
+                    v.test.env_id,
+                    v.test.split,
+                    v.seed,
+                    v.ood,
+                    v.score,
+                    v.rate,
+                    v.adapted_return,
+                    v.baseline_return,
+                    v.init_return,
+                    v.n_tasks,
+                ]
+            )
+
+    row_labels = [c.label(with_env) for c in train]
+    column_labels = [c.label(with_env) for c in test]
+    images: dict[str, list[tuple[str, str]]] = defaultdict(list)
+    for algorithm, mode in order:
+        selected = [v for v in values if (v.algorithm, v.mode) == (algorithm, mode)]
+        for metric in METRICS:
+            if metric == "rate" and mode == "in_context":
+                continue
+            name = f"heatmaps/{metric}-{algorithm}-{mode}.png"
+            grid = _grid(selected, metric, train, test)
+            title = f"{method_name(algorithm, mode)}: consistency {metric}"
+            _heatmap(out / name, grid, metric, title, row_labels, column_labels)
+            images[f"{setting_of(mode)} {metric}"].append((name, title))
+        name = f"curves/{algorithm}-{mode}.png"
+        _curves(out / name, records, algorithm, mode, layout)
+        images[f"{setting_of(mode)} curves"].append((name, f"{method_name(algorithm, mode)}: adaptation curves"))
+    (out / "index.html").write_text(_index_html(study, markdown, images, len(records)))
+    return out
+
+
+def _index_html(study: dict[str, Any], markdown: str, images: dict[str, list[tuple[str, str]]], n_results: int) -> str:
+    title = html.escape(f"Consistency study {study['name']}")
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title></head><body>",
+        f"<h1>{title}</h1><p>{html.escape(study.get('description', ''))}</p>",
+        f"<p>{n_results} job results; seeds {html.escape(str(study['seeds']))}; budgets (frames) "
+        f"{html.escape(json.dumps(study['budgets']))}.</p>",
+        "<p><a href='summary.md'>summary.md</a> · <a href='summary.csv'>summary.csv</a> · "
+        "<a href='pairs.csv'>pairs.csv</a></p>",
+        f"<pre>{html.escape(markdown)}</pre>",
+    ]
+    for section, entries in images.items():
+        parts.append(f"<h2>{html.escape(section)}</h2>")
+        for name, caption in entries:
+            parts.append(
+                f"<figure><a href='{name}'><img src='{name}' alt='{html.escape(caption)}'></a>"
+                f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+            )
+    parts.append("</body></html>")
+    return "\n".join(parts)
