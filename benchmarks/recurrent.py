@@ -3,9 +3,10 @@ Frames per second of sb3-contrib's RecurrentPPO and of RL2 at the official RL² 
 
 SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 600 steps per update, 2 epochs of 8 minibatches
 (batch 1200), recurrent state 128, MLPs 128, one torch thread. Each run first learns one update untimed (start-up),
-then learns ``--frames`` frames timed; collection and training are timed apart by a callback.
+then the rows take turns for ``--rounds`` timed updates, so that a varying load on the machine hits them alike;
+collection and training are timed apart by a callback.
 
-    python benchmarks/recurrent.py --frames 48000
+    python benchmarks/recurrent.py --rounds 4
 """
 
 from __future__ import annotations
@@ -62,28 +63,43 @@ def build(name: str, seed: int):
     return RL2("MlpRL2Policy", _make_env(seed), policy_kwargs=dict(rnn_type=rnn_type), **_common(seed))
 
 
-def measure(name: str, frames: int, seed: int) -> tuple[float, float, float]:
-    """:return: frames/s, collection seconds and training seconds per update"""
-    model = build(name, seed)
-    model.learn(FRAMES_PER_UPDATE)
-    timer = CollectionTimer()
-    start = time.perf_counter()
-    model.learn(frames, callback=timer, reset_num_timesteps=False)
-    seconds = time.perf_counter() - start
-    updates = frames / FRAMES_PER_UPDATE
-    return frames / seconds, timer.seconds / updates, (seconds - timer.seconds) / updates
+def measure(names: list[str], rounds: int, seed: int) -> dict[str, tuple[float, float, float]]:
+    """
+    Time one update of every row in turn, ``rounds`` times, so that the rows share the machine's load alike.
+
+    :return: per row, frames/s, collection seconds and training seconds per update
+    """
+    models = {name: build(name, seed) for name in names}
+    timers = {name: CollectionTimer() for name in names}
+    seconds = dict.fromkeys(names, 0.0)
+    for model in models.values():
+        model.learn(FRAMES_PER_UPDATE)  # start-up, untimed
+    for _ in range(rounds):
+        for name, model in models.items():
+            start = time.perf_counter()
+            model.learn(FRAMES_PER_UPDATE, callback=timers[name], reset_num_timesteps=False)
+            seconds[name] += time.perf_counter() - start
+    return {
+        name: (
+            rounds * FRAMES_PER_UPDATE / seconds[name],
+            timers[name].seconds / rounds,
+            (seconds[name] - timers[name].seconds) / rounds,
+        )
+        for name in names
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=4 * FRAMES_PER_UPDATE, help="timed frames per row")
+    parser.add_argument("--rounds", type=int, default=4, help="timed updates per row, the rows taking turns")
     parser.add_argument("--rows", nargs="+", default=["RecurrentPPO", "RL2 (LSTM)", "RL2 (GRU)"])
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     th.set_num_threads(1)
-    results = {name: measure(name, args.frames, args.seed) for name in args.rows}
+    results = measure(args.rows, args.rounds, args.seed)
     baseline = results.get("RecurrentPPO", (float("nan"),))[0]
-    print(f"{ENV_ID}, {N_ENVS} envs x {N_STEPS} steps, {N_EPOCHS} epochs, batch {BATCH_SIZE}, {args.frames} frames")
+    sizes = f"{N_ENVS} envs x {N_STEPS} steps, {N_EPOCHS} epochs, batch {BATCH_SIZE}"
+    print(f"{ENV_ID}, {sizes}, {args.rounds} timed updates per row")
     columns = f"{'frames/s':>9} | {'collect s/update':>16} | {'train s/update':>14} | {'x stock':>7}"
     print(f"| {'algorithm':<14} | {columns} |")
     print(f"|{'-' * 16}|{'-' * 11}|{'-' * 18}|{'-' * 16}|{'-' * 9}|")

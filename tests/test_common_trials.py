@@ -10,6 +10,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_meta.common import (
     ReturnScaler,
+    TrialEmbedding,
     TrialRolloutBuffer,
     episodes_per_trial_of,
     evaluate_meta,
@@ -135,8 +136,9 @@ def test_return_scaler_matches_running_deviation():
     returns = [np.array([1.0, 2.0]), np.array([1.5, 1.0])]  # discounted returns, no done
     for reward in rewards:
         scaled = scaler(reward, np.array([False, False]))
-    expected_var = np.var(np.concatenate(returns))  # RunningMeanStd starts with a prior of weight 1e-4
-    np.testing.assert_allclose(scaled, rewards[-1] / np.sqrt(expected_var), rtol=1e-3)
+    expected_var = np.var(np.concatenate(returns))  # of every discounted return seen so far
+    assert scaler.count == 4 and scaler.var == pytest.approx(expected_var)
+    np.testing.assert_allclose(scaled, rewards[-1] / np.sqrt(expected_var), rtol=1e-6)
     assert scaled.dtype == np.float32
 
 
@@ -176,3 +178,18 @@ def test_evaluate_meta_per_episode_returns(native):
         evaluate_meta(_StandStill(), env, n_trials=0)
     with pytest.raises(ValueError, match="needs an env of trials"):
         evaluate_meta(_StandStill(), make_meta_vec_env(NAV, n_envs=1), n_trials=1)
+
+
+def test_trial_embedding_keeps_the_parts_apart():
+    th.manual_seed(0)
+    embedding = TrialEmbedding(spaces.Box(-np.inf, np.inf, (3 + 2 + 2,)), action_dim=2)
+    obs = th.randn(5, 7)
+    base = embedding(obs)
+    assert base.shape == (5, 32 + 16 + 16 + 1)
+    parts = {"obs": (slice(0, 3), slice(0, 32)), "action": (slice(3, 5), slice(32, 48)), "reward": (5, slice(48, 64))}
+    for inputs, outputs in parts.values():
+        changed = obs.clone()
+        changed[:, inputs] += 1.0
+        moved = (embedding(changed) - base).abs().amax(dim=0) > 0
+        assert moved[outputs].any() and moved.sum() == moved[outputs].sum()  # only that part's embedding moves
+    th.testing.assert_close(base[:, -1], obs[:, -1])  # the done flag passes through

@@ -108,7 +108,10 @@ def test_save_load_round_trip(tmp_path):
         np.testing.assert_array_equal(action, loaded_action)
         states = (new_state, loaded_state)
         obs, _, starts, _ = env.step(action)
-    np.testing.assert_array_equal(model.reward_scaler.return_rms.var, loaded.reward_scaler.return_rms.var)
+    assert (model.reward_scaler.count, model.reward_scaler.var) == (
+        loaded.reward_scaler.count,
+        loaded.reward_scaler.var,
+    )
     params = model.get_parameters()
     fresh = _model(seed=5, n_steps=100)
     fresh.set_parameters(params)

@@ -9,7 +9,6 @@ of SB3's ``VecNormalize``). The scaler is part of the algorithm, so it is saved 
 from __future__ import annotations
 
 import numpy as np
-from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 
 class ReturnScaler:
@@ -23,7 +22,8 @@ class ReturnScaler:
 
     def __init__(self, gamma: float, clip: float = 10.0, epsilon: float = 1e-8) -> None:
         self.gamma, self.clip, self.epsilon = gamma, clip, epsilon
-        self.return_rms = RunningMeanStd(shape=())
+        # Running count, mean and variance of the discounted returns, as Python floats: this runs at every step.
+        self.count, self.mean, self.var = 0, 0.0, 1.0
         self._returns: np.ndarray | None = None
 
     def __call__(self, rewards: np.ndarray, dones: np.ndarray) -> np.ndarray:
@@ -37,9 +37,17 @@ class ReturnScaler:
         if self._returns is None or self._returns.shape != rewards.shape:
             self._returns = np.zeros(rewards.shape)
         self._returns = self._returns * self.gamma + rewards
-        # The batch moments by hand: np.var's generic path costs more than the rest of this call.
-        batch_mean = self._returns.mean()
-        self.return_rms.update_from_moments(batch_mean, np.square(self._returns - batch_mean).mean(), len(rewards))
+        self._update(float(self._returns.mean()), float(np.square(self._returns - self._returns.mean()).mean()))
         self._returns[dones] = 0.0
-        scaled = rewards / np.sqrt(self.return_rms.var + self.epsilon)
+        scaled = rewards / np.sqrt(self.var + self.epsilon)
         return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
+
+    def _update(self, batch_mean: float, batch_var: float) -> None:
+        # Merge the moments of a batch of n_envs returns (Chan et al.'s parallel variance).
+        batch_count = len(self._returns)  # type: ignore[arg-type]
+        total = self.count + batch_count
+        delta = batch_mean - self.mean
+        merged = self.var * self.count + batch_var * batch_count + delta * delta * self.count * batch_count / total
+        self.mean += delta * batch_count / total
+        self.var = merged / total
+        self.count = total

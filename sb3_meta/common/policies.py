@@ -56,16 +56,19 @@ class TrialEmbedding(BaseFeaturesExtractor):
         self.layout = TrialObsLayout.from_spaces(
             observation_space, spaces.Box(-np.inf, np.inf, shape=(action_dim,), dtype=np.float32)
         )
-        self.obs_embedding = nn.Linear(self.layout.obs_dim, obs_embedding_dim)
-        self.action_embedding = nn.Linear(self.layout.action_dim, action_embedding_dim)
-        self.reward_embedding = nn.Linear(1, reward_embedding_dim)
+        # The three embeddings as one layer whose weight is masked to its three diagonal blocks: the same function
+        # and gradients as three layers, in one matrix product and no slicing (it runs at every collection step).
+        sizes = [(obs_embedding_dim, self.layout.obs_dim), (action_embedding_dim, self.layout.action_dim)]
+        sizes.append((reward_embedding_dim, 1))
+        self.embedding = nn.Linear(sum(size[1] for size in sizes), sum(size[0] for size in sizes))
+        self.register_buffer("weight_mask", th.block_diag(*(th.ones(size) for size in sizes)), persistent=False)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        # The three embeddings as one block-diagonal layer: one matrix product instead of three, and no slicing.
-        weight = th.block_diag(self.obs_embedding.weight, self.action_embedding.weight, self.reward_embedding.weight)
-        bias = th.cat([self.obs_embedding.bias, self.action_embedding.bias, self.reward_embedding.bias])
         done = self.layout.done
-        return th.cat([th.relu(nn.functional.linear(observations[:, :done], weight, bias)), observations[:, done:]], 1)
+        embedded = nn.functional.linear(
+            observations[:, :done], self.embedding.weight * self.weight_mask, self.embedding.bias
+        )
+        return th.cat([th.relu(embedded), observations[:, done:]], dim=1)
 
 
 class RecurrentTrialPolicy(ActorCriticPolicy):

@@ -52,6 +52,8 @@ def mask_state(state: RecurrentState, episode_starts: th.Tensor) -> RecurrentSta
     :param state: the state, each tensor ``(num_layers, batch, hidden_size)``
     :param episode_starts: ``(batch,)``, 1 where a new episode starts
     """
+    if not bool(episode_starts.any()):
+        return state  # most collection steps: no operation on the state at all
     keep = (1.0 - episode_starts).view(1, -1, 1)
     return tuple(tensor * keep for tensor in state)
 
