@@ -23,6 +23,7 @@ import time
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -37,6 +38,13 @@ ADAPTATION_MODES = ("in_context", "gradient", "cmt")
 DEFAULT_EVALUATIONS = 20
 
 
+def _short(space: spaces.Space) -> str:
+    # Box reprs print every bound: the shape and dtype say what differs, mostly.
+    if isinstance(space, spaces.Box):
+        return f"Box(shape={space.shape}, dtype={space.dtype})"
+    return repr(space)
+
+
 def check_adaptation_spaces(model: Any, env: VecEnv) -> None:
     """Raise ``ValueError`` naming both spaces if ``env`` does not have the model's observation and action spaces."""
     for kind, model_space, env_space in [
@@ -44,8 +52,12 @@ def check_adaptation_spaces(model: Any, env: VecEnv) -> None:
         ("action", model.action_space, env.action_space),
     ]:
         if model_space != env_space:
+            env_text, model_text = _short(env_space), _short(model_space)
+            if env_text == model_text:
+                env_text, model_text = repr(env_space), repr(model_space)  # the bounds differ: show them
             raise ValueError(
-                f"The env's {kind} space {env_space} differs from the checkpoint's {model_space}. To adapt across "
+                f"The env's {kind} space {env_text} differs from the checkpoint's {model_text}. "
+                "To adapt across "
                 "bodies, train and adapt on envs padded to one size: make_meta_vec_env(..., pad_to=OTHER_ENV_ID) "
                 "(sb3_meta.envs.PadObservationAction)"
             )

@@ -168,8 +168,11 @@ class PadObservationAction(gym.Wrapper):
                 f"Cannot pad observation {self._obs_dim} -> {obs_size} and action {self._action_dim} -> {action_size}: "
                 "padded sizes must be at least the env's"
             )
-        low = np.concatenate([obs_space.low, np.zeros(obs_size - self._obs_dim)])
-        high = np.concatenate([obs_space.high, np.zeros(obs_size - self._obs_dim)])
+        # Padding dimensions get unbounded ranges like the MuJoCo bodies' own, so that the padded spaces of two
+        # bodies are equal and a checkpoint of one loads on the other.
+        extra_obs = obs_size - self._obs_dim
+        low = np.concatenate([obs_space.low, np.full(extra_obs, -np.inf)])
+        high = np.concatenate([obs_space.high, np.full(extra_obs, np.inf)])
         self.observation_space = spaces.Box(low, high, dtype=obs_space.dtype)
         # Dimensions that reach no simulator keep the body's common range [-1, 1] so policies see one box.
         extra = action_size - self._action_dim
