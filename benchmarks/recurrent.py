@@ -4,7 +4,8 @@ Frames per second of sb3-contrib's RecurrentPPO and of RL2 at the official RL² 
 SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 600 steps per update, 2 epochs of 8 minibatches
 (batch 1200), recurrent state 128, MLPs 128, one torch thread. Each run first learns one update untimed (start-up),
 then the rows take turns for ``--rounds`` timed updates, so that a varying load on the machine hits them alike;
-collection and training are timed apart by a callback.
+collection and training are timed apart by a callback. Frames per CPU second of this process are printed too: on a
+machine shared with other jobs they vary less than wall-clock rates.
 
     python benchmarks/recurrent.py --rounds 4
 """
@@ -63,27 +64,31 @@ def build(name: str, seed: int):
     return RL2("MlpRL2Policy", _make_env(seed), policy_kwargs=dict(rnn_type=rnn_type), **_common(seed))
 
 
-def measure(names: list[str], rounds: int, seed: int) -> dict[str, tuple[float, float, float]]:
+def measure(names: list[str], rounds: int, seed: int) -> dict[str, tuple[float, float, float, float]]:
     """
     Time one update of every row in turn, ``rounds`` times, so that the rows share the machine's load alike.
 
-    :return: per row, frames/s, collection seconds and training seconds per update
+    :return: per row, frames per wall second, frames per CPU second of this process, collection and training wall
+        seconds per update
     """
     models = {name: build(name, seed) for name in names}
     timers = {name: CollectionTimer() for name in names}
-    seconds = dict.fromkeys(names, 0.0)
+    wall, cpu = dict.fromkeys(names, 0.0), dict.fromkeys(names, 0.0)
     for model in models.values():
         model.learn(FRAMES_PER_UPDATE)  # start-up, untimed
     for _ in range(rounds):
         for name, model in models.items():
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             model.learn(FRAMES_PER_UPDATE, callback=timers[name], reset_num_timesteps=False)
-            seconds[name] += time.perf_counter() - start
+            wall[name] += time.perf_counter() - start
+            cpu[name] += time.process_time() - start_cpu
+    frames = rounds * FRAMES_PER_UPDATE
     return {
         name: (
-            rounds * FRAMES_PER_UPDATE / seconds[name],
+            frames / wall[name],
+            frames / cpu[name],
             timers[name].seconds / rounds,
-            (seconds[name] - timers[name].seconds) / rounds,
+            (wall[name] - timers[name].seconds) / rounds,
         )
         for name in names
     }
@@ -97,14 +102,17 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     results = measure(args.rows, args.rounds, args.seed)
-    baseline = results.get("RecurrentPPO", (float("nan"),))[0]
+    nan = float("nan")
+    baseline = results.get("RecurrentPPO", (nan, nan))
     sizes = f"{N_ENVS} envs x {N_STEPS} steps, {N_EPOCHS} epochs, batch {BATCH_SIZE}"
     print(f"{ENV_ID}, {sizes}, {args.rounds} timed updates per row")
-    columns = f"{'frames/s':>9} | {'collect s/update':>16} | {'train s/update':>14} | {'x stock':>7}"
-    print(f"| {'algorithm':<14} | {columns} |")
-    print(f"|{'-' * 16}|{'-' * 11}|{'-' * 18}|{'-' * 16}|{'-' * 9}|")
-    for name, (fps, collect, train) in results.items():
-        print(f"| {name:<14} | {fps:>9.0f} | {collect:>16.2f} | {train:>14.2f} | {fps / baseline:>7.1f} |")
+    header = ["algorithm", "frames/s", "x stock", "frames/CPU-s", "x stock (CPU)", "collect s/update", "train s/update"]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("-" * (len(column) + 2) for column in header) + "|")
+    for name, (fps, cpu_fps, collect, train) in results.items():
+        cells = [f"{fps:.0f}", f"{fps / baseline[0]:.1f}", f"{cpu_fps:.0f}", f"{cpu_fps / baseline[1]:.1f}"]
+        cells += [f"{collect:.2f}", f"{train:.2f}"]
+        print(f"| {name} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -183,7 +183,9 @@ class TrialRecurrentPPO(RecurrentPPO):
         box = isinstance(self.action_space, spaces.Box)
         low, high = (self.action_space.low, self.action_space.high) if box else (None, None)
         while n_steps < n_rollout_steps:
-            with th.no_grad():
+            # Inference mode rather than no_grad: a tenth less per-operation overhead, and nothing collected here is
+            # differentiated later (the buffer keeps numpy copies).
+            with th.inference_mode():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
                 episode_starts = th.as_tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
                 actions, values, log_probs, states = self.policy(obs_tensor, self._last_states, episode_starts)
@@ -213,7 +215,7 @@ class TrialRecurrentPPO(RecurrentPPO):
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
             self._last_states = states
-        with th.no_grad():
+        with th.inference_mode():
             episode_starts = th.as_tensor(dones, dtype=th.float32, device=self.device)
             values = self.policy.predict_values(obs_as_tensor(new_obs, self.device), states, episode_starts)
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
