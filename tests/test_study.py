@@ -1,0 +1,203 @@
+"""Study specs, the job graph, the result store, resuming a killed study, and the local and Ray backends."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sb3_meta.consistency.backends import LocalBackend, StudyError, run_study
+from sb3_meta.consistency.study import Job, ResultStore, StudySpec
+
+REPO = Path(__file__).resolve().parents[1]
+ZOO = REPO / "zoo_configs"
+
+
+def small_spec(**changes) -> dict:
+    spec = {
+        "name": "small",
+        "train": {"env": "sb3_meta/PointNav-v0", "splits": ["right", "left"]},
+        "algorithms": {"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
+        "seeds": [0, 1],
+        "budgets": {"meta_train": 1000, "adaptation": 500, "multi_task": "1e3"},
+        "n_evaluations": 4,
+        "zoo_config": str(ZOO),
+    }
+    spec.update(changes)
+    return spec
+
+
+def fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """A deterministic stand-in for training: a curve that depends on the job only; logs each call."""
+    with open(store.root / "calls.log", "a") as log:
+        log.write(job.name + "\n")
+    if job.kind == "meta_train":
+        store.checkpoint(job.name).parent.mkdir(parents=True, exist_ok=True)
+        store.checkpoint(job.name).write_text(job.name)
+        return {"checkpoint": job.name}
+    assert job.kind != "adapt" or store.checkpoint(job.parent).exists(), "adaptation started before its checkpoint"
+    level = int(job.key[:4], 16) / 0xFFFF
+    frames = [job.budget * i / 4 for i in range(5)]
+    return {"curve": {"frames": frames, "returns": [-10.0 + 8.0 * level * min(1.0, i / 2) for i in range(5)]}}
+
+
+def slow_fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    time.sleep(0.3)
+    return fake_job(job, store, progress_bar)
+
+
+def failing_meta_train(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    if job.kind == "meta_train" and job.train.split == "left":
+        raise RuntimeError("diverged")
+    return fake_job(job, store, progress_bar)
+
+
+def test_job_counts():
+    spec = StudySpec.from_dict(small_spec())
+    kinds = Counter(job.kind for job in spec.jobs())
+    # per seed: rl2 meta 2, expert 2 (1 task per test split), scratch 2, adapt 2x2x(2 single-task + 1 cmt) = 12;
+    # maml meta 2, expert 2, no scratch (no cmt), adapt 2x2x1 = 4
+    assert kinds == {"meta_train": 8, "expert": 8, "scratch": 4, "adapt": 32}
+    assert len({job.name for job in spec.jobs()}) == 52
+    spec = StudySpec.from_dict(small_spec(n_test_tasks=3))
+    assert Counter(job.kind for job in spec.jobs())["expert"] == 24
+
+
+def test_paper_studies_load():
+    counts = {}
+    for path in sorted((REPO / "studies").glob("*.yml")):
+        spec = StudySpec.from_yaml(path)
+        counts[spec.name] = len(spec.jobs())
+        assert len({job.name for job in spec.jobs()}) == counts[spec.name]
+    assert {"navigation", "sparse-navigation", "cheetah-velocity", "cheetah-vel-to-dir", "cheetah-ant-dir",
+            "navigation-quick"} <= set(counts)  # fmt: skip
+    # 3 algorithms x 3 seeds x (4 meta + 4 expert + 4 scratch + 16 x 3 adapt)
+    assert counts["navigation"] == 3 * 3 * (4 + 4 + 4 + 48)
+
+
+def test_test_tasks_fixed_and_distinct():
+    spec = StudySpec.from_dict(small_spec(n_test_tasks=2))
+    first = spec.test_tasks(spec.test[0])
+    assert first == spec.test_tasks(spec.test[0]) and first[0] != first[1]
+    directions = small_spec(train={"env": "sb3_meta/HalfCheetahDir-v0", "splits": ["forward"]}, n_test_tasks=2)
+    with pytest.raises(ValueError, match="only 1 distinct"):
+        StudySpec.from_dict(directions).jobs()
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"algorithms": ["ppo"]}, "Unknown algorithm 'ppo'; accepted: rl2, varibad, maml"),
+        ({"algorithms": {"maml": {"modes": ["default"]}}}, "Unknown mode 'default' for 'maml'; accepted"),
+        ({"train": {"env": "sb3_meta/Nope-v0", "splits": ["left"]}}, "Unknown meta-env id 'sb3_meta/Nope-v0'"),
+        ({"train": {"env": "sb3_meta/PointNav-v0", "splits": ["west"]}}, "Unknown split 'west'"),
+        ({"budgets": {"meta_train": -5, "adaptation": 1, "multi_task": 1}}, "meta_train budget of 'rl2'"),
+        ({"budgets": {"meta_train": "lots", "adaptation": 1, "multi_task": 1}}, "must be a number, got 'lots'"),
+        ({"budgets": {"meta_train": 10, "adaptation": 1}}, "No 'multi_task' budget for 'rl2'"),
+        ({"budgets": {"meta_train": 1, "adaptation": 1, "multi_task": 1, "extra": 1}}, "Unknown budgets"),
+        ({"seeds": [0, 0]}, "seeds must be distinct"),
+        ({"n_evaluations": 0}, "n_evaluations must be a positive integer, got 0"),
+        ({"colour": "red"}, "Unknown study spec keys \\['colour'\\]"),
+        ({"name": "a b"}, "Study name 'a b'"),
+    ],
+)
+def test_spec_errors(changes, message):
+    with pytest.raises(ValueError, match=message):
+        StudySpec.from_dict(small_spec(**changes))
+
+
+def test_missing_zoo_entry(tmp_path):
+    (tmp_path / "rl2.yml").write_text(yaml.safe_dump({"sb3_meta/AntDir-v0": {"policy": "MlpRL2Policy"}}))
+    with pytest.raises(ValueError, match="No hyper-parameters for 'sb3_meta/PointNav-v0'"):
+        StudySpec.from_dict(small_spec(algorithms=["rl2"], zoo_config=str(tmp_path)))
+
+
+def test_keys_follow_settings():
+    base = {job.name for job in StudySpec.from_dict(small_spec()).jobs()}
+    changed = {
+        job.name
+        for job in StudySpec.from_dict(small_spec(hyperparams={"rl2": {"sb3_meta/PointNav-v0": {"n_envs": 3}}})).jobs()
+    }
+    # rl2's jobs get new keys (its results would be stale), maml's keep theirs
+    assert {name for name in base - changed} == {name for name in base if name.startswith("rl2")}
+    assert all(name.startswith("maml") for name in base & changed)
+
+
+def _results(root: Path) -> dict[str, dict]:
+    return {path.name: json.loads(path.read_text()) for path in sorted(root.glob("results/*/*.json"))}
+
+
+def test_run_and_rerun(tmp_path):
+    spec = StudySpec.from_dict(small_spec())
+    with LocalBackend(2) as backend:
+        store = run_study(spec, tmp_path, backend=backend, job_fn=fake_job, progress_bar=False)
+        assert len(_results(tmp_path)) == len(spec.jobs())
+        assert {job.name for job, _ in store.records()} == {job.name for job in spec.jobs()}
+        calls = (tmp_path / "calls.log").read_text().split()
+        assert sorted(calls) == sorted(job.name for job in spec.jobs())
+        run_study(spec, tmp_path, backend=backend, job_fn=fake_job, progress_bar=False)
+    assert (tmp_path / "calls.log").read_text().split() == calls, "a finished job ran again"
+    assert not list(tmp_path.rglob(".*tmp*")), "temporary files were left behind"
+
+
+def test_failed_jobs_reported_and_retried(tmp_path):
+    spec = StudySpec.from_dict(small_spec(algorithms=["rl2"], seeds=[0]))
+    with pytest.raises(StudyError, match=r"its meta-training .* failed") as error:
+        run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=failing_meta_train, progress_bar=False)
+    assert "RuntimeError: diverged" in str(error.value)
+    failed = [job for job in spec.jobs() if job.kind == "adapt" and job.train.split == "left"]
+    assert len(_results(tmp_path)) == len(spec.jobs()) - len(failed) - 1
+    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    assert len(_results(tmp_path)) == len(spec.jobs())
+
+
+def test_resume_after_kill(tmp_path):
+    spec_path = tmp_path / "spec.yml"
+    spec_path.write_text(yaml.safe_dump(small_spec()))
+    out = tmp_path / "out"
+    script = (
+        "from sb3_meta.consistency.backends import run_study\n"
+        "from sb3_meta.consistency.study import StudySpec\n"
+        "from tests.test_study import slow_fake_job\n"
+        f"run_study(StudySpec.from_yaml({str(spec_path)!r}), {str(out)!r}, n_workers=2, job_fn=slow_fake_job,"
+        " progress_bar=False)\n"
+    )
+    process = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(list(out.glob("results/*/*.json"))) < 8 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    # The driver and its workers die at once, mid-run.
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    before = _results(out)
+    spec = StudySpec.from_yaml(spec_path)
+    assert 8 <= len(before) < len(spec.jobs()), "the study was not killed mid-run"
+    calls_before = (out / "calls.log").read_text().split()
+    run_study(spec, out, n_workers=2, job_fn=fake_job, progress_bar=False)
+    after = _results(out)
+    assert set(after) == {f"{job.name}.json" for job in spec.jobs()}
+    assert all(after[name] == result for name, result in before.items()), "a stored result changed"
+    rerun = (out / "calls.log").read_text().split()[len(calls_before) :]
+    assert not {name.removesuffix(".json") for name in before} & set(rerun), "a finished job was computed twice"
+    assert Counter(rerun).most_common(1)[0][1] == 1
+
+
+def test_ray_backend_same_results(tmp_path):
+    ray = pytest.importorskip("ray")
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    run_study(spec, tmp_path / "local", n_workers=2, job_fn=fake_job, progress_bar=False)
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
+    try:
+        run_study(spec, tmp_path / "ray", backend="ray", job_fn=fake_job, progress_bar=False)
+    finally:
+        ray.shutdown()
+    local, on_ray = _results(tmp_path / "local"), _results(tmp_path / "ray")
+    assert len(local) == len(spec.jobs()) and local == on_ray
