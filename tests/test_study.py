@@ -77,8 +77,14 @@ def test_paper_studies_load():
         spec = StudySpec.from_yaml(path)
         counts[spec.name] = len(spec.jobs())
         assert len({job.name for job in spec.jobs()}) == counts[spec.name]
-    assert {"navigation", "sparse-navigation", "cheetah-velocity", "cheetah-vel-to-dir", "cheetah-ant-dir",
-            "navigation-quick"} <= set(counts)  # fmt: skip
+    assert {
+        "navigation",
+        "sparse-navigation",
+        "cheetah-velocity",
+        "cheetah-vel-to-dir",
+        "cheetah-ant-dir",
+        "navigation-quick",
+    } <= set(counts)
     # 3 algorithms x 3 seeds x (4 meta + 4 expert + 4 scratch + 16 x 3 adapt)
     assert counts["navigation"] == 3 * 3 * (4 + 4 + 4 + 48)
 
