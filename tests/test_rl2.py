@@ -145,6 +145,15 @@ def test_env_id_and_errors():
         RL2("MlpRL2Policy", NAV, n_envs=1, policy_kwargs=dict(rnn_type="rnn"))
 
 
+@pytest.mark.parametrize("value_loss", ["mse", "huber"])
+def test_value_losses(value_loss):
+    model = _model(n_steps=100, value_loss=value_loss, clip_range_vf=0.2)
+    model.learn(200)
+    assert np.isfinite(model.logger.name_to_value["train/value_loss"])
+    with pytest.raises(ValueError, match="Unknown value_loss 'l1'; accepted: mse, huber"):
+        _model(value_loss="l1")
+
+
 def test_logs_trial_and_per_episode_returns(tmp_path):
     model = _model(n_steps=200)
     model.set_logger(configure(str(tmp_path), ["csv"]))

@@ -37,6 +37,9 @@ from sb3_meta.common.normalization import ReturnScaler
 from sb3_meta.common.policies import RecurrentTrialPolicy
 from sb3_meta.envs import get_action_mask
 
+#: Value losses ``TrialRecurrentPPO`` accepts.
+VALUE_LOSSES = {"mse": th.nn.functional.mse_loss, "huber": th.nn.functional.smooth_l1_loss}
+
 SelfTrialRecurrentPPO = TypeVar("SelfTrialRecurrentPPO", bound="TrialRecurrentPPO")
 
 
@@ -51,6 +54,7 @@ class TrialRecurrentPPO(RecurrentPPO):
     :param env: an env id of the suite, a trial env, or a gymnasium meta-env (see ``make_trial_env``); ``None`` when
         loading
     :param normalize_reward: divide the rewards of the RL loss by the running deviation of the discounted return
+    :param value_loss: ``"mse"`` (SB3's) or ``"huber"`` (smooth L1, as the VariBAD reference code's PPO)
     :param sequence_length: cut sequences at most this long for backpropagation through time (from the stored
         states); ``None``: whole trial segments of the rollout
     :param episodes_per_trial: inner episodes per trial when ``env`` is an env id or an env without trials
@@ -79,6 +83,7 @@ class TrialRecurrentPPO(RecurrentPPO):
         max_grad_norm: float = 0.5,
         target_kl: float | None = None,
         normalize_reward: bool = True,
+        value_loss: str = "mse",
         sequence_length: int | None = None,
         episodes_per_trial: int | None = None,
         n_envs: int = 16,
@@ -117,6 +122,9 @@ class TrialRecurrentPPO(RecurrentPPO):
             device=device,
             _init_setup_model=False,
         )
+        if value_loss not in VALUE_LOSSES:
+            raise ValueError(f"Unknown value_loss {value_loss!r}; accepted: {', '.join(VALUE_LOSSES)}")
+        self.value_loss = value_loss
         self.sequence_length = sequence_length
         # Built here, not in _setup_model, so that load() restores the saved statistics.
         self.reward_scaler = ReturnScaler(gamma) if normalize_reward else None
@@ -245,7 +253,7 @@ class TrialRecurrentPPO(RecurrentPPO):
                 policy_loss = policy_loss.mean()
                 if clip_range_vf is not None:
                     values = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
-                value_loss = th.nn.functional.mse_loss(batch.returns, values)
+                value_loss = VALUE_LOSSES[self.value_loss](values, batch.returns)
                 # Without an analytical entropy, estimate it by the log-probabilities, as SB3 does.
                 entropy_loss = th.mean(log_prob) if entropy is None else -th.mean(entropy[batch.mask])
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss

@@ -43,6 +43,7 @@ class RL2(MetaAlgorithmMixin, TrialRecurrentPPO):
     :param max_grad_norm: maximum gradient norm
     :param target_kl: stop an update early past this approximate KL (``None``: no limit)
     :param normalize_reward: scale the rewards of the RL loss by the running deviation of the discounted return
+    :param value_loss: ``"mse"`` or ``"huber"`` (the reference code's, with its clipped value loss: ``clip_range_vf``)
     :param sequence_length: cut sequences for backpropagation through time at most this long; ``None``: whole trial
         segments of the rollout, as the reference code
     :param episodes_per_trial: inner episodes per trial for an env id (default 3 for navigation, 2 for MuJoCo) or an
@@ -80,6 +81,7 @@ class RL2(MetaAlgorithmMixin, TrialRecurrentPPO):
         max_grad_norm: float = 0.5,
         target_kl: float | None = None,
         normalize_reward: bool = True,
+        value_loss: str = "mse",
         sequence_length: int | None = None,
         episodes_per_trial: int | None = None,
         n_envs: int = 16,
@@ -109,6 +111,7 @@ class RL2(MetaAlgorithmMixin, TrialRecurrentPPO):
             max_grad_norm=max_grad_norm,
             target_kl=target_kl,
             normalize_reward=normalize_reward,
+            value_loss=value_loss,
             sequence_length=sequence_length,
             episodes_per_trial=episodes_per_trial,
             n_envs=n_envs,
