@@ -48,7 +48,9 @@ class TrialRecurrentPPO(RecurrentPPO):
     Recurrent PPO on trials (BAMDP episodes), with whole-sequence minibatches.
 
     Parameters not listed are ``RecurrentPPO``'s (``batch_size`` counts steps: a minibatch holds whole sequences
-    totalling about that many).
+    totalling about that many). The defaults are the point-robot settings that RL² and VariBAD share in the VariBAD
+    reference code (DESIGN.md section 4): 16 x 600 steps per update, 2 epochs of 8 minibatches, clip 0.1, lr 7e-4,
+    gamma 0.99, GAE lambda 0.9, entropy coefficient 1e-3, reward normalisation.
 
     :param policy: a ``RecurrentTrialPolicy`` class or a name in ``policy_aliases``
     :param env: an env id of the suite, a trial env, or a gymnasium meta-env (see ``make_trial_env``); ``None`` when
