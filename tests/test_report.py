@@ -120,3 +120,13 @@ def test_pairs_csv(study):
 def test_report_needs_a_study(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"no study\.json"):
         write_report(tmp_path)
+
+
+def test_report_ignores_results_of_an_earlier_spec(tmp_path):
+    old = small_spec(algorithms={"maml": {"modes": ["gradient"]}}, seeds=[0])
+    new = {**old, "budgets": {**old["budgets"], "adaptation": 800}}
+    for spec in (old, new):
+        run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    rows = read_csv(write_report(tmp_path) / "pairs.csv")
+    assert len(rows) == 4 and all(row["n_tasks"] == "1" for row in rows)
+    assert "8 of 8 jobs have results" in (tmp_path / "report" / "index.html").read_text()

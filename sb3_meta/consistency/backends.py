@@ -217,9 +217,13 @@ def run_study(
 
 
 def spec_summary(spec: StudySpec) -> dict[str, Any]:
-    """The parts of a spec that the report needs to lay out its grids (written to ``ROOT/study.json``)."""
+    """
+    What the report needs of a spec (written to ``ROOT/study.json``): the grid's layout, and the names of the study's
+    jobs, so that results of an earlier version of the spec in the same folder stay out of the report.
+    """
     return {
         "name": spec.name,
+        "jobs": [job.name for job in spec.jobs()],
         "description": spec.description,
         "train": [condition.to_dict() for condition in spec.train],
         "test": [condition.to_dict() for condition in spec.test],

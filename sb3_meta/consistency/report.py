@@ -83,16 +83,16 @@ def _baseline_key(job: Job) -> tuple:
     return job.algorithm, job.test, job.seed, task
 
 
-def pair_values(store: ResultStore) -> list[PairValue]:
+def pair_values(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[PairValue]:
     """
-    Compute score and rate for every stored adaptation whose baseline is stored too.
+    Compute score and rate for every adaptation whose baseline is among the records too.
 
-    :param store: the study's results
+    :param records: (job, result) of a study (``ResultStore.records()``)
     :return: one value per algorithm x mode x train x test x seed
     """
     baselines: dict[tuple, LearningCurve] = {}
     adaptations: list[tuple[Job, LearningCurve]] = []
-    for job, result in store.records():
+    for job, result in records:
         if job.kind in ("expert", "scratch"):
             baselines[_baseline_key(job)] = LearningCurve.from_dict(result["curve"])
         elif job.kind == "adapt":
@@ -284,8 +284,10 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     (out / "heatmaps").mkdir(parents=True, exist_ok=True)
     (out / "curves").mkdir(parents=True, exist_ok=True)
     store = ResultStore(root)
-    records = list(store.records())
-    values = pair_values(store)
+    # Results of an earlier version of the spec may share the folder: only this version's jobs count.
+    names = set(study["jobs"])
+    records = [(job, result) for job, result in store.records() if job.name in names]
+    values = pair_values(records)
     train = [Condition.from_dict(c) for c in study["train"]]
     test = [Condition.from_dict(c) for c in study["test"]]
     with_env = len({c.env_id for c in train + test}) > 1
@@ -384,16 +386,18 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None) 
         name = f"curves/{algorithm}-{mode}.png"
         _curves(out / name, records, algorithm, mode, layout)
         images[f"{setting_of(mode)} curves"].append((name, f"{method_name(algorithm, mode)}: adaptation curves"))
-    (out / "index.html").write_text(_index_html(study, markdown, images, len(records)))
+    (out / "index.html").write_text(_index_html(study, markdown, images, len(records), len(names)))
     return out
 
 
-def _index_html(study: dict[str, Any], markdown: str, images: dict[str, list[tuple[str, str]]], n_results: int) -> str:
+def _index_html(
+    study: dict[str, Any], markdown: str, images: dict[str, list[tuple[str, str]]], n_results: int, n_jobs: int
+) -> str:
     title = html.escape(f"Consistency study {study['name']}")
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title></head><body>",
         f"<h1>{title}</h1><p>{html.escape(study.get('description', ''))}</p>",
-        f"<p>{n_results} job results; seeds {html.escape(str(study['seeds']))}; budgets (frames) "
+        f"<p>{n_results} of {n_jobs} jobs have results; seeds {html.escape(str(study['seeds']))}; budgets (frames) "
         f"{html.escape(json.dumps(study['budgets']))}.</p>",
         "<p><a href='summary.md'>summary.md</a> · <a href='summary.csv'>summary.csv</a> · "
         "<a href='pairs.csv'>pairs.csv</a></p>",
