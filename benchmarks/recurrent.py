@@ -56,8 +56,10 @@ def _common(seed: int) -> dict[str, Any]:
 
 def build(name: str, seed: int):
     """:return: the model of a benchmark row"""
-    if name == "RecurrentPPO":
-        policy_kwargs = dict(lstm_hidden_size=128, net_arch=dict(pi=[128], vf=[128]))
+    if name.startswith("RecurrentPPO"):
+        policy_kwargs: dict[str, Any] = dict(lstm_hidden_size=128, net_arch=dict(pi=[128], vf=[128]))
+        if name == "RecurrentPPO (shared LSTM)":  # one LSTM as RL2's, its critic gradient detached
+            policy_kwargs.update(shared_lstm=True, enable_critic_lstm=False)
         env = _make_env(seed)
         return RecurrentPPO("MlpLstmPolicy", env, clip_range=0.1, policy_kwargs=policy_kwargs, **_common(seed))
     rnn_type = {"RL2 (LSTM)": "lstm", "RL2 (GRU)": "gru"}[name]
@@ -97,7 +99,13 @@ def measure(names: list[str], rounds: int, seed: int) -> dict[str, tuple[float, 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=4, help="timed updates per row, the rows taking turns")
-    parser.add_argument("--rows", nargs="+", default=["RecurrentPPO", "RL2 (LSTM)", "RL2 (GRU)"])
+    parser.add_argument(
+        "--rows",
+        nargs="+",
+        default=["RecurrentPPO", "RL2 (LSTM)", "RL2 (GRU)"],
+        choices=["RecurrentPPO", "RecurrentPPO (shared LSTM)", "RL2 (LSTM)", "RL2 (GRU)"],
+        help="RecurrentPPO is sb3-contrib's default: separate actor and critic LSTMs",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     th.set_num_threads(1)
