@@ -75,7 +75,7 @@ def make_trial_env(
     unwrapped_meta_env(env)
     if episodes_per_trial is None:
         env_id = env.spec.id if env.spec is not None else None
-        episodes_per_trial = DEFAULT_EPISODES_PER_TRIAL.get(env_id)
+        episodes_per_trial = DEFAULT_EPISODES_PER_TRIAL.get(env_id) if env_id is not None else None
         if episodes_per_trial is None:
             raise ValueError(f"Pass episodes_per_trial for an env without trials and without a known id ({env_id!r})")
     return Monitor(TrialWrapper(env, episodes_per_trial))

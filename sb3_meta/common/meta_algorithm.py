@@ -50,6 +50,7 @@ class MetaAlgorithmMixin:
         callback: BaseCallback | list[BaseCallback] | None = None,
         progress_bar: bool = False,
         eval_env: VecEnv | None = None,
+        seed: int | None = None,
     ) -> AdaptationResult:
         """
         Adapt this meta-trained model to an out-of-distribution task or split; see ``sb3_meta.adaptation.adapt_ood``.
@@ -62,6 +63,7 @@ class MetaAlgorithmMixin:
         :param callback: extra callbacks for the adaptation's training
         :param progress_bar: show a progress bar
         :param eval_env: the env to evaluate on (``None``: a copy of ``env``'s tasks)
+        :param seed: seed of the adaptation (the model's random generators and the evaluation env)
         """
         # Imported here: adaptation builds on the algorithms (DESIGN.md section 2), not the other way round.
         from sb3_meta.adaptation import adapt_ood
@@ -76,6 +78,7 @@ class MetaAlgorithmMixin:
             callback=callback,
             progress_bar=progress_bar,
             eval_env=eval_env,
+            seed=seed,
         )
 
     def evaluate_return(self, env: VecEnv, n_eval_trials: int, meta_test: bool = True) -> tuple[float, np.ndarray]:

@@ -63,6 +63,8 @@ class TrialEmbedding(BaseFeaturesExtractor):
         self.embedding = nn.Linear(sum(size[1] for size in sizes), sum(size[0] for size in sizes))
         self.register_buffer("weight_mask", th.block_diag(*(th.ones(size) for size in sizes)), persistent=False)
 
+    weight_mask: th.Tensor
+
     def forward(self, observations: th.Tensor) -> th.Tensor:
         done = self.layout.done
         embedded = nn.functional.linear(
@@ -127,7 +129,7 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         distribution = self._get_action_dist_from_latent(latent_pi)
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
-        return actions.reshape((-1, *self.action_space.shape)), values, log_prob, state
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob, state  # type: ignore[misc]
 
     def get_distribution(  # type: ignore[override]
         self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
@@ -162,7 +164,8 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
             actions = actions.long().flatten()
         if self.action_mask is None:
             return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
-        normal = distribution.distribution  # per-dimension Gaussian: count the meaningful dimensions only
+        normal: th.distributions.Normal = distribution.distribution  # type: ignore[assignment]
+        # The per-dimension Gaussian: count the meaningful dimensions only.
         log_prob = (normal.log_prob(actions) * self.action_mask).sum(dim=1)
         return self.value_net(latent_vf), log_prob, (normal.entropy() * self.action_mask).sum(dim=1)
 
@@ -208,6 +211,7 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         """
         self.set_training_mode(False)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
+        assert isinstance(obs_tensor, th.Tensor), "trial observations are flat boxes"
         n_envs = obs_tensor.shape[0]
         with th.no_grad():
             states = (
@@ -217,7 +221,7 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
             )
             starts = th.zeros(n_envs) if episode_start is None else th.as_tensor(episode_start, dtype=th.float32)
             actions, states = self._predict(obs_tensor, states, starts.to(self.device), deterministic)
-        numpy_actions = actions.cpu().numpy().reshape((-1, *self.action_space.shape))
+        numpy_actions = actions.cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc, arg-type]
         if isinstance(self.action_space, spaces.Box):
             numpy_actions = (
                 self.unscale_action(numpy_actions)

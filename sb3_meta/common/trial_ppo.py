@@ -101,7 +101,7 @@ class TrialRecurrentPPO(RecurrentPPO):
         if env is not None:
             env = make_trial_env(env, episodes_per_trial, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
         super().__init__(
-            policy,
+            policy,  # type: ignore[arg-type]
             env,  # type: ignore[arg-type]
             learning_rate=learning_rate,
             n_steps=n_steps,
@@ -165,8 +165,9 @@ class TrialRecurrentPPO(RecurrentPPO):
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         # The same rule as the constructor's: trial envs as they are, gymnasium meta-envs in trials, errors otherwise.
-        super().set_env(make_trial_env(env), force_reset=force_reset)
-        self.policy.set_action_mask(get_action_mask(self.env))
+        trial_env = make_trial_env(env)
+        super().set_env(trial_env, force_reset=force_reset)
+        self.policy.set_action_mask(get_action_mask(trial_env))
         self._last_states = self.policy.initial_state(self.n_envs)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
@@ -190,18 +191,17 @@ class TrialRecurrentPPO(RecurrentPPO):
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()
-        box = isinstance(self.action_space, spaces.Box)
-        low, high = (self.action_space.low, self.action_space.high) if box else (None, None)
+        bounds = (self.action_space.low, self.action_space.high) if isinstance(self.action_space, spaces.Box) else None
         while n_steps < n_rollout_steps:
             # Inference mode rather than no_grad: a tenth less per-operation overhead, and nothing collected here is
             # differentiated later (the buffer keeps numpy copies).
             with th.inference_mode():
-                obs_tensor = obs_as_tensor(self._last_obs, self.device)
+                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
                 episode_starts = th.as_tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
                 actions, values, log_probs, states = self.policy(obs_tensor, self._last_states, episode_starts)
             actions = actions.cpu().numpy()
             # np.minimum/np.maximum: the same as np.clip at a fraction of its dispatch cost on arrays this small.
-            clipped_actions = np.minimum(np.maximum(actions, low), high) if box else actions
+            clipped_actions = actions if bounds is None else np.minimum(np.maximum(actions, bounds[0]), bounds[1])
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             self.num_timesteps += env.num_envs
             callback.update_locals(locals())
@@ -227,7 +227,8 @@ class TrialRecurrentPPO(RecurrentPPO):
             self._last_states = states
         with th.inference_mode():
             episode_starts = th.as_tensor(dones, dtype=th.float32, device=self.device)
-            values = self.policy.predict_values(obs_as_tensor(new_obs, self.device), states, episode_starts)
+            obs_tensor = obs_as_tensor(new_obs, self.device)  # type: ignore[arg-type]
+            values = self.policy.predict_values(obs_tensor, states, episode_starts)  # type: ignore[arg-type]
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
         callback.update_locals(locals())
         callback.on_rollout_end()

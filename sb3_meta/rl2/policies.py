@@ -6,6 +6,7 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
@@ -56,7 +57,7 @@ class RL2Policy(RecurrentTrialPolicy):
             raise ValueError("RL2Policy has one embedding and one recurrent net for actor and critic")
         features_extractor_kwargs = dict(features_extractor_kwargs or {})
         if issubclass(features_extractor_class, TrialEmbedding):
-            features_extractor_kwargs.setdefault("action_dim", action_space.shape[0])
+            features_extractor_kwargs.setdefault("action_dim", get_action_dim(action_space))
         self.rnn_type, self.hidden_size, self.n_rnn_layers = rnn_type, hidden_size, n_rnn_layers
         super().__init__(
             observation_space,
@@ -84,6 +85,7 @@ class RL2Policy(RecurrentTrialPolicy):
     ) -> tuple[th.Tensor, th.Tensor, RecurrentState]:
         n_seq, seq_len = obs.shape[:2]
         features = self.extract_features(obs.reshape(n_seq * seq_len, *obs.shape[2:]))
+        assert isinstance(features, th.Tensor), "one embedding for actor and critic"
         output, state = process_sequences(self.rnn, features.view(n_seq, seq_len, -1), state, episode_starts)
         output = output.reshape(n_seq * seq_len, -1)
         return self.mlp_extractor.forward_actor(output), self.mlp_extractor.forward_critic(output), state
