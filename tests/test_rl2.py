@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -139,6 +140,8 @@ def test_env_id_and_errors():
     model = RL2("MlpRL2Policy", NAV, n_envs=3, episodes_per_trial=2, env_kwargs={"split": "left"}, seed=0)
     assert model.n_envs == 3 and model.get_env().get_attr("episodes_per_trial") == [2, 2, 2]
     assert model.get_env().get_attr("split")[0] == "left"
+    single = RL2("MlpRL2Policy", gym.make(NAV), n_steps=100, batch_size=100)  # a gymnasium meta-env: put in trials
+    assert single.get_env().get_attr("episodes_per_trial") == [3]
     with pytest.raises(ValueError, match="does not run trials"):
         RL2("MlpRL2Policy", make_meta_vec_env(NAV, n_envs=2))
     with pytest.raises(ValueError, match="Unknown rnn_type 'rnn'"):
