@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 
@@ -132,6 +133,13 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
 
     cls, env_id, hyperparams, _ = _load(args)
     task = yaml.safe_load(args.task) if args.task else None
+    if task is None and args.mode == "gradient":
+        # Gradient adaptation needs one task: draw it from the test split, as a study does.
+        from sb3_meta.consistency.study import Condition
+
+        space = Condition(env_id, args.split).task_space()
+        task = [float(x) for x in space.sample(np.random.default_rng(args.seed))]
+        print(f"Test task drawn from split {args.split!r} with seed {args.seed}: {task}")
     n_envs = args.n_envs or hyperparams.get("n_envs", 1)
     episodes_per_trial = hyperparams.get("episodes_per_trial")
     env = make_meta_vec_env(
@@ -246,7 +254,9 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("--split", required=True, help="the test split, e.g. right")
     command.add_argument("--mode", required=True, choices=modes)
     command.add_argument("--budget", required=True, type=_number, help="adaptation frames, e.g. 2e6")
-    command.add_argument("--task", default=None, help="the single test task for --mode gradient, e.g. [1.0,0.0]")
+    command.add_argument(
+        "--task", default=None, help="the test task for --mode gradient, e.g. [1.0,0.0] (default: drawn from the split)"
+    )
     command.add_argument("--algo", choices=algorithms, default=None, help="default: read from the logs folder")
     command.add_argument("--env", default=None, help="default: read from the logs folder")
     command.add_argument("--n-envs", type=int, default=None, help="default: the model's config")

@@ -91,5 +91,26 @@ def test_train_adapt_enjoy(tmp_path, capsys):
     )
     result = json.loads(output.read_text())
     assert result["mode"] == "in_context" and result["split"] == "right" and result["budget"] == 1000
+    assert (
+        main(
+            [
+                "adapt",
+                str(run / "best_model.zip"),
+                "--split",
+                "right",
+                "--mode",
+                "gradient",
+                "--budget",
+                "200",
+                "--eval-trials",
+                "2",
+                "-o",
+                str(output),
+            ]
+        )
+        == 0
+    )
+    result = json.loads(output.read_text())
+    assert result["mode"] == "gradient" and len(result["task"]) == 2 and result["curve"]["frames"][0] == 0
     assert main(["enjoy", str(run / "best_model.zip"), "--split", "right", "--n-trials", "2"]) == 0
     assert "episode 1 of the trial: return" in capsys.readouterr().out

@@ -196,14 +196,25 @@ def test_resume_after_kill(tmp_path):
     assert Counter(rerun).most_common(1)[0][1] == 1
 
 
+def dies_once(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, but the worker process of the first meta-training dies the first time it runs it."""
+    marker = store.root / "died"
+    if job.kind == "meta_train" and not marker.exists():
+        marker.write_text(job.name)
+        os._exit(1)
+    return fake_job(job, store, progress_bar)
+
+
 def test_ray_backend_same_results(tmp_path):
     ray = pytest.importorskip("ray")
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
     run_study(spec, tmp_path / "local", n_workers=2, job_fn=fake_job, progress_bar=False)
     ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
     try:
-        run_study(spec, tmp_path / "ray", backend="ray", job_fn=fake_job, progress_bar=False)
+        run_study(spec, tmp_path / "ray", backend="ray", job_fn=dies_once, progress_bar=False)
     finally:
         ray.shutdown()
     local, on_ray = _results(tmp_path / "local"), _results(tmp_path / "ray")
+    assert (tmp_path / "ray" / "died").exists(), "no worker died"
+    # The job whose worker died was retried: the same result files as the local run.
     assert len(local) == len(spec.jobs()) and local == on_ray
