@@ -172,8 +172,8 @@ class TrialRecurrentPPO(RecurrentPPO):
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         # Per-episode-index returns are logged by every learn(), not only when the user remembers a callback.
-        callbacks = callback if isinstance(callback, list) else [callback]
-        callbacks = [item if isinstance(item, BaseCallback) else ConvertCallback(item) for item in callbacks]
+        given = [item for item in (callback if isinstance(callback, list) else [callback]) if item is not None]
+        callbacks = [item if isinstance(item, BaseCallback) else ConvertCallback(item) for item in given]
         return super()._init_callback([*callbacks, TrialLoggerCallback(self._stats_window_size)], progress_bar)
 
     def collect_rollouts(
