@@ -160,8 +160,6 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         latent_pi, latent_vf, _ = self._latents(obs, state, episode_starts)
         distribution = self._get_action_dist_from_latent(latent_pi)
         actions = actions.reshape((latent_pi.shape[0], *actions.shape[2:]))
-        if isinstance(self.action_space, spaces.Discrete):
-            actions = actions.long().flatten()
         if self.action_mask is None:
             return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
         normal: th.distributions.Normal = distribution.distribution  # type: ignore[assignment]

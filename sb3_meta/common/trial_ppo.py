@@ -136,6 +136,8 @@ class TrialRecurrentPPO(RecurrentPPO):
 
     def _setup_model(self) -> None:
         # Overridden: RecurrentPPO's builds LSTM state buffers from ``policy.lstm_actor``; ours store any state.
+        if not isinstance(self.action_space, spaces.Box):
+            raise ValueError(f"Trials need Box actions (TrialObsLayout), got {self.action_space}")
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
@@ -191,7 +193,8 @@ class TrialRecurrentPPO(RecurrentPPO):
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()
-        bounds = (self.action_space.low, self.action_space.high) if isinstance(self.action_space, spaces.Box) else None
+        assert isinstance(self.action_space, spaces.Box), "trial envs have Box actions"
+        low, high = self.action_space.low, self.action_space.high
         while n_steps < n_rollout_steps:
             # Inference mode rather than no_grad: a tenth less per-operation overhead, and nothing collected here is
             # differentiated later (the buffer keeps numpy copies).
@@ -201,7 +204,7 @@ class TrialRecurrentPPO(RecurrentPPO):
                 actions, values, log_probs, states = self.policy(obs_tensor, self._last_states, episode_starts)
             actions = actions.cpu().numpy()
             # np.minimum/np.maximum: the same as np.clip at a fraction of its dispatch cost on arrays this small.
-            clipped_actions = actions if bounds is None else np.minimum(np.maximum(actions, bounds[0]), bounds[1])
+            clipped_actions = np.minimum(np.maximum(actions, low), high)
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             self.num_timesteps += env.num_envs
             callback.update_locals(locals())
@@ -209,8 +212,6 @@ class TrialRecurrentPPO(RecurrentPPO):
                 return False
             self._update_info_buffer(infos, dones)
             n_steps += 1
-            if isinstance(self.action_space, spaces.Discrete):
-                actions = actions.reshape(-1, 1)
             if self.reward_scaler is not None:
                 rewards = self.reward_scaler(rewards, dones)
             rollout_buffer.add(
