@@ -229,8 +229,11 @@ def test_varibad_gradient_adaptation_beats_in_context_out_of_distribution(tmp_pa
     def test_env(seed):
         return make_meta_vec_env(NAV, task=[1.0, 0.0], n_envs=8, seed=seed, episodes_per_trial=2)
 
-    frozen = VariBAD.load(tmp_path / "left").adapt_ood(test_env(1), "in_context", 48_000, n_eval_trials=8, seed=0)
+    budget = 96_000
+    frozen = VariBAD.load(tmp_path / "left").adapt_ood(test_env(1), "in_context", budget, n_eval_trials=8, seed=0)
     gradient = VariBAD.load(tmp_path / "left").adapt_ood(
-        test_env(1), "gradient", 48_000, eval_freq=16_000, n_eval_trials=8, seed=0
+        test_env(1), "gradient", budget, eval_freq=8_000, n_eval_trials=8, seed=0
     )
-    assert gradient.curve.returns[-1] > frozen.curve.returns[-1] + 5
+    # In context the policy keeps walking left (about -157 per episode); gradient adaptation dips, then turns right.
+    assert gradient.curve.frames[-1] == budget
+    assert gradient.curve.returns[-1] > frozen.curve.returns[-1] + 25
