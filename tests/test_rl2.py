@@ -175,13 +175,14 @@ def test_logs_trial_and_per_episode_returns(tmp_path):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_learns_dense_navigation(seed):
     env = make_meta_vec_env(NAV, split="all", n_envs=16, seed=seed, episodes_per_trial=2)
-    # More passes over smaller rollouts than the reference defaults, which are tuned for 5e7 frames, not 3e5.
+    # More passes over smaller rollouts than the reference defaults, which are tuned for 5e7 frames, not 6e5. At half
+    # this budget some seeds (or rounding-level changes, such as a fused optimiser) had not learnt yet.
     model = RL2(
         "MlpRL2Policy", env, n_steps=200, batch_size=400, n_epochs=8, learning_rate=5e-4, ent_coef=0.0, seed=seed
     )
     eval_env = make_meta_vec_env(NAV, split="all", n_envs=8, seed=100 + seed, episodes_per_trial=2)
     before, _ = evaluate_meta(model, eval_env, n_trials=32)
-    model.learn(320_000)
+    model.learn(640_000)
     after, _ = evaluate_meta(model, eval_env, n_trials=32)
     # The untrained policy stays near the origin (about -100 per episode), which is also the best a policy that
     # ignores the rewards can do on the full circle: beating it by a clear margin needs adaptation within the trial.
