@@ -171,8 +171,8 @@ class PadObservationAction(gym.Wrapper):
         # Padding dimensions get unbounded ranges like the MuJoCo bodies' own, so that the padded spaces of two
         # bodies are equal and a checkpoint of one loads on the other.
         extra_obs = obs_size - self._obs_dim
-        low = np.concatenate([obs_space.low, np.full(extra_obs, -np.inf)])
-        high = np.concatenate([obs_space.high, np.full(extra_obs, np.inf)])
+        low = np.concatenate([obs_space.low, np.full(extra_obs, -np.inf)]).astype(obs_space.dtype)
+        high = np.concatenate([obs_space.high, np.full(extra_obs, np.inf)]).astype(obs_space.dtype)
         self.observation_space = spaces.Box(low, high, dtype=obs_space.dtype)
         # Dimensions that reach no simulator keep the body's common range [-1, 1] so policies see one box.
         extra = action_size - self._action_dim
