@@ -237,3 +237,22 @@ def test_varibad_gradient_adaptation_beats_in_context_out_of_distribution(tmp_pa
     # In context the policy keeps walking left (about -157 per episode); gradient adaptation dips, then turns right.
     assert gradient.curve.frames[-1] == budget
     assert gradient.curve.returns[-1] > frozen.curve.returns[-1] + 25
+
+
+@pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
+def test_baselines_start_from_an_untrained_copy(algorithm):
+    from sb3_meta.adaptation import expert_baseline, init_return, scratch_baseline, untrained_copy
+
+    model = small_model(algorithm)
+    model.learn(800)
+    trained = tensors(model)
+    fresh = untrained_copy(model, seed=5)
+    assert type(fresh) is type(model) and fresh.seed == 5 and fresh.n_envs == model.n_envs
+    assert any(not th.equal(value, trained[name]) for name, value in tensors(fresh).items())
+    assert {name: value.shape for name, value in tensors(fresh).items()} == {n: v.shape for n, v in trained.items()}
+    expert = expert_baseline(model, nav_env(algorithm, task=[1.0, 0.0]), 800, eval_freq=800, n_eval_trials=2, seed=5)
+    scratch = scratch_baseline(model, nav_env(algorithm, split="right"), 800, eval_freq=800, n_eval_trials=2, seed=5)
+    assert (expert.mode, scratch.mode) == ("gradient", "cmt")
+    assert init_return(expert) == expert.curve.returns[0]
+    for name, value in tensors(model).items():  # the adapted model itself is left as it was
+        th.testing.assert_close(value, trained[name], rtol=0, atol=0)
