@@ -206,7 +206,8 @@ def dies_once(job: Job, store: ResultStore, progress_bar: bool) -> dict:
 
 
 def test_ray_backend_same_results(tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray
+
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
     run_study(spec, tmp_path / "local", n_workers=2, job_fn=fake_job, progress_bar=False)
     ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
@@ -218,3 +219,36 @@ def test_ray_backend_same_results(tmp_path):
     assert (tmp_path / "ray" / "died").exists(), "no worker died"
     # The job whose worker died was retried: the same result files as the local run.
     assert len(local) == len(spec.jobs()) and local == on_ray
+
+
+def test_real_jobs_end_to_end(tmp_path):
+    # The real job function on tiny budgets: checkpoints, baselines and adaptations, then the report's tables.
+    from sb3_meta.consistency.report import write_report
+
+    spec = StudySpec.from_dict(
+        small_spec(
+            algorithms={"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
+            seeds=[0],
+            budgets={"meta_train": 1200, "adaptation": 800, "multi_task": 800},
+            n_eval_trials=2,
+            hyperparams={
+                "rl2": {
+                    "sb3_meta/PointNav-v0": {"n_envs": 2, "episodes_per_trial": 2, "n_steps": 200, "batch_size": 200}
+                },
+                "maml": {"sb3_meta/PointNav-v0": {"n_envs": 4, "meta_batch_size": 2, "fast_batch_size": 2}},
+            },
+        )
+    )
+    store = run_study(spec, tmp_path, n_workers=2, progress_bar=False)
+    records = list(store.records())
+    assert len(records) == len(spec.jobs())
+    assert all(
+        (tmp_path / "checkpoints" / result["checkpoint"]).exists()
+        for job, result in records
+        if job.kind == "meta_train"
+    )
+    for job, result in records:
+        if job.kind != "meta_train":
+            assert result["curve"]["frames"][0] == 0 and result["algorithm"] in ("RL2", "MAML")
+    report = write_report(tmp_path)
+    assert (report / "summary.csv").exists() and (report / "index.html").exists()
