@@ -50,7 +50,9 @@ class _EvaluationCallback(BaseCallback):
             self._evaluate()
 
     def _evaluate(self) -> None:
-        value, per_episode = self.model.evaluate_return(self.eval_env, self.n_eval_trials, meta_test=self.meta_test)
+        # Every sb3-meta algorithm has evaluate_return (MetaAlgorithmMixin).
+        evaluate = self.model.evaluate_return  # type: ignore[attr-defined]
+        value, per_episode = evaluate(self.eval_env, self.n_eval_trials, meta_test=self.meta_test)
         self.frames.append(self.num_timesteps - self._start)
         self.returns.append(float(value))
         self.episode_returns.append([float(item) for item in per_episode])

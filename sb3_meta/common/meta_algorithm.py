@@ -103,7 +103,7 @@ class MetaAlgorithmMixin:
         :param env: the adaptation env
         :param mode: ``"gradient"`` or ``"cmt"``
         """
-        if env.num_envs != self.n_envs:  # type: ignore[attr-defined]
+        if env.num_envs != self.n_envs:  # type: ignore[attr-defined,has-type]
             parameters = self.get_parameters()  # type: ignore[attr-defined]
             self.n_envs = env.num_envs
             self._setup_model()  # type: ignore[attr-defined]

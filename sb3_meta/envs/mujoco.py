@@ -40,7 +40,7 @@ class _MujocoMetaEnv(MetaEnv):
         info["task"] = self._task.copy()
         return obs, info
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.float64, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = super().step(action)  # type: ignore[misc]
         info["task"] = self._task.copy()
         return obs, reward, terminated, truncated, info

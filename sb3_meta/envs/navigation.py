@@ -62,8 +62,8 @@ class PointNavEnv(MetaEnv, gym.Env):
 
     def __init__(self, split: str | TaskSpace = "all", task: Sequence[float] | np.ndarray | None = None) -> None:
         self._init_task(split, task)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space: spaces.Box = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._position = np.zeros(2)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
@@ -152,7 +152,7 @@ class PointNavVecEnv(VecEnv):
         self.max_episode_steps = max_episode_steps
         action_space = self._prototype.action_space
         self.layout = TrialObsLayout(2, 2) if episodes_per_trial else None
-        observation_space = (
+        observation_space: spaces.Box = (
             trial_observation_space(self._prototype.observation_space, action_space)
             if episodes_per_trial
             else self._prototype.observation_space
@@ -167,7 +167,7 @@ class PointNavVecEnv(VecEnv):
         self._positions = np.zeros((n_envs, 2))
         self._delta = np.zeros((n_envs, 2))
         self._distance = np.zeros(n_envs)
-        self._obs = np.zeros((n_envs, *observation_space.shape), dtype=np.float32)
+        self._obs = np.zeros((n_envs, observation_space.shape[0]), dtype=np.float32)
         self._step_in_episode = 0
         self._episode_index = 0
         self._episode_returns = np.zeros(n_envs)
@@ -185,10 +185,11 @@ class PointNavVecEnv(VecEnv):
         if fixed is not None:
             self._set_task(index, fixed)
             return
-        if self._rngs[index] is None:
+        rng = self._rngs[index]
+        if rng is None:
             # As gymnasium does for an env reset without a seed: a generator from fresh entropy.
-            self._rngs[index] = np.random.default_rng()
-        self._set_task(index, self.task_space.sample(self._rngs[index]))
+            rng = self._rngs[index] = np.random.default_rng()
+        self._set_task(index, self.task_space.sample(rng))
 
     def _start_trials(self) -> None:
         for index in range(self.num_envs):

@@ -15,7 +15,7 @@ from sb3_meta.envs.core import MetaEnv
 from sb3_meta.envs.navigation import MAX_EPISODE_STEPS as NAVIGATION_STEPS
 from sb3_meta.envs.navigation import PointNavVecEnv
 from sb3_meta.envs.tasks import TaskSpace
-from sb3_meta.envs.wrappers import PadObservationAction, TrialWrapper
+from sb3_meta.envs.wrappers import PadObservationAction, TrialWrapper, flat_box
 
 _MUJOCO_STEPS = 200
 #: id -> (entry point, episode length) of every meta-env of the suite.
@@ -47,7 +47,7 @@ def check_env_id(env_id: str) -> str:
 def env_sizes(env_id: str) -> tuple[int, int]:
     """:return: (observation size, action size) of a meta-env of the suite"""
     env = gym.make(check_env_id(env_id))
-    sizes = (env.observation_space.shape[0], env.action_space.shape[0])
+    sizes = (flat_box(env.observation_space, "observation").shape[0], flat_box(env.action_space, "action").shape[0])
     env.close()
     return sizes
 
@@ -168,8 +168,11 @@ def describe_meta_vec_env(env: VecEnv) -> dict[str, Any]:
     if fixed_task is not None:
         description["task"] = fixed_task
     if get_action_mask(env) is not None:
-        obs_size = env.observation_space.shape[0] - (env.action_space.shape[0] + 2 if episodes_per_trial else 0)
-        description["pad_to"] = (obs_size, env.action_space.shape[0])
+        action_size = flat_box(env.action_space, "action").shape[0]
+        obs_size = flat_box(env.observation_space, "observation").shape[0] - (
+            action_size + 2 if episodes_per_trial else 0
+        )
+        description["pad_to"] = (obs_size, action_size)
     return description
 
 

@@ -45,26 +45,25 @@ class TrialObsLayout(NamedTuple):
     @classmethod
     def from_spaces(cls, observation_space: spaces.Space, action_space: spaces.Space) -> TrialObsLayout:
         """Recover the layout from a trial env's spaces (the action space is the env's own)."""
-        _check_flat_box(observation_space, "observation")
-        _check_flat_box(action_space, "action")
-        action_dim = action_space.shape[0]
-        obs_dim = observation_space.shape[0] - action_dim - 2
+        action_dim = flat_box(action_space, "action").shape[0]
+        obs_dim = flat_box(observation_space, "observation").shape[0] - action_dim - 2
         if obs_dim < 1:
             raise ValueError(f"{observation_space} is too small to be a trial observation for actions {action_space}")
         return cls(obs_dim, action_dim)
 
 
-def _check_flat_box(space: spaces.Space, what: str) -> None:
+def flat_box(space: spaces.Space, what: str) -> spaces.Box:
+    """:return: ``space`` if it is a flat ``Box``; ``ValueError`` naming it otherwise"""
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
         raise ValueError(f"Trials need a flat Box {what} space, got {space}")
+    return space
 
 
 def trial_observation_space(observation_space: spaces.Space, action_space: spaces.Space) -> spaces.Box:
     """The observation space of a trial env built on an env with these spaces."""
-    _check_flat_box(observation_space, "observation")
-    _check_flat_box(action_space, "action")
-    low = np.concatenate([observation_space.low, action_space.low, [-np.inf, 0.0]]).astype(np.float32)
-    high = np.concatenate([observation_space.high, action_space.high, [np.inf, 1.0]]).astype(np.float32)
+    obs_box, action_box = flat_box(observation_space, "observation"), flat_box(action_space, "action")
+    low = np.concatenate([obs_box.low, action_box.low, [-np.inf, 0.0]]).astype(np.float32)
+    high = np.concatenate([obs_box.high, action_box.high, [np.inf, 1.0]]).astype(np.float32)
     return spaces.Box(low, high, dtype=np.float32)
 
 
@@ -96,7 +95,7 @@ class TrialWrapper(gym.Wrapper):
             raise ValueError(f"episodes_per_trial must be a positive integer, got {episodes_per_trial!r}")
         self.episodes_per_trial = int(episodes_per_trial)
         self.observation_space = trial_observation_space(env.observation_space, env.action_space)
-        self.layout = TrialObsLayout(env.observation_space.shape[0], env.action_space.shape[0])
+        self.layout = TrialObsLayout.from_spaces(self.observation_space, env.action_space)
         try:
             mask = env.get_wrapper_attr("action_mask")
         except AttributeError:
@@ -174,6 +173,7 @@ class PadObservationAction(gym.Wrapper):
         low = np.concatenate([obs_space.low, np.full(extra_obs, -np.inf)]).astype(obs_space.dtype)
         high = np.concatenate([obs_space.high, np.full(extra_obs, np.inf)]).astype(obs_space.dtype)
         self.observation_space = spaces.Box(low, high, dtype=obs_space.dtype)
+        self._padded_obs_size = obs_size
         # Dimensions that reach no simulator keep the body's common range [-1, 1] so policies see one box.
         extra = action_size - self._action_dim
         self.action_space = spaces.Box(
@@ -184,7 +184,7 @@ class PadObservationAction(gym.Wrapper):
         self.action_mask = np.arange(action_size) < self._action_dim
 
     def _pad(self, obs: np.ndarray) -> np.ndarray:
-        padded = np.zeros(self.observation_space.shape, dtype=self.observation_space.dtype)
+        padded = np.zeros(self._padded_obs_size, dtype=self.observation_space.dtype)
         padded[: self._obs_dim] = obs
         return padded
 
@@ -194,4 +194,4 @@ class PadObservationAction(gym.Wrapper):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         obs, reward, terminated, truncated, info = self.env.step(np.asarray(action)[: self._action_dim])
-        return self._pad(obs), reward, terminated, truncated, info
+        return self._pad(obs), float(reward), terminated, truncated, info
