@@ -119,7 +119,8 @@ def _load(args: argparse.Namespace) -> tuple[Any, str, dict[str, Any], str]:
     if not path.exists():
         raise SystemExit(f"error: no model file {path}")
     if args.algo and args.env:
-        algo, env_id, hyperparams = args.algo, args.env, {}
+        hyperparams: dict[str, Any] = {}
+        algo, env_id = args.algo, args.env
     else:
         algo, env_id, hyperparams = _run_folder_config(path)
         algo, env_id = args.algo or algo, args.env or env_id
@@ -213,13 +214,15 @@ def enjoy(args: argparse.Namespace) -> Any:
     model = cls.load(args.model, env=env)
     if episodes_per_trial is None:
         # MAML acts on plain episodes: SB3's evaluation, one episode at a time.
-        mean, std = evaluate_policy(model, env, n_eval_episodes=args.n_trials, deterministic=not args.stochastic)
-        print(f"episode return {mean:.2f} +/- {std:.2f}")
-        return mean
-    mean, std = evaluate_meta(model, env, n_trials=args.n_trials, deterministic=not args.stochastic)
-    for index, (m, s) in enumerate(zip(mean, std, strict=True)):
+        episode_mean, episode_std = evaluate_policy(
+            model, env, n_eval_episodes=args.n_trials, deterministic=not args.stochastic
+        )
+        print(f"episode return {episode_mean:.2f} +/- {episode_std:.2f}")
+        return episode_mean
+    means, stds = evaluate_meta(model, env, n_trials=args.n_trials, deterministic=not args.stochastic)
+    for index, (m, s) in enumerate(zip(means, stds, strict=True)):
         print(f"episode {index + 1} of the trial: return {m:.2f} +/- {s:.2f}")
-    return mean
+    return means
 
 
 def make_parser() -> argparse.ArgumentParser:

@@ -109,8 +109,8 @@ def pair_values(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[PairValue
         per_task[key].append((score, rate, peak_return(curve), peak_return(baseline), init))
     values = []
     for (algorithm, mode, train, test, seed), rows in per_task.items():
-        columns = [_nanmean(column) for column in zip(*rows, strict=True)]
-        values.append(PairValue(algorithm, mode, train, test, seed, *columns, n_tasks=len(rows)))
+        score, rate, adapted, baseline, init = (_nanmean(column) for column in zip(*rows, strict=True))
+        values.append(PairValue(algorithm, mode, train, test, seed, score, rate, adapted, baseline, init, len(rows)))
     return values
 
 

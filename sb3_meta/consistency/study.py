@@ -64,7 +64,7 @@ ENV_KEYS = ("n_envs", "env_kwargs", "episodes_per_trial")
 ZOO_KEYS = ("n_timesteps", "policy")
 
 
-def algorithm_class(name: str) -> type:
+def algorithm_class(name: str) -> type[Any]:
     """:return: the class of a registered algorithm (``ALGORITHMS``); ``ValueError`` naming the accepted ones"""
     if name not in ALGORITHMS:
         raise ValueError(f"Unknown algorithm {name!r}; accepted: {', '.join(ALGORITHMS)}")
@@ -663,6 +663,7 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
 
     hyperparams = job.settings["hyperparams"]
     if job.kind == "meta_train":
+        assert job.train is not None, f"meta-training job {job.name} has no train condition"
         env = make_env(job, job.train, job.seed)
         eval_env = make_env(job, job.train, job.seed + 10_000)
         model = make_model(job.algorithm, hyperparams, env, job.seed)
@@ -673,20 +674,17 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
                 eval_env, eval_freq=_eval_freq(job), save_path=folder, n_eval_trials=job.settings["n_eval_trials"]
             )
             model.learn(job.budget, callback=callback, progress_bar=progress_bar)
-            best = Path(folder) / "best_model.zip"
-            if not best.exists():
-                # A budget shorter than one evaluation period: the final model is the only one there is.
-                model.save(best)
-            evaluations = Path(folder) / "evaluations.npz"
-            curve = None
-            if evaluations.exists():
-                with np.load(evaluations) as data:
-                    curve = {"frames": data["timesteps"].tolist(), "returns": data["results"].mean(axis=1).tolist()}
+            # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
+            curve = {"frames": list(callback.frames), "returns": list(callback.returns)}
             checkpoint.parent.mkdir(parents=True, exist_ok=True)
             # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
-            os.replace(best, checkpoint)
+            os.replace(Path(folder) / "best_model.zip", checkpoint)
         return {"checkpoint": checkpoint.name, "num_timesteps": int(model.num_timesteps), "curve": curve}
+    assert job.test is not None, f"job {job.name} has no test condition"
     if job.kind == "adapt":
+        assert job.parent is not None and job.mode is not None, (
+            f"adaptation job {job.name} lacks its checkpoint or mode"
+        )
         env = make_env(job, job.test, job.seed, task=job.task)
         model = algorithm_class(job.algorithm).load(store.checkpoint(job.parent), env=env)
         mode = job.mode
