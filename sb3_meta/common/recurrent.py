@@ -16,11 +16,13 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 
+from sb3_meta.common.gru import GRU
+
 #: ``(h,)`` for a GRU, ``(h, c)`` for an LSTM; each tensor ``(num_layers, batch, hidden_size)``.
 RecurrentState = tuple[th.Tensor, ...]
 
-#: Recurrent cells ``make_rnn`` builds.
-RNN_TYPES: dict[str, type[nn.GRU] | type[nn.LSTM]] = {"gru": nn.GRU, "lstm": nn.LSTM}
+#: Recurrent cells ``make_rnn`` builds: the GRU is ``nn.GRU`` with a faster training path on CPU (``GRU``).
+RNN_TYPES: dict[str, type[nn.GRU] | type[nn.LSTM]] = {"gru": GRU, "lstm": nn.LSTM}
 
 
 def make_rnn(rnn_type: str, input_size: int, hidden_size: int, num_layers: int = 1) -> nn.GRU | nn.LSTM:
