@@ -17,7 +17,13 @@ from stable_baselines3.common.vec_env import VecEnv
 
 
 class _EvaluationCallback(BaseCallback):
-    """Evaluate at the start, every ``eval_freq`` frames and at the end of training; subclasses use the results."""
+    """
+    Evaluate at the start, every ``eval_freq`` frames and at the end of training; subclasses use the results.
+
+    Evaluations happen when a rollout starts: the weights change only between rollouts, so an evaluation inside one
+    would repeat the last. A curve point is therefore at the first rollout boundary ``eval_freq`` frames or more after
+    the previous point.
+    """
 
     def __init__(self, eval_env: VecEnv, eval_freq: int, n_eval_trials: int, meta_test: bool, verbose: int) -> None:
         super().__init__(verbose)
@@ -40,12 +46,17 @@ class _EvaluationCallback(BaseCallback):
         self._start = self.num_timesteps
         self._evaluate()
 
-    def _on_step(self) -> bool:
+    def _on_rollout_start(self) -> None:
+        # num_timesteps is refreshed on steps only; a rollout starts after the last step of the previous one.
+        self.num_timesteps = self.model.num_timesteps
         if self.num_timesteps - self._start - self.frames[-1] >= self.eval_freq:
             self._evaluate()
+
+    def _on_step(self) -> bool:
         return True
 
     def _on_training_end(self) -> None:
+        self.num_timesteps = self.model.num_timesteps
         if self.num_timesteps - self._start > self.frames[-1]:
             self._evaluate()
 
