@@ -14,7 +14,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective
-from sb3_meta.maml.maml import TaskSamples, discounted_returns, gae_advantages, inner_update
+from sb3_meta.maml.maml import TaskSamples, conjugate_gradient, discounted_returns, gae_advantages, inner_update
 from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_entropy, gaussian_kl, gaussian_log_prob
 
 NAV = "sb3_meta/PointNav-v0"
@@ -99,13 +99,14 @@ def test_second_order_meta_gradient_matches_finite_differences(num_inner_steps):
     assert (first.gradient - second.gradient).norm() > 0.05 * second.gradient.norm()
 
 
-@pytest.mark.parametrize("num_inner_steps", [1, 2])
-def test_hessian_vector_product_matches_full_hessian(num_inner_steps):
+@pytest.mark.parametrize("num_inner_steps, masked", [(1, False), (2, False), (1, True)])
+def test_hessian_vector_product_matches_full_hessian(num_inner_steps, masked):
     generator = th.Generator().manual_seed(2)
     actor = tiny_actor(seed=3)
+    action_mask = th.tensor([True, False]) if masked else None
     train = [random_samples(generator, 3) for _ in range(num_inner_steps)]
     valid = random_samples(generator, 3)
-    objective = MetaObjective(actor, train, valid, fast_lr=0.3, first_order=False, action_mask=None)
+    objective = MetaObjective(actor, train, valid, fast_lr=0.3, first_order=False, action_mask=action_mask)
     theta = flat_theta(actor)
     names = list(actor.parameter_dict())
     shapes = [param.shape for param in actor.parameters()]
@@ -113,7 +114,7 @@ def test_hessian_vector_product_matches_full_hessian(num_inner_steps):
     for task, samples in enumerate(valid):
         params = {name: param.detach().requires_grad_() for name, param in actor.parameter_dict().items()}
         for step_samples in train:
-            params = inner_update(actor, params, step_samples[task], 0.3, None)
+            params = inner_update(actor, params, step_samples[task], 0.3, action_mask)
         old.append(tuple(out.detach() for out in actor_forward(actor, params, samples.observations)))
 
     def mean_kl(vector: th.Tensor) -> th.Tensor:
@@ -123,9 +124,9 @@ def test_hessian_vector_product_matches_full_hessian(num_inner_steps):
         for task, samples in enumerate(valid):
             params = start
             for step_samples in train:
-                params = inner_update(actor, params, step_samples[task], 0.3, None, create_graph=True)
+                params = inner_update(actor, params, step_samples[task], 0.3, action_mask, create_graph=True)
             mean, log_std = actor_forward(actor, params, samples.observations)
-            kls.append(gaussian_kl(mean, log_std, *old[task]).mean())
+            kls.append(gaussian_kl(mean, log_std, *old[task], action_mask).mean())
         return th.stack(kls).mean()
 
     hessian = th.autograd.functional.hessian(mean_kl, theta)
@@ -133,6 +134,38 @@ def test_hessian_vector_product_matches_full_hessian(num_inner_steps):
         vector = th.randn(theta.shape, generator=generator, dtype=th.float64)
         th.testing.assert_close(objective.hessian_vector_product(vector), hessian @ vector, rtol=1e-6, atol=1e-9)
         th.testing.assert_close(objective.hessian_vector_product(vector, damping=0.1), hessian @ vector + 0.1 * vector)
+    if masked:
+        # The padded action's mean and log_std carry no curvature: their rows of the Hessian are zero.
+        offset = sum(int(np.prod(shape)) for shape in shapes[: names.index("log_std")])
+        assert float(hessian[offset + 1].abs().max()) == 0.0
+        assert float(hessian[offset].abs().max()) > 0.0
+
+
+def test_conjugate_gradient_solves_and_returns_the_curvature():
+    generator = th.Generator().manual_seed(4)
+    basis = th.randn(6, 6, generator=generator, dtype=th.float64)
+    matrix = basis @ basis.T + 0.5 * th.eye(6, dtype=th.float64)
+    b = th.randn(6, generator=generator, dtype=th.float64)
+    products = []
+
+    def product(vector: th.Tensor) -> th.Tensor:
+        products.append(vector)
+        return matrix @ vector
+
+    # In exact arithmetic CG solves an n x n system in n iterations.
+    x, curvature = conjugate_gradient(product, b, max_iter=6)
+    th.testing.assert_close(x, th.linalg.solve(matrix, b))
+    th.testing.assert_close(curvature, x @ matrix @ x)
+    assert len(products) == 6
+    # Fewer iterations: an approximate solution, and still its exact curvature, one product per iteration.
+    products.clear()
+    x, curvature = conjugate_gradient(product, b, max_iter=3)
+    assert len(products) == 3 and not th.allclose(x, th.linalg.solve(matrix, b))
+    th.testing.assert_close(curvature, x @ matrix @ x)
+    # It starts from zero: a zero right-hand side is the solution without any product.
+    products.clear()
+    x, curvature = conjugate_gradient(product, th.zeros(6, dtype=th.float64), max_iter=6)
+    assert not products and not x.any() and float(curvature) == 0.0
 
 
 def test_linear_baseline_equals_numpy_least_squares():

@@ -5,13 +5,12 @@ from __future__ import annotations
 import copy
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from sb3_contrib.common.utils import conjugate_gradient_solver
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -136,17 +135,70 @@ def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
     return th.cat([tensor.reshape(-1) for tensor in tensors])
 
 
+def conjugate_gradient(
+    matrix_vector_product: Callable[[th.Tensor], th.Tensor],
+    b: th.Tensor,
+    max_iter: int,
+    residual_tol: float = 1e-10,
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Conjugate gradient for ``A x = b`` from ``x = 0`` (as pytorch-maml-rl and Schulman et al. 2015): one product with
+    ``A`` per iteration. sb3-contrib's solver starts from noise instead, which costs one product more and draws from
+    torch's global random generator.
+
+    :param matrix_vector_product: ``v -> A v``, ``A`` symmetric positive definite
+    :param b: the right-hand side (flat)
+    :param max_iter: iterations, hence products with ``A``
+    :param residual_tol: stop once the squared norm of the residual falls below this (also before the first product:
+        ``b = 0`` gives ``x = 0``)
+    :return: ``x`` and ``x^T A x``. The latter is ``x^T (b - r)`` with the residual ``r = b - A x`` that the iterations
+        update, so that TRPO's step size needs no further product with ``A``.
+    """
+    x = th.zeros_like(b)
+    residual = b.clone()
+    direction = b.clone()
+    residual_norm = residual @ residual
+    for _ in range(max_iter):
+        if residual_norm < residual_tol:
+            break
+        product = matrix_vector_product(direction)
+        step = residual_norm / (direction @ product)
+        x += step * direction
+        residual -= step * product
+        new_residual_norm = residual @ residual
+        direction = residual + (new_residual_norm / residual_norm) * direction
+        residual_norm = new_residual_norm
+    return x, x @ (b - residual)
+
+
+class _AdaptedTask(NamedTuple):
+    """The graphs of one task that the meta-gradient and the Hessian-vector products differentiate."""
+
+    inner_steps: list[tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]]  # per inner step: (parameters, gradients)
+    adapted: tuple[th.Tensor, ...]  # theta', as leaves
+    outputs: tuple[th.Tensor, th.Tensor]  # mean and log_std of the post-adaptation batch at theta'
+    cotangents: tuple[th.Tensor, th.Tensor]  # leaves w shaped as the outputs
+    output_vjp: tuple[th.Tensor, ...]  # G^T w, G the Jacobian of the outputs in theta': linear in w, with its graph
+    kl_inputs: tuple[th.Tensor, th.Tensor]  # the outputs as leaves, for the KL's Hessian in output space
+    kl_output_grads: tuple[th.Tensor, th.Tensor]  # gradient of the mean KL in the outputs, with its graph
+    old: tuple[th.Tensor, th.Tensor, th.Tensor]  # the old policy's mean, log_std and log-probabilities
+
+
 class MetaObjective:
     """
     The TRPO problem of one meta-iteration at the current parameters ``theta``: the post-adaptation surrogate loss, its
     meta-gradient, the Hessian-vector product of the mean ``KL(pi_theta' || pi_old)`` and the line-search evaluation.
 
     Per task, ``theta'(theta)`` runs the inner steps and ``J = d theta' / d theta`` is the product over the steps of
-    ``I - fast_lr * H_k``, ``H_k`` the Hessian of the inner loss at that step's parameters. Since the KL and its
-    gradient are zero at ``theta``, its Hessian there is exactly ``J^T H_KL J`` with ``H_KL`` taken at ``theta'``; the
-    product is computed as such, with Hessian-vector products on the inner-loss and KL graphs of each task. That gives
-    what double backpropagation through the whole adaptation (pytorch-maml-rl) gives, but skips the third-order terms
-    it would multiply by the zero KL gradient, and keeps each task's tensors small enough to stay in cache.
+    ``I - fast_lr * H_k``, ``H_k`` the Hessian of the inner loss at that step's parameters. The KL is a function of the
+    policy's outputs (mean, log_std) on the post-adaptation batch, and it and its gradient in those outputs are zero at
+    ``theta``, where the new policy is the old one. Its Hessian in ``theta`` is therefore exactly ``J^T G^T H_out G J``,
+    ``G`` the Jacobian of the outputs in ``theta'`` and ``H_out`` the KL's Hessian in the outputs: every term with a
+    second derivative of the network or of the adaptation is multiplied by a zero gradient. The product is computed as
+    such, task by task: ``J`` and ``J^T`` by Hessian-vector products on the inner-loss graphs, ``G`` by the derivative
+    of the (linear) map ``w -> G^T w`` in ``w``, ``G^T`` by backpropagation through the post-adaptation forward pass.
+    That gives what double backpropagation through the whole adaptation (pytorch-maml-rl) gives, for a fraction of the
+    work, and keeps each task's tensors small enough to stay in cache.
 
     :param actor: the functional view of the policy; its current parameters are ``theta``
     :param train_samples: for each inner step, the episodes of every task (``[step][task]``)
@@ -170,40 +222,47 @@ class MetaObjective:
         theta = {name: param.detach() for name, param in actor.parameter_dict().items()}
         self._shapes = [param.shape for param in theta.values()]
         self._names = list(theta)
-        n_tasks = len(valid_samples)
-        # Per task: the inner steps' (parameters, differentiable gradients), the adapted leaves and their KL gradient.
-        self._inner_graphs: list[list[tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]]] = []
-        self._adapted: list[tuple[th.Tensor, ...]] = []
-        self._kl_grads: list[tuple[th.Tensor, ...]] = []
-        self._old_distributions: list[tuple[th.Tensor, th.Tensor, th.Tensor]] = []
+        self._tasks: list[_AdaptedTask] = []
         losses, gradient = [], th.zeros_like(_flat(list(theta.values())))
         with th.enable_grad():
-            for task in range(n_tasks):
-                params, graphs = theta, []
+            for task, samples in enumerate(valid_samples):
+                params, inner_steps = theta, []
                 for step_samples in train_samples:
                     leaves = _requiring_grad(params)
                     loss = reinforce_loss(actor, leaves, step_samples[task], action_mask)
                     grads = th.autograd.grad(loss, tuple(leaves.values()), create_graph=not first_order)
-                    graphs.append((tuple(leaves.values()), grads))
+                    inner_steps.append((tuple(leaves.values()), grads))
                     params = {
                         name: (leaf - fast_lr * grad).detach()
                         for (name, leaf), grad in zip(leaves.items(), grads, strict=True)
                     }
                 adapted = _requiring_grad(params)
-                samples = valid_samples[task]
                 mean, log_std = actor_forward(actor, adapted, samples.observations)
+                cotangents = (th.zeros_like(mean, requires_grad=True), th.zeros_like(log_std, requires_grad=True))
+                output_vjp = th.autograd.grad((mean, log_std), tuple(adapted.values()), cotangents, create_graph=True)
+                old_mean, old_log_std = mean.detach(), log_std.detach()
+                kl_inputs = (old_mean.clone().requires_grad_(), old_log_std.clone().requires_grad_())
+                kl = gaussian_kl(*kl_inputs, old_mean, old_log_std, action_mask).mean()
+                kl_output_grads = th.autograd.grad(kl, kl_inputs, create_graph=True)
                 log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
-                old = (mean.detach(), log_std.detach(), log_prob.detach())
+                old_log_prob = log_prob.detach()
                 # The ratio is 1 here; its gradient is that of the importance-sampled surrogate.
-                surrogate = -(th.exp(log_prob - old[2]) * samples.advantages).mean()
-                kl = gaussian_kl(mean, log_std, old[0], old[1], action_mask).mean()
+                surrogate = -(th.exp(log_prob - old_log_prob) * samples.advantages).mean()
                 surrogate_grads = th.autograd.grad(surrogate, tuple(adapted.values()), retain_graph=True)
-                self._kl_grads.append(th.autograd.grad(kl, tuple(adapted.values()), create_graph=True))
-                self._inner_graphs.append(graphs if not first_order else [])
-                self._adapted.append(tuple(adapted.values()))
-                self._old_distributions.append(old)
+                self._tasks.append(
+                    _AdaptedTask(
+                        inner_steps if not first_order else [],
+                        tuple(adapted.values()),
+                        (mean, log_std),
+                        cotangents,
+                        output_vjp,
+                        kl_inputs,
+                        kl_output_grads,
+                        (old_mean, old_log_std, old_log_prob),
+                    )
+                )
                 losses.append(surrogate.detach())
-                gradient += _flat(self._transpose_jacobian_product(task, surrogate_grads)) / n_tasks
+                gradient += _flat(self._transpose_jacobian_product(task, surrogate_grads)) / len(valid_samples)
         #: the surrogate loss at ``theta``, averaged over tasks
         self.loss = float(th.stack(losses).mean())
         #: its gradient with respect to ``theta`` (flat), through the adaptation
@@ -214,22 +273,29 @@ class MetaObjective:
         return tuple(chunk.view(shape) for chunk, shape in zip(chunks, self._shapes, strict=True))
 
     def _inner_hvp(self, task: int, step: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
-        leaves, grads = self._inner_graphs[task][step]
+        leaves, grads = self._tasks[task].inner_steps[step]
         return th.autograd.grad(grads, leaves, vector, retain_graph=True)
 
     def _jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
         # J v, the steps in order: each multiplies by (I - fast_lr * H_k).
-        for step in range(len(self._inner_graphs[task])):
+        for step in range(len(self._tasks[task].inner_steps)):
             hessian_vector = self._inner_hvp(task, step, vector)
             vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
         return vector
 
     def _transpose_jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
         # J^T v, the steps in reverse order; each Hessian is symmetric.
-        for step in reversed(range(len(self._inner_graphs[task]))):
+        for step in reversed(range(len(self._tasks[task].inner_steps))):
             hessian_vector = self._inner_hvp(task, step, vector)
             vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
         return vector
+
+    def _kl_hvp(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        # G^T H_out G v at theta'.
+        graphs = self._tasks[task]
+        output_tangent = th.autograd.grad(graphs.output_vjp, graphs.cotangents, vector, retain_graph=True)
+        output_product = th.autograd.grad(graphs.kl_output_grads, graphs.kl_inputs, output_tangent, retain_graph=True)
+        return th.autograd.grad(graphs.outputs, graphs.adapted, output_product, retain_graph=True)
 
     def hessian_vector_product(self, vector: th.Tensor, damping: float = 0.0) -> th.Tensor:
         """
@@ -240,11 +306,10 @@ class MetaObjective:
         product = th.zeros_like(vector)
         tangent = self._unflatten(vector)
         with th.enable_grad():
-            for task in range(len(self.valid_samples)):
-                adapted_tangent = self._jacobian_product(task, tangent)
-                kl_hvp = th.autograd.grad(self._kl_grads[task], self._adapted[task], adapted_tangent, retain_graph=True)
-                product += _flat(self._transpose_jacobian_product(task, kl_hvp))
-        return product / len(self.valid_samples) + damping * vector
+            for task in range(len(self._tasks)):
+                kl_product = self._kl_hvp(task, self._jacobian_product(task, tangent))
+                product += _flat(self._transpose_jacobian_product(task, kl_product))
+        return product / len(self._tasks) + damping * vector
 
     def evaluate(self, theta: th.Tensor) -> tuple[float, float]:
         """
@@ -261,7 +326,7 @@ class MetaObjective:
                 )
             with th.no_grad():
                 mean, log_std = actor_forward(self.actor, params, samples.observations)
-                old_mean, old_log_std, old_log_prob = self._old_distributions[task]
+                old_mean, old_log_std, old_log_prob = self._tasks[task].old
                 log_prob = gaussian_log_prob(mean, log_std, samples.actions, self.action_mask)
                 losses.append(-(th.exp(log_prob - old_log_prob) * samples.advantages).mean())
                 kls.append(gaussian_kl(mean, log_std, old_mean, old_log_std, self.action_mask).mean())
@@ -581,13 +646,13 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         Hessian-vector products through the adaptation, then a backtracking line search (Schulman et al. 2015).
         """
         objective = MetaObjective(self.actor, train_samples, valid_samples, self.fast_lr, self.first_order, action_mask)
-        step_direction = conjugate_gradient_solver(
+        step_direction, curvature = conjugate_gradient(
             lambda vector: objective.hessian_vector_product(vector, self.cg_damping),
             objective.gradient,
             max_iter=self.cg_max_steps,
         )
         # Scale the step so that the quadratic model of the KL reaches the trust region's boundary.
-        quadratic = 0.5 * th.dot(step_direction, objective.hessian_vector_product(step_direction, self.cg_damping))
+        quadratic = 0.5 * curvature
         full_step = step_direction * th.sqrt(self.target_kl / quadratic.clamp_min(1e-12))
         parameters = list(self.actor.parameters())
         theta = th.nn.utils.parameters_to_vector(parameters).detach()
@@ -684,10 +749,12 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         action_mask = self._action_mask(self.env)
         step = 0
         while self.num_timesteps < total_timesteps:
+            callback_list.on_rollout_start()
             params = self._theta()
             batch = self._collect_episodes(self.env, self.actor, self._stack([params]), 1, callback_list)
             if batch is None:
                 break
+            callback_list.on_rollout_end()
             self.actor.load_parameters(self._adapt_all(self.actor, [params], self._task_samples(batch), action_mask)[0])
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             step += 1
