@@ -111,7 +111,11 @@ def test_save_load_round_trip(tmp_path):
 def test_presets_and_errors():
     model = VariBAD.from_preset("mujoco", short_trials(), _init_setup_model=False)
     assert model.kl_weight == 0.1 and model.elbo_terms == 50 and model.n_steps == 400
-    assert VARIBAD_PRESETS["pointrobot"]["vae_updates"] == VariBAD("MlpVariBADPolicy", short_trials()).vae_updates
+    default = VariBAD("MlpVariBADPolicy", short_trials())
+    assert VARIBAD_PRESETS["pointrobot"]["vae_updates"] == default.vae_updates
+    # The reference code's value loss: Huber, the prediction clipped by the PPO clip range.
+    for model in (default, VariBAD.from_preset("mujoco", short_trials())):
+        assert model.value_loss == "huber" and model.clip_range_vf(1.0) == 0.1
     with pytest.raises(ValueError, match="Unknown VariBAD preset 'cheetah'; accepted: pointrobot, mujoco"):
         VariBAD.from_preset("cheetah", short_trials())
     with pytest.raises(ValueError, match="vae_batch_trials must be a positive integer, got 0"):

@@ -25,6 +25,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_meta.common.gru import GRU
 from sb3_meta.envs.wrappers import TrialObsLayout
 
 #: Pairs per chunk of the decoder's (latents x decode steps) product: 4096 pairs of 64 floats are 1 MiB, which keeps
@@ -416,7 +417,8 @@ class BeliefEncoder(nn.Module):
         self.action_embedding = _embedding(action_dim, action_embed_dim)
         self.state_embedding = _embedding(obs_dim, state_embed_dim)
         self.reward_embedding = _embedding(1, reward_embed_dim)
-        self.gru = nn.GRU(action_embed_dim + state_embed_dim + reward_embed_dim, hidden_size)
+        # nn.GRU's function and parameters, trained on CPU several times faster than nn.GRU over long trials.
+        self.gru = GRU(action_embed_dim + state_embed_dim + reward_embed_dim, hidden_size)
         # Orthogonal recurrent weights and zero biases, as the reference encoder initialises its GRU.
         for name, param in self.gru.named_parameters():
             if "bias" in name:

@@ -34,6 +34,8 @@ VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
         batch_size=400,
         n_epochs=2,
         clip_range=0.1,
+        clip_range_vf=0.1,
+        value_loss="huber",
         learning_rate=7e-4,
         ent_coef=1e-3,
         gamma=0.99,
@@ -52,6 +54,8 @@ VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
         batch_size=800,
         n_epochs=2,
         clip_range=0.1,
+        clip_range_vf=0.1,
+        value_loss="huber",
         learning_rate=7e-4,
         ent_coef=1e-2,
         gamma=0.97,
@@ -101,6 +105,9 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     :param policy: ``"MlpVariBADPolicy"`` or a ``VariBADPolicy`` class (the VAE's sizes go in
         ``policy_kwargs["vae_kwargs"]``)
     :param env: an env id of the suite, a trial env, or a gymnasium meta-env; ``None`` when loading
+    :param clip_range_vf: clipping of the value prediction around the collection's value (``None``: no clipping);
+        the reference code clips values by the PPO clip range, 0.1 in both presets
+    :param value_loss: ``"huber"`` (smooth L1, the reference code's value loss) or ``"mse"``
     :param episodes_per_trial: inner episodes per trial for an env id or an env without trials (``None``: 3 for
         navigation, 2 for MuJoCo, as in the reference code)
     :param vae_learning_rate: Adam learning rate of the VAE (1e-3)
@@ -129,7 +136,9 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         gamma: float = 0.99,
         gae_lambda: float = 0.9,
         clip_range: float | Schedule = 0.1,
+        clip_range_vf: float | Schedule | None = 0.1,
         ent_coef: float = 1e-3,
+        value_loss: str = "huber",
         episodes_per_trial: int | None = None,
         vae_learning_rate: float = 1e-3,
         vae_buffer_size: int = 10_000,
@@ -160,7 +169,9 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             gamma=gamma,
             gae_lambda=gae_lambda,
             clip_range=clip_range,
+            clip_range_vf=clip_range_vf,
             ent_coef=ent_coef,
+            value_loss=value_loss,
             episodes_per_trial=episodes_per_trial,
             _init_setup_model=False,
             **kwargs,
