@@ -73,12 +73,22 @@ def test_trials_reach_the_vae_buffer_whole():
     model = VariBAD("MlpVariBADPolicy", short_trials(n_envs=2), seed=0, **{**SMALL, "n_steps": 250})
     collect(model)
     assert len(model.vae_buffer) == 2  # one trial of 200 steps per env in 250 steps
-    trial = model.vae_buffer._trials[0]
+    trial, inner_terminals = model.vae_buffer._trials[0]
     layout = model.policy.layout
     assert trial.shape == (201, layout.size)
     assert trial[0, layout.done] == 0 and trial[100, layout.done] == 1 and trial[200, layout.done] == 1
     np.testing.assert_array_equal(trial[0], np.zeros(layout.size))
     np.testing.assert_array_equal(trial[1:, layout.action], model.rollout_buffer.actions[:200, 0].clip(-1, 1))
+    # The first episode's last observation: one PointNav step (0.1 x the clipped action) from the one before it,
+    # where the trial observation after that step is already back at the origin.
+    assert inner_terminals.shape == (1, layout.size)
+    np.testing.assert_array_equal(inner_terminals[0, layout.obs_dim :], trial[100, layout.obs_dim :])
+    np.testing.assert_allclose(
+        inner_terminals[0, layout.obs], trial[99, layout.obs] + 0.1 * trial[100, layout.action], rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_array_equal(trial[100, layout.obs], [0.0, 0.0])
+    batch = model.vae_buffer.sample(2, np.random.default_rng(0))
+    assert batch.decode_mask[:200].all(), "with the inner terminal observations every step is decoded"
 
 
 def test_save_load_round_trip(tmp_path):

@@ -157,6 +157,24 @@ def test_trial_batch_layout_and_masks():
     assert batch.obs[4:, 1].abs().sum() == 0
 
 
+def test_trial_batch_decodes_inner_ends_with_their_terminal_observations():
+    rng = np.random.default_rng(0)
+    trial, other = random_trial(rng, 7, inner_ends=(2, 5)), random_trial(rng, 3, inner_ends=(1,))
+    terminals = rng.normal(size=(2, LAYOUT.size)).astype(np.float32)
+    batch = TrialBatch.from_trial_observations([trial, other], LAYOUT, inner_terminals=[terminals, None])
+    # Steps 1 and 4 reach the terminals; every other step reaches the next trial observation.
+    expected = trial[1:, LAYOUT.obs].copy()
+    expected[[1, 4]] = terminals[:, LAYOUT.obs]
+    np.testing.assert_array_equal(batch.next_obs[:, 0].numpy(), expected)
+    np.testing.assert_array_equal(batch.decode_mask.t().numpy(), [[1] * 7, [0, 1, 1, 0, 0, 0, 0]])
+    # The encoder reads the trial observations either way.
+    np.testing.assert_array_equal(batch.obs[1:, 0].numpy(), trial[1:, LAYOUT.obs])
+    with pytest.raises(ValueError, match="Trial 0 ends 2 inner episodes but has 1 inner terminals"):
+        TrialBatch.from_trial_observations([trial], LAYOUT, inner_terminals=[terminals[:1]])
+    with pytest.raises(ValueError, match="The trial ends 2 inner episodes, got 3 terminals"):
+        TrialBuffer(LAYOUT).add(trial, np.concatenate([terminals, terminals[:1]]))
+
+
 def test_sample_elbo_indices_in_range():
     lengths = th.tensor([5, 2, 9])
     elbo_index, decode_index = sample_elbo_indices(lengths, 50, 40, th.Generator().manual_seed(0))

@@ -9,7 +9,7 @@ collected, no update runs: the first trials come from the untrained policy.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
@@ -21,7 +21,13 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
-from sb3_meta.varibad.vae import DEFAULT_CHUNK_PAIRS, TrialBuffer, VariBADVAE, sample_elbo_indices
+from sb3_meta.varibad.vae import (
+    DEFAULT_CHUNK_PAIRS,
+    TrialBuffer,
+    VariBADVAE,
+    inner_end_steps,
+    sample_elbo_indices,
+)
 
 SelfVariBAD = TypeVar("SelfVariBAD", bound="VariBAD")
 
@@ -72,27 +78,43 @@ VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-class _TrialRecorder(BaseCallback):
-    """Assemble each env's trial observations during collection and store every finished trial in the VAE buffer."""
+class _OpenTrial(NamedTuple):
+    """The part of a trial collected so far: its trial observations and those that ended its inner episodes."""
 
-    def __init__(self, buffer: TrialBuffer, open_trials: list[list[np.ndarray]]) -> None:
+    observations: list[np.ndarray]
+    inner_terminals: list[np.ndarray]
+
+
+class _TrialRecorder(BaseCallback):
+    """
+    Assemble each env's trial during collection and store every finished trial in the VAE buffer, with the last
+    observation of each inner episode within it (``info["inner_terminal_observation"]``), so that the VAE decodes those
+    steps too; a trial whose env gives none of them is stored without, and those steps are not decoded.
+    """
+
+    def __init__(self, buffer: TrialBuffer, open_trials: list[_OpenTrial]) -> None:
         super().__init__()
         self.buffer, self.open_trials = buffer, open_trials
 
     def _on_training_start(self) -> None:
         # A fresh env reset (learn() with reset_num_timesteps, or a new env) starts new trials.
         if not self.open_trials or self.model._last_episode_starts.all():
-            self.open_trials[:] = [[obs] for obs in np.array(self.model._last_obs)]
+            self.open_trials[:] = [_OpenTrial([obs], []) for obs in np.array(self.model._last_obs)]
 
     def _on_step(self) -> bool:
         new_obs, dones, infos = np.array(self.locals["new_obs"]), self.locals["dones"], self.locals["infos"]
         for index, trial in enumerate(self.open_trials):
-            if dones[index]:
-                trial.append(infos[index]["terminal_observation"])
-                self.buffer.add(np.stack(trial))
-                self.open_trials[index] = [new_obs[index]]
-            else:
-                trial.append(new_obs[index])
+            if not dones[index]:
+                trial.observations.append(new_obs[index])
+                if "inner_terminal_observation" in infos[index]:
+                    trial.inner_terminals.append(infos[index]["inner_terminal_observation"])
+                continue
+            observations = np.stack([*trial.observations, infos[index]["terminal_observation"]])
+            n_inner_ends = len(inner_end_steps(observations, self.buffer.layout))
+            # Every inner end or none of them has its terminal (an env without the info, or a trial begun earlier).
+            terminals = np.array(trial.inner_terminals) if len(trial.inner_terminals) == n_inner_ends else None
+            self.buffer.add(observations, terminals)
+            self.open_trials[index] = _OpenTrial([new_obs[index]], [])
         return True
 
 
@@ -208,7 +230,7 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         super()._setup_model()
         self.vae_optimizer = th.optim.Adam(self.vae.parameters(), lr=self.vae_learning_rate)
         self.vae_buffer = TrialBuffer(self.policy.layout, self.vae_buffer_size)
-        self._open_trials: list[list[np.ndarray]] = []
+        self._open_trials: list[_OpenTrial] = []
         self._vae_rng = np.random.default_rng(self.seed)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
