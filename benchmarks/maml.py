@@ -1,11 +1,21 @@
 """
-Seconds per MAML-TRPO meta-iteration at pytorch-maml-rl's 2D-navigation sizes, with a profile of where the time goes.
+Seconds per MAML-TRPO meta-iteration at pytorch-maml-rl's 2D-navigation sizes, side by side with the TRPO step of the
+previous version, with a profile of where the time goes.
 
 PointNav "all", 20 tasks x 20 episodes x 100 steps, 1 inner step, TRPO with 10 CG iterations and line search:
 80,000 frames per meta-iteration (pre- and post-adaptation). The reference, pytorch-maml-rl, takes 11.5 s per
 meta-batch on this kind of machine (DESIGN.md section 7).
 
-    python benchmarks/maml.py [--iterations 3] [--threads 1]
+Rows: "previous" is the step before the CG and KL-product changes (sb3-contrib's solver, which starts from noise, one
+more product for the step size: 12 KL products; each by double backpropagation through the KL's gradient at the
+adapted parameters); "previous KL product" keeps that product with the current solver (10 products); "current" is
+``MAML`` as it is. The previous product is rebuilt on top of the current objective, whose extra graphs (one backward
+pass per task) it then builds for nothing: its rows are a little pessimistic, by far less than the differences shown.
+Each model first learns one meta-iteration untimed, then the rows take turns for ``--rounds`` timed meta-iterations,
+so that a varying load on the machine hits them alike; seconds per CPU second of this process are printed too: on a
+machine shared with other jobs they vary less than wall-clock seconds.
+
+    python benchmarks/maml.py [--rounds 3] [--threads 1]
 """
 
 from __future__ import annotations
@@ -16,6 +26,7 @@ import pstats
 import time
 
 import torch as th
+from sb3_contrib.common.utils import conjugate_gradient_solver
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, MetaObjective
@@ -23,6 +34,7 @@ from sb3_meta.maml.maml import inner_update
 from sb3_meta.maml.policies import actor_forward, gaussian_kl
 
 REFERENCE_SECONDS = 11.5
+FRAMES = 2 * 400 * 100
 PROFILED = {
     "episode collection (env + acting)": "_collect_episodes",
     "returns, baseline, GAE": "_task_samples",
@@ -33,9 +45,83 @@ PROFILED = {
 }
 
 
-def make_model(seed: int) -> MAML:
+class PreviousMetaObjective(MetaObjective):
+    """The previous KL Hessian product: double backpropagation through the KL's gradient at ``theta'``, per task."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        with th.enable_grad():
+            self._kl_grads = [
+                th.autograd.grad(
+                    gaussian_kl(*task.outputs, *task.old[:2], self.action_mask).mean(), task.adapted, create_graph=True
+                )
+                for task in self._tasks
+            ]
+
+    def _kl_hvp(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        return th.autograd.grad(self._kl_grads[task], self._tasks[task].adapted, vector, retain_graph=True)
+
+
+class PreviousKLProductMAML(MAML):
+    meta_objective_class = PreviousMetaObjective
+
+
+class PreviousMAML(PreviousKLProductMAML):
+    def _step_direction(self, objective: MetaObjective) -> tuple[th.Tensor, th.Tensor]:
+        # sb3-contrib's solver starts from noise (one product), then the step size takes one product more.
+        direction = conjugate_gradient_solver(
+            lambda vector: objective.hessian_vector_product(vector, self.cg_damping),
+            objective.gradient,
+            max_iter=self.cg_max_steps,
+        )
+        return direction, direction @ objective.hessian_vector_product(direction, self.cg_damping)
+
+
+ROWS: dict[str, type[MAML]] = {
+    "previous": PreviousMAML,
+    "previous KL product, CG from zero": PreviousKLProductMAML,
+    "current": MAML,
+}
+
+
+def make_model(algorithm: type[MAML], seed: int) -> MAML:
     env = make_meta_vec_env("sb3_meta/PointNav-v0", split="all", n_envs=400, seed=seed)
-    return MAML("MlpPolicy", env, meta_batch_size=20, fast_batch_size=20, seed=seed)
+    return algorithm("MlpPolicy", env, meta_batch_size=20, fast_batch_size=20, seed=seed)
+
+
+def measure(rounds: int, seed: int) -> tuple[dict[str, MAML], dict[str, list[float]], dict[str, list[float]]]:
+    """:return: the models, and per row the wall and CPU seconds of each timed meta-iteration"""
+    models = {name: make_model(algorithm, seed) for name, algorithm in ROWS.items()}
+    wall: dict[str, list[float]] = {name: [] for name in models}
+    cpu: dict[str, list[float]] = {name: [] for name in models}
+    for model in models.values():
+        model.learn(FRAMES)  # start-up, untimed
+    for round_index in range(rounds):
+        # Alternate the order, so that no row always runs right after the same other one.
+        names = list(models) if round_index % 2 == 0 else list(reversed(models))
+        for name in names:
+            start, start_cpu = time.perf_counter(), time.process_time()
+            models[name].learn(FRAMES)
+            wall[name].append(time.perf_counter() - start)
+            cpu[name].append(time.process_time() - start_cpu)
+    return models, wall, cpu
+
+
+def profile_iteration(model: MAML) -> tuple[dict[str, float], float, int]:
+    """:return: cumulative seconds of each profiled part of one meta-iteration, its total and its KL products"""
+    profiler = cProfile.Profile()
+    profiler.enable()
+    model.learn(FRAMES)
+    profiler.disable()
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
+
+    def cumulative(function: str, column: int = 3) -> float:
+        return sum(
+            value[column] for key, value in stats.items() if key[2] == function and key[0].endswith("maml/maml.py")
+        )
+
+    parts = {label: cumulative(function) for label, function in PROFILED.items()}
+    return parts, cumulative("learn"), int(cumulative("hessian_vector_product", column=1))
 
 
 def full_graph_hvp_seconds(model: MAML, objective: MetaObjective, repeats: int = 3) -> float:
@@ -55,56 +141,79 @@ def full_graph_hvp_seconds(model: MAML, objective: MetaObjective, repeats: int =
     return (time.perf_counter() - start) / repeats
 
 
+def product_seconds(objective: MetaObjective, vector: th.Tensor, repeats: int = 3) -> float:
+    start = time.perf_counter()
+    for _ in range(repeats):
+        objective.hessian_vector_product(vector)
+    return (time.perf_counter() - start) / repeats
+
+
+def median(values: list[float]) -> float:
+    ordered = sorted(values)
+    middle = len(ordered) // 2
+    return ordered[middle] if len(ordered) % 2 else 0.5 * (ordered[middle - 1] + ordered[middle])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--iterations", type=int, default=3, help="timed meta-iterations (after one warm-up)")
+    parser.add_argument("--rounds", type=int, default=3, help="timed meta-iterations per row, the rows taking turns")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
-    model = make_model(seed=0)
-    frames = 2 * 400 * 100
-    model.learn(frames)  # warm-up
-    start = time.perf_counter()
-    model.learn(frames * args.iterations)
-    seconds = (time.perf_counter() - start) / args.iterations
+    models, wall, cpu = measure(args.rounds, args.seed)
+    print(f"MAML-TRPO, PointNav 'all', 20 tasks x 20 episodes x 100 steps, torch threads {args.threads},")
+    print(f"{args.rounds} timed meta-iterations per row, the rows taking turns (medians)\n")
+    header = [
+        "TRPO step",
+        "s/iteration",
+        "frames/s",
+        "x previous",
+        "CPU s/iteration",
+        "x previous (CPU)",
+        "KL products",
+    ]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("-" * (len(column) + 2) for column in header) + "|")
+    profiles = {name: profile_iteration(model) for name, model in models.items()}
+    base_wall, base_cpu = median(wall["previous"]), median(cpu["previous"])
+    for name in models:
+        seconds, cpu_seconds = median(wall[name]), median(cpu[name])
+        cells = [f"{seconds:.2f}", f"{FRAMES / seconds:,.0f}", f"{base_wall / seconds:.2f}", f"{cpu_seconds:.2f}"]
+        cells += [f"{base_cpu / cpu_seconds:.2f}", str(profiles[name][2])]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    current = median(wall["current"])
+    print(f"| reference (pytorch-maml-rl, DESIGN.md) | {REFERENCE_SECONDS} | 6,700 | | | | 11 |")
+    print(f"\nCurrent: {REFERENCE_SECONDS / current:.1f}x the reference figure's speed.\n")
 
-    profiler = cProfile.Profile()
-    profiler.enable()
-    model.learn(frames)
-    profiler.disable()
-    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
-    total = sum(value[3] for key, value in stats.items() if key[2] == "learn" and key[0].endswith("maml/maml.py"))
-    print(f"MAML-TRPO, PointNav 'all', 20 tasks x 20 episodes x 100 steps, torch threads {args.threads}\n")
-    print("| measure | value |\n|---|---|")
-    print(f"| seconds per meta-iteration | {seconds:.2f} |")
-    print(f"| frames/s | {frames / seconds:,.0f} |")
-    print(f"| reference (pytorch-maml-rl, DESIGN.md) | {REFERENCE_SECONDS} s, 6,700 frames/s |")
-    print(f"| speed-up over the reference figure | {REFERENCE_SECONDS / seconds:.1f}x |\n")
-    print("Profile of one meta-iteration (cProfile, cumulative; parts overlap where one calls another)\n")
+    parts, total, _ = profiles["current"]
+    print("Profile of one meta-iteration of the current step (cProfile, cumulative; parts overlap where one calls")
+    print("another)\n")
     print("| part | seconds | share |\n|---|---|---|")
-    for label, function in PROFILED.items():
-        cumulative = sum(
-            value[3] for key, value in stats.items() if key[2] == function and key[0].endswith("maml/maml.py")
-        )
-        print(f"| {label} | {cumulative:.2f} | {cumulative / total:.0%} |")
+    for label, seconds in parts.items():
+        print(f"| {label} | {seconds:.2f} | {seconds / total:.0%} |")
     print(f"| whole meta-iteration (profiled) | {total:.2f} | 100% |\n")
 
+    model = models["current"]
     batch = model._collect_episodes(model.env, model.actor, model._stack([model._theta()] * 20), 20)
     samples = model._task_samples(batch)
     train_params = model._adapt_all(model.actor, [model._theta()] * 20, samples, None)
     valid_batch = model._collect_episodes(model.env, model.actor, model._stack(train_params), 20)
-    objective = MetaObjective(model.actor, [samples], model._task_samples(valid_batch), model.fast_lr, False, None)
+    valid = model._task_samples(valid_batch)
+    previous = PreviousMetaObjective(model.actor, [samples], valid, model.fast_lr, False, None)
+    objective = MetaObjective(model.actor, [samples], valid, model.fast_lr, False, None)
     vector = th.randn_like(objective.gradient)
-    start = time.perf_counter()
-    for _ in range(3):
-        objective.hessian_vector_product(vector)
-    ours = (time.perf_counter() - start) / 3
     full = full_graph_hvp_seconds(model, objective)
+    previous_seconds, ours = product_seconds(previous, vector), product_seconds(objective, vector)
     print("Hessian-vector product of the KL, same batch, side by side\n")
     print("| method | seconds | ratio |\n|---|---|---|")
     print(f"| double backpropagation through the adaptation (reference method) | {full:.3f} | 1.0x |")
-    print(f"| J^T H_KL J v, per task (MetaObjective) | {ours:.3f} | {full / ours:.1f}x |")
+    print(
+        f"| J^T H_KL J v, KL part by double backpropagation (previous) | {previous_seconds:.3f} | "
+        f"{full / previous_seconds:.1f}x |"
+    )
+    print(f"| J^T G^T H_out G J v (MetaObjective) | {ours:.3f} | {full / ours:.1f}x |")
 
 
 if __name__ == "__main__":

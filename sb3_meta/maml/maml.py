@@ -373,6 +373,8 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[ActorCriticPolicy]]] = {"MlpPolicy": ActorCriticPolicy}
+    #: the TRPO problem of a meta-iteration: surrogate, meta-gradient and KL Hessian-vector products
+    meta_objective_class: ClassVar[type[MetaObjective]] = MetaObjective
     policy: ActorCriticPolicy
 
     def __init__(
@@ -645,15 +647,12 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         One TRPO step of the initial parameters on the post-adaptation surrogate: conjugate gradient with the KL's
         Hessian-vector products through the adaptation, then a backtracking line search (Schulman et al. 2015).
         """
-        objective = MetaObjective(self.actor, train_samples, valid_samples, self.fast_lr, self.first_order, action_mask)
-        step_direction, curvature = conjugate_gradient(
-            lambda vector: objective.hessian_vector_product(vector, self.cg_damping),
-            objective.gradient,
-            max_iter=self.cg_max_steps,
+        objective = self.meta_objective_class(
+            self.actor, train_samples, valid_samples, self.fast_lr, self.first_order, action_mask
         )
+        step_direction, curvature = self._step_direction(objective)
         # Scale the step so that the quadratic model of the KL reaches the trust region's boundary.
-        quadratic = 0.5 * curvature
-        full_step = step_direction * th.sqrt(self.target_kl / quadratic.clamp_min(1e-12))
+        full_step = step_direction * th.sqrt(self.target_kl / (0.5 * curvature).clamp_min(1e-12))
         parameters = list(self.actor.parameters())
         theta = th.nn.utils.parameters_to_vector(parameters).detach()
         step_size, accepted, kl, loss, trials = 1.0, False, 0.0, objective.loss, 0
@@ -672,6 +671,18 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         self.logger.record("train/line_search_trials", trials)
         self.logger.record("train/line_search_accepted", float(accepted))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+
+    def _step_direction(self, objective: MetaObjective) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param objective: the TRPO problem of the iteration
+        :return: the natural-gradient direction ``(H + cg_damping I)^-1 g`` by ``cg_max_steps`` conjugate-gradient
+            iterations, and its curvature ``d^T (H + cg_damping I) d``
+        """
+        return conjugate_gradient(
+            lambda vector: objective.hessian_vector_product(vector, self.cg_damping),
+            objective.gradient,
+            max_iter=self.cg_max_steps,
+        )
 
     def _dump_logs(self, iteration: int) -> None:
         time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
