@@ -7,7 +7,12 @@ then the rows take turns for ``--rounds`` timed updates, so that a varying load 
 collection and training are timed apart by a callback. Frames per CPU second of this process are printed too: on a
 machine shared with other jobs they vary less than wall-clock rates.
 
+``--cells`` times the recurrent modules alone instead: forward and backward of ``nn.GRU``, of sb3_meta's ``GRU`` and of
+``nn.LSTM`` (hidden size 128) at the sizes of an RL² minibatch and of a VariBAD VAE batch, the rows taking turns, the
+best of ``--rounds`` reported.
+
     python benchmarks/recurrent.py --rounds 4
+    python benchmarks/recurrent.py --cells --rounds 20
 """
 
 from __future__ import annotations
@@ -19,7 +24,9 @@ from typing import Any
 import torch as th
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.callbacks import BaseCallback
+from torch import nn
 
+from sb3_meta.common.gru import GRU
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.rl2 import RL2
 
@@ -62,8 +69,17 @@ def build(name: str, seed: int):
             policy_kwargs.update(shared_lstm=True, enable_critic_lstm=False)
         env = _make_env(seed)
         return RecurrentPPO("MlpLstmPolicy", env, clip_range=0.1, policy_kwargs=policy_kwargs, **_common(seed))
-    rnn_type = {"RL2 (LSTM)": "lstm", "RL2 (GRU)": "gru"}[name]
-    return RL2("MlpRL2Policy", _make_env(seed), policy_kwargs=dict(rnn_type=rnn_type), **_common(seed))
+    rnn_type = {"RL2 (LSTM)": "lstm", "RL2 (GRU)": "gru", "RL2 (nn.GRU)": "gru"}[name]
+    model = RL2("MlpRL2Policy", _make_env(seed), policy_kwargs=dict(rnn_type=rnn_type), **_common(seed))
+    if name == "RL2 (nn.GRU)":  # the same weights in torch's own GRU, as RL2 had before sb3_meta's GRU
+        policy = model.policy
+        torch_gru = nn.GRU(policy.rnn.input_size, policy.hidden_size, policy.n_rnn_layers, batch_first=True)
+        torch_gru.load_state_dict(policy.rnn.state_dict())
+        policy.rnn = torch_gru
+        policy.optimizer = policy.optimizer_class(
+            policy.parameters(), lr=model.learning_rate, **policy.optimizer_kwargs
+        )
+    return model
 
 
 def measure(names: list[str], rounds: int, seed: int) -> dict[str, tuple[float, float, float, float]]:
@@ -96,6 +112,46 @@ def measure(names: list[str], rounds: int, seed: int) -> dict[str, tuple[float, 
     }
 
 
+#: (batch, steps, input size) of the module timings: 4 trials of 300 steps per RL² minibatch (16 x 600 steps in 8
+#: minibatches), 15 trials of 300 steps per VariBAD VAE update (its encoder reads 64 embedding features).
+CELL_SIZES = {"RL² minibatch": (4, 300, 65), "VariBAD VAE batch": (15, 300, 64)}
+CELLS: dict[str, type[nn.Module]] = {"nn.GRU": nn.GRU, "sb3_meta GRU": GRU, "nn.LSTM": nn.LSTM}
+
+
+def measure_cells(rounds: int) -> dict[tuple[str, str], float]:
+    """
+    Time forward + backward of each module at each size, the rows taking turns (without autograd, sb3_meta's ``GRU``
+    runs ``nn.GRU``'s forward).
+
+    :return: per (size, module), the best milliseconds of forward + backward
+    """
+    cases = {}
+    for size_name, (batch, steps, input_size) in CELL_SIZES.items():
+        inputs = th.randn(batch, steps, input_size, requires_grad=True)
+        for cell_name, cell_class in CELLS.items():
+            cases[size_name, cell_name] = (cell_class(input_size, 128, batch_first=True), inputs)
+    best = dict.fromkeys(cases, float("inf"))
+    for module, inputs in cases.values():
+        module(inputs)[0].sum().backward()  # warm-up, untimed
+    for _ in range(rounds):
+        for key, (module, inputs) in cases.items():
+            start = time.perf_counter()
+            module(inputs)[0].sum().backward()
+            best[key] = min(best[key], 1e3 * (time.perf_counter() - start))
+    return best
+
+
+def print_cells(rounds: int) -> None:
+    results = measure_cells(rounds)
+    print(f"hidden size 128, one torch thread, best of {rounds} rounds")
+    print("| sizes (batch x steps, inputs) | module | forward + backward ms | x nn.GRU |")
+    print("|---|---|---|---|")
+    for (size_name, cell_name), milliseconds in results.items():
+        batch, steps, input_size = CELL_SIZES[size_name]
+        speed_up = results[size_name, "nn.GRU"] / milliseconds
+        print(f"| {size_name} ({batch} x {steps}, {input_size}) | {cell_name} | {milliseconds:.1f} | {speed_up:.2f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=4, help="timed updates per row, the rows taking turns")
@@ -103,12 +159,16 @@ def main() -> None:
         "--rows",
         nargs="+",
         default=["RecurrentPPO", "RL2 (LSTM)", "RL2 (GRU)"],
-        choices=["RecurrentPPO", "RecurrentPPO (shared LSTM)", "RL2 (LSTM)", "RL2 (GRU)"],
-        help="RecurrentPPO is sb3-contrib's default: separate actor and critic LSTMs",
+        choices=["RecurrentPPO", "RecurrentPPO (shared LSTM)", "RL2 (LSTM)", "RL2 (GRU)", "RL2 (nn.GRU)"],
+        help="RecurrentPPO is sb3-contrib's default (separate actor and critic LSTMs); RL2 (nn.GRU): torch's GRU",
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cells", action="store_true", help="time the recurrent modules alone (see above)")
     args = parser.parse_args()
     th.set_num_threads(1)
+    if args.cells:
+        print_cells(args.rounds)
+        return
     results = measure(args.rows, args.rounds, args.seed)
     nan = float("nan")
     baseline = results.get("RecurrentPPO", (nan, nan))

@@ -1,12 +1,13 @@
 """Frames per second of VariBAD at the reference pointrobot settings, and where the time goes; prints a table.
 
-    python benchmarks/varibad.py [--frames 32000] [--threads 1 2]
+    python benchmarks/varibad.py [--frames 32000] [--threads 1 2] [--nn-gru]
 
 SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 200 steps per update, 2 epochs of 8 minibatches,
 3 VAE updates of 15 trials per PPO update (the package defaults), with the full ELBO (15 x 301 x 300 decoder passes
 per VAE update) and with the ELBO subsampled 50 x 50. Every iteration updates (no pre-collection), so the figures are
-those of steady training. Rows run one after another in this process, so ratios between rows of one run are the
-figures to quote on a shared machine.
+those of steady training. ``--nn-gru`` adds rows whose encoder runs torch's ``nn.GRU`` (the same weights) instead of
+sb3_meta's ``GRU``. Rows run one after another in this process, so ratios between rows of one run are the figures to
+quote on a shared machine.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import time
 from collections import defaultdict
 
 import torch as th
+from torch import nn
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad import VariBAD
@@ -49,11 +51,17 @@ class TimedVariBAD(VariBAD):
         self.timings["VAE updates"] += self._vae_time
 
 
-def run(elbo: str, threads: int, frames: int) -> tuple[float, TimedVariBAD]:
+def run(elbo: str, threads: int, frames: int, encoder_gru: str = "sb3_meta") -> tuple[float, TimedVariBAD]:
     th.set_num_threads(threads)
     subsample = {"full": {}, "subsampled 50 x 50": {"elbo_terms": 50, "decode_steps": 50}}[elbo]
     env = make_meta_vec_env("sb3_meta/SparsePointNav-v0", n_envs=16, seed=0, episodes_per_trial=3)
     model = TimedVariBAD("MlpVariBADPolicy", env, seed=0, vae_precollect_frames=0, **subsample)
+    if encoder_gru == "nn.GRU":
+        encoder = model.vae.encoder
+        torch_gru = nn.GRU(encoder.gru.input_size, encoder.hidden_size)
+        torch_gru.load_state_dict(encoder.gru.state_dict())
+        encoder.gru = torch_gru
+        model.vae_optimizer = th.optim.Adam(model.vae.parameters(), lr=model.vae_learning_rate)
     model._vae_time = 0.0
     start = time.perf_counter()
     model.learn(frames)
@@ -64,19 +72,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=32_000, help="frames per row (10 updates of 3,200)")
     parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="torch threads of each row")
+    parser.add_argument("--nn-gru", action="store_true", help="add rows with torch's nn.GRU in the encoder")
     args = parser.parse_args()
-    print("| ELBO | torch threads | frames/s | s / VAE update | collection | PPO update | VAE updates |")
-    print("|---|---|---|---|---|---|---|")
+    print("| ELBO | encoder GRU | torch threads | frames/s | s / VAE update | collection | PPO update | VAE updates |")
+    print("|---|---|---|---|---|---|---|---|")
     for threads in args.threads:
         for elbo in ("full", "subsampled 50 x 50"):
-            seconds, model = run(elbo, threads, args.frames)
-            share = {key: f"{100 * value / seconds:.0f}%" for key, value in model.timings.items()}
-            per_update = model.timings["VAE updates"] / max(model.n_vae_updates, 1)
-            print(
-                f"| {elbo} | {threads} | {model.num_timesteps / seconds:,.0f} | {per_update:.3f} | "
-                f"{share['collection']} | {share['PPO update and normalisers']} | {share['VAE updates']} |",
-                flush=True,
-            )
+            for encoder_gru in ("sb3_meta", "nn.GRU") if args.nn_gru else ("sb3_meta",):
+                seconds, model = run(elbo, threads, args.frames, encoder_gru)
+                share = {key: f"{100 * value / seconds:.0f}%" for key, value in model.timings.items()}
+                per_update = model.timings["VAE updates"] / max(model.n_vae_updates, 1)
+                print(
+                    f"| {elbo} | {encoder_gru} | {threads} | {model.num_timesteps / seconds:,.0f} | {per_update:.3f} | "
+                    f"{share['collection']} | {share['PPO update and normalisers']} | {share['VAE updates']} |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

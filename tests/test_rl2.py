@@ -69,15 +69,17 @@ def test_training_sequences_reproduce_collection(rnn_type, sequence_length):
     model = _model(rnn_type, sequence_length=sequence_length)
     _collect(model)
     lengths = []
-    with th.no_grad():
-        for batch in model.rollout_buffer.get(model.batch_size):
-            values, log_prob, _ = model.policy.evaluate_actions(
-                batch.observations, batch.actions, batch.states, batch.episode_starts
-            )
+    for batch in model.rollout_buffer.get(model.batch_size):
+        # With autograd, as in training (the GRU's own training path), and without.
+        for grad in (True, False):
+            with th.set_grad_enabled(grad):
+                values, log_prob, _ = model.policy.evaluate_actions(
+                    batch.observations, batch.actions, batch.states, batch.episode_starts
+                )
             # The sequence evaluation sees the same states as collection did: the PPO ratio starts at exactly 1.
-            th.testing.assert_close(log_prob[batch.mask], batch.old_log_prob, atol=1e-4, rtol=1e-4)
-            th.testing.assert_close(values.flatten()[batch.mask], batch.old_values, atol=1e-5, rtol=1e-4)
-            lengths += batch.mask.view(batch.observations.shape[:2]).sum(dim=1).tolist()
+            th.testing.assert_close(log_prob[batch.mask].detach(), batch.old_log_prob, atol=1e-4, rtol=1e-4)
+            th.testing.assert_close(values.flatten()[batch.mask].detach(), batch.old_values, atol=1e-5, rtol=1e-4)
+        lengths += batch.mask.view(batch.observations.shape[:2]).sum(dim=1).tolist()
     # Whole trial segments of the rollout: 0-199, 200-399, 400-449 per env, or pieces of at most 64 steps.
     assert sum(lengths) == 900 and max(lengths) == (200 if sequence_length is None else 64)
     if sequence_length is None:
