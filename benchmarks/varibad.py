@@ -1,18 +1,22 @@
 """Frames per second of VariBAD at the reference pointrobot settings, and where the time goes; prints a table.
 
     python benchmarks/varibad.py [--frames 32000] [--threads 1 2] [--nn-gru]
+    python benchmarks/varibad.py --profile "subsampled 50 x 50" --threads 1
 
 SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 200 steps per update, 2 epochs of 8 minibatches,
 3 VAE updates of 15 trials per PPO update (the package defaults), with the full ELBO (15 x 301 x 300 decoder passes
 per VAE update) and with the ELBO subsampled 50 x 50. Every iteration updates (no pre-collection), so the figures are
 those of steady training. ``--nn-gru`` adds rows whose encoder runs torch's ``nn.GRU`` (the same weights) instead of
 sb3_meta's ``GRU``. Rows run one after another in this process, so ratios between rows of one run are the figures to
-quote on a shared machine.
+quote on a shared machine. ``--profile ELBO`` runs that row alone (the first of ``--threads``) under cProfile instead
+and prints the functions that took the most time, with the time spent inside them and below.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import time
 from collections import defaultdict
 
@@ -21,6 +25,9 @@ from torch import nn
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad import VariBAD
+
+#: The rows' ELBO settings: all terms and decode steps, or 50 of each per trial (the reference's MuJoCo setting).
+ELBO_SUBSAMPLING: dict[str, dict[str, int]] = {"full": {}, "subsampled 50 x 50": {"elbo_terms": 50, "decode_steps": 50}}
 
 
 class TimedVariBAD(VariBAD):
@@ -53,7 +60,7 @@ class TimedVariBAD(VariBAD):
 
 def run(elbo: str, threads: int, frames: int, encoder_gru: str = "sb3_meta") -> tuple[float, TimedVariBAD]:
     th.set_num_threads(threads)
-    subsample = {"full": {}, "subsampled 50 x 50": {"elbo_terms": 50, "decode_steps": 50}}[elbo]
+    subsample = ELBO_SUBSAMPLING[elbo]
     env = make_meta_vec_env("sb3_meta/SparsePointNav-v0", n_envs=16, seed=0, episodes_per_trial=3)
     model = TimedVariBAD("MlpVariBADPolicy", env, seed=0, vae_precollect_frames=0, **subsample)
     if encoder_gru == "nn.GRU":
@@ -73,11 +80,17 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=32_000, help="frames per row (10 updates of 3,200)")
     parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="torch threads of each row")
     parser.add_argument("--nn-gru", action="store_true", help="add rows with torch's nn.GRU in the encoder")
+    parser.add_argument("--profile", choices=ELBO_SUBSAMPLING, help="profile this row instead of printing the table")
     args = parser.parse_args()
+    if args.profile:
+        profiler = cProfile.Profile()
+        profiler.runcall(run, args.profile, args.threads[0], args.frames)
+        pstats.Stats(profiler).sort_stats("cumulative").print_stats(40)
+        return
     print("| ELBO | encoder GRU | torch threads | frames/s | s / VAE update | collection | PPO update | VAE updates |")
     print("|---|---|---|---|---|---|---|---|")
     for threads in args.threads:
-        for elbo in ("full", "subsampled 50 x 50"):
+        for elbo in ELBO_SUBSAMPLING:
             for encoder_gru in ("sb3_meta", "nn.GRU") if args.nn_gru else ("sb3_meta",):
                 seconds, model = run(elbo, threads, args.frames, encoder_gru)
                 share = {key: f"{100 * value / seconds:.0f}%" for key, value in model.timings.items()}

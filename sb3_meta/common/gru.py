@@ -55,22 +55,26 @@ class _GRURecurrence(th.autograd.Function):
         reset_update = input_gates.new_empty(n_steps, batch, 2 * hidden_size)  # (r, z) of every step
         candidates = input_gates.new_empty(n_steps, batch, hidden_size)  # n of every step
         outputs = input_gates.new_empty(n_steps, batch, hidden_size)
-        # Views of every step made once: indexing inside the loop would cost about as much as an operation per view.
+        # Views of every step made once: indexing or slicing inside the loop would cost about as much as an operation.
         steps = zip(
             input_gates[..., 2 * hidden_size :].unbind(0),
             preactivations.unbind(0),
+            preactivations[..., gates_rz].unbind(0),
+            preactivations[..., 2 * hidden_size :].unbind(0),
             reset_update.unbind(0),
+            reset_update[..., :hidden_size].unbind(0),
+            reset_update[..., hidden_size:].unbind(0),
             candidates.unbind(0),
             outputs.unbind(0),
             strict=True,
         )
         weight_t = weight_hh.t().contiguous()  # a contiguous right operand makes the small products about 30% faster
         hidden = h0
-        for gi_n, preactivation, rz, candidate, output in steps:
+        for gi_n, preactivation, preactivation_rz, hidden_n, rz, reset, update, candidate, output in steps:
             preactivation.addmm_(hidden, weight_t)
-            th.sigmoid(preactivation[:, : 2 * hidden_size], out=rz)
-            th.addcmul(gi_n, rz[:, :hidden_size], preactivation[:, 2 * hidden_size :], out=candidate).tanh_()
-            hidden = th.lerp(candidate, hidden, rz[:, hidden_size:], out=output)
+            th.sigmoid(preactivation_rz, out=rz)
+            th.addcmul(gi_n, reset, hidden_n, out=candidate).tanh_()
+            hidden = th.lerp(candidate, hidden, update, out=output)
         ctx.save_for_backward(h0, weight_hh, preactivations, reset_update, candidates, outputs)
         return outputs
 
@@ -102,9 +106,20 @@ class _GRURecurrence(th.autograd.Function):
         grad_hidden[-1] = grad_outputs[-1]
         products = th.empty_like(factors)  # (dgh_t by gate, dh_t * z_t) of every step
         flat_products = products.view(n_steps, batch, 4 * hidden_size).unbind(0)
-        for step in range(n_steps - 1, 0, -1):
-            th.mul(grad_hidden[step].unsqueeze(1), factors[step], out=products[step])
-            th.addmm(grad_outputs[step - 1], flat_products[step], weight_and_identity, out=grad_hidden[step - 1])
+        # Step t writes products[t] from grad_hidden[t], then grad_hidden[t - 1] from grad_outputs[t - 1]; as in
+        # forward, the views of every step are made once.
+        steps = zip(
+            grad_hidden.unsqueeze(2).unbind(0)[:0:-1],
+            factors.unbind(0)[:0:-1],
+            products.unbind(0)[:0:-1],
+            flat_products[:0:-1],
+            grad_outputs.unbind(0)[-2::-1],
+            grad_hidden.unbind(0)[-2::-1],
+            strict=True,
+        )
+        for grad, factor, product, flat_product, grad_output_before, grad_before in steps:
+            th.mul(grad, factor, out=product)
+            th.addmm(grad_output_before, flat_product, weight_and_identity, out=grad_before)
         th.mul(grad_hidden[0].unsqueeze(1), factors[0], out=products[0])
         grad_hidden_gates = products.view(n_steps * batch, 4 * hidden_size)[:, : 3 * hidden_size]  # a (T N, 3H) view
         grad_input_gates = grad_h0 = grad_weight = grad_bias = None
