@@ -83,7 +83,7 @@ def process_sequences(
         raise ValueError("An episode starts inside a sequence: sequences must be cut at episode (trial) starts")
     state = mask_state(state, episode_starts[:, 0])
     if features.shape[1] == 1:
-        return _single_step(rnn, features[:, 0], state)
+        return rnn_step(rnn, features[:, 0], state)
     if isinstance(rnn, nn.LSTM):
         output, (hidden, cell) = rnn(features, state)
         return output, (hidden, cell)
@@ -91,9 +91,16 @@ def process_sequences(
     return output, (hidden,)
 
 
-def _single_step(rnn: nn.GRU | nn.LSTM, features: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
-    # One step through the cell functions: the same arithmetic as the module, without the module's per-call set-up
-    # (for an LSTM on CPU, oneDNN's, which cost about twice the step itself at collection sizes).
+def rnn_step(rnn: nn.GRU | nn.LSTM, features: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+    """
+    One step of ``rnn`` through the cell functions: the same arithmetic as the module, without the module's per-call
+    set-up (for an LSTM on CPU, oneDNN's), which costs several times the step itself at collection sizes.
+
+    :param rnn: a GRU or LSTM (batch-first or not: the step has no time dimension)
+    :param features: ``(batch, input_size)``
+    :param state: the state before the step (already masked), each tensor ``(num_layers, batch, hidden_size)``
+    :return: the output ``(batch, 1, hidden_size)`` and the state after the step
+    """
     hidden, cell = [], []
     for layer in range(rnn.num_layers):
         weights = [getattr(rnn, f"{name}_l{layer}") for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")]

@@ -19,7 +19,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_meta.common.policies import RecurrentTrialPolicy
-from sb3_meta.common.recurrent import RecurrentState, mask_state
+from sb3_meta.common.recurrent import RecurrentState, mask_state, rnn_step
 from sb3_meta.envs.wrappers import TrialObsLayout
 from sb3_meta.varibad.vae import VariBADVAE
 
@@ -144,7 +144,8 @@ class VariBADPolicy(RecurrentTrialPolicy):
         self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
     ) -> tuple[th.Tensor, RecurrentState]:
         """
-        Run the encoder over sequences of trial observations in one GRU call.
+        Run the encoder over sequences of trial observations in one GRU call (one cell step for sequences of one step,
+        as in collection).
 
         :param obs: ``(n_seq, seq_len, *obs_shape)`` trial observations
         :param state: the hidden state before each sequence (unmasked), ``((1, n_seq, hidden_size),)``
@@ -161,9 +162,11 @@ class VariBADPolicy(RecurrentTrialPolicy):
         # A trial's first observation makes no encoder step (its posterior is the prior): in those sequences the GRU
         # reads the observations from the second one on, and its outputs move one step later, after a zero state.
         inputs = th.where(starts, th.roll(inputs, -1, dims=1), inputs)
-        hidden = mask_state(state, episode_starts[:, 0])[0]
-        outputs, _ = encoder.gru(inputs.transpose(0, 1), hidden)
-        outputs = outputs.transpose(0, 1)  # (n_seq, seq_len, hidden_size)
+        hidden = mask_state(state, episode_starts[:, 0])
+        if inputs.shape[1] == 1:  # collection
+            outputs = rnn_step(encoder.gru, inputs[:, 0], hidden)[0]
+        else:
+            outputs = encoder.gru(inputs.transpose(0, 1), hidden[0])[0].transpose(0, 1)  # (n_seq, seq_len, hidden_size)
         after_start = th.cat([th.zeros_like(outputs[:, :1]), outputs[:, :-1]], dim=1)
         outputs = th.where(starts, after_start, outputs)
         return outputs, (outputs[:, -1][None].contiguous(),)
