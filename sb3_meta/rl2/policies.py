@@ -22,9 +22,12 @@ class RL2Policy(RecurrentTrialPolicy):
     recurrent net of 128 units reads it, and actor and critic MLPs (128, tanh) read the recurrent output. The RL loss
     trains the recurrent net through both heads, as in the reference code.
 
-    The default cell is an LSTM, not the reference GRU: on CPU, PyTorch runs LSTM training through a fused oneDNN
-    kernel and GRU through per-step autograd ops, which made a GRU update about 5x slower here
-    (``benchmarks/recurrent.py`` reports both). ``rnn_type="gru"`` gives the reference cell.
+    The default cell is an LSTM, not the reference GRU, for speed on CPU: PyTorch trains an LSTM through a fused oneDNN
+    kernel; ``rnn_type="gru"`` (the reference cell) builds sb3_meta's ``GRU``, whose training runs the recurrence as
+    one autograd function with a few operations per step in Python. That halves the cost of a GRU update against
+    ``nn.GRU``, but an LSTM update is still about 1.7x cheaper at the reference sizes (``benchmarks/recurrent.py``:
+    0.26 s per update of 9,600 frames with the LSTM, 0.45 s with sb3_meta's GRU, 0.86 s with ``nn.GRU``; 18,500,
+    14,100 and 8,800 frames/s in all, one thread).
 
     :param observation_space: the trial observation space
     :param action_space: the env's action space
