@@ -6,11 +6,10 @@ PointNav "all", 20 tasks x 20 episodes x 100 steps, 1 inner step, TRPO with 10 C
 80,000 frames per meta-iteration (pre- and post-adaptation). The reference, pytorch-maml-rl, takes 11.5 s per
 meta-batch on this kind of machine (DESIGN.md section 7).
 
-Rows: "previous" is the step before the CG and KL-product changes (sb3-contrib's solver, which starts from noise, one
-more product for the step size: 12 KL products; each by double backpropagation through the KL's gradient at the
-adapted parameters); "previous KL product" keeps that product with the current solver (10 products); "current" is
-``MAML`` as it is. The previous product is rebuilt on top of the current objective, whose extra graphs (one backward
-pass per task) it then builds for nothing: its rows are a little pessimistic, by far less than the differences shown.
+Rows: "previous" is the TRPO step of commit 999a660 (sb3-contrib's solver, which starts from noise, and one more
+product for the step size: 12 KL products; each by double backpropagation through the retained graphs of the inner-loss
+and KL gradients, kept below as ``PreviousMetaObjective``); "previous products, CG from zero" keeps those products with
+the current solver (10 products); "current" is ``MAML`` as it is (products on linearisations of the actor).
 Each model first learns one meta-iteration untimed, then the rows take turns for ``--rounds`` timed meta-iterations,
 so that a varying load on the machine hits them alike; seconds per CPU second of this process are printed too: on a
 machine shared with other jobs they vary less than wall-clock seconds.
@@ -24,14 +23,15 @@ import argparse
 import cProfile
 import pstats
 import time
+from collections.abc import Sequence
 
 import torch as th
 from sb3_contrib.common.utils import conjugate_gradient_solver
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, MetaObjective
-from sb3_meta.maml.maml import inner_update
-from sb3_meta.maml.policies import actor_forward, gaussian_kl
+from sb3_meta.maml.maml import TaskSamples, _flat, _requiring_grad, inner_update, reinforce_loss
+from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_kl, gaussian_log_prob
 
 REFERENCE_SECONDS = 11.5
 FRAMES = 2 * 400 * 100
@@ -46,27 +46,107 @@ PROFILED = {
 
 
 class PreviousMetaObjective(MetaObjective):
-    """The previous KL Hessian product: double backpropagation through the KL's gradient at ``theta'``, per task."""
+    """
+    The TRPO problem as the previous version (commit 999a660) computed it, kept as a baseline: per task, Hessian-vector
+    products by double backpropagation through the retained graphs of the inner-loss gradient and of the KL gradient.
+    """
 
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(
+        self,
+        actor: FunctionalActor,
+        train_samples: Sequence[Sequence[TaskSamples]],
+        valid_samples: Sequence[TaskSamples],
+        fast_lr: float,
+        first_order: bool,
+        action_mask: th.Tensor | None,
+    ) -> None:
+        self.actor, self.train_samples, self.valid_samples = actor, train_samples, valid_samples
+        self.fast_lr, self.first_order, self.action_mask = fast_lr, first_order, action_mask
+        theta = {name: param.detach() for name, param in actor.parameter_dict().items()}
+        self._shapes = [param.shape for param in theta.values()]
+        self._names = list(theta)
+        self._inner_graphs: list[list[tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]]] = []
+        self._adapted: list[tuple[th.Tensor, ...]] = []
+        self._kl_grads: list[tuple[th.Tensor, ...]] = []
+        self._old: list[tuple[th.Tensor, th.Tensor, th.Tensor]] = []
+        losses, gradient = [], th.zeros_like(_flat(list(theta.values())))
         with th.enable_grad():
-            self._kl_grads = [
-                th.autograd.grad(
-                    gaussian_kl(*task.outputs, *task.old[:2], self.action_mask).mean(), task.adapted, create_graph=True
+            for task, samples in enumerate(valid_samples):
+                params, graphs = theta, []
+                for step_samples in train_samples:
+                    leaves = _requiring_grad(params)
+                    loss = reinforce_loss(actor, leaves, step_samples[task], action_mask)
+                    grads = th.autograd.grad(loss, tuple(leaves.values()), create_graph=not first_order)
+                    graphs.append((tuple(leaves.values()), grads))
+                    params = {
+                        name: (leaf - fast_lr * grad).detach()
+                        for (name, leaf), grad in zip(leaves.items(), grads, strict=True)
+                    }
+                adapted = _requiring_grad(params)
+                mean, log_std = actor_forward(actor, adapted, samples.observations)
+                log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
+                old = (mean.detach(), log_std.detach(), log_prob.detach())
+                surrogate = -(th.exp(log_prob - old[2]) * samples.advantages).mean()
+                kl = gaussian_kl(mean, log_std, old[0], old[1], action_mask).mean()
+                surrogate_grads = th.autograd.grad(surrogate, tuple(adapted.values()), retain_graph=True)
+                self._kl_grads.append(th.autograd.grad(kl, tuple(adapted.values()), create_graph=True))
+                self._inner_graphs.append(graphs if not first_order else [])
+                self._adapted.append(tuple(adapted.values()))
+                self._old.append(old)
+                losses.append(surrogate.detach())
+                gradient += _flat(self._transpose_jacobian_product(task, surrogate_grads)) / len(valid_samples)
+        self.loss = float(th.stack(losses).mean())
+        self.gradient = gradient
+
+    def _inner_hvp(self, task: int, step: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        leaves, grads = self._inner_graphs[task][step]
+        return th.autograd.grad(grads, leaves, vector, retain_graph=True)
+
+    def _jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        for step in range(len(self._inner_graphs[task])):
+            hessian_vector = self._inner_hvp(task, step, vector)
+            vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
+        return vector
+
+    def _transpose_jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        for step in reversed(range(len(self._inner_graphs[task]))):
+            hessian_vector = self._inner_hvp(task, step, vector)
+            vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
+        return vector
+
+    def hessian_vector_product(self, vector: th.Tensor, damping: float = 0.0) -> th.Tensor:
+        product = th.zeros_like(vector)
+        tangent = self._unflatten(vector)
+        with th.enable_grad():
+            for task in range(len(self.valid_samples)):
+                adapted_tangent = self._jacobian_product(task, tangent)
+                kl_hvp = th.autograd.grad(self._kl_grads[task], self._adapted[task], adapted_tangent, retain_graph=True)
+                product += _flat(self._transpose_jacobian_product(task, kl_hvp))
+        return product / len(self.valid_samples) + damping * vector
+
+    def evaluate(self, theta: th.Tensor) -> tuple[float, float]:
+        start = dict(zip(self._names, self._unflatten(theta), strict=True))
+        losses, kls = [], []
+        for task, samples in enumerate(self.valid_samples):
+            params = start
+            for step_samples in self.train_samples:
+                params = inner_update(
+                    self.actor, _requiring_grad(params), step_samples[task], self.fast_lr, self.action_mask
                 )
-                for task in self._tasks
-            ]
+            with th.no_grad():
+                mean, log_std = actor_forward(self.actor, params, samples.observations)
+                old_mean, old_log_std, old_log_prob = self._old[task]
+                log_prob = gaussian_log_prob(mean, log_std, samples.actions, self.action_mask)
+                losses.append(-(th.exp(log_prob - old_log_prob) * samples.advantages).mean())
+                kls.append(gaussian_kl(mean, log_std, old_mean, old_log_std, self.action_mask).mean())
+        return float(th.stack(losses).mean()), float(th.stack(kls).mean())
 
-    def _kl_hvp(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
-        return th.autograd.grad(self._kl_grads[task], self._tasks[task].adapted, vector, retain_graph=True)
 
-
-class PreviousKLProductMAML(MAML):
+class PreviousObjectiveMAML(MAML):
     meta_objective_class = PreviousMetaObjective
 
 
-class PreviousMAML(PreviousKLProductMAML):
+class PreviousMAML(PreviousObjectiveMAML):
     def _step_direction(self, objective: MetaObjective) -> tuple[th.Tensor, th.Tensor]:
         # sb3-contrib's solver starts from noise (one product), then the step size takes one product more.
         direction = conjugate_gradient_solver(
@@ -79,7 +159,7 @@ class PreviousMAML(PreviousKLProductMAML):
 
 ROWS: dict[str, type[MAML]] = {
     "previous": PreviousMAML,
-    "previous KL product, CG from zero": PreviousKLProductMAML,
+    "previous products, CG from zero": PreviousObjectiveMAML,
     "current": MAML,
 }
 
@@ -117,7 +197,9 @@ def profile_iteration(model: MAML) -> tuple[dict[str, float], float, int]:
 
     def cumulative(function: str, column: int = 3) -> float:
         return sum(
-            value[column] for key, value in stats.items() if key[2] == function and key[0].endswith("maml/maml.py")
+            value[column]
+            for key, value in stats.items()
+            if key[2] == function and key[0].endswith(("sb3_meta/maml/maml.py", "benchmarks/maml.py"))
         )
 
     parts = {label: cumulative(function) for label, function in PROFILED.items()}
@@ -210,10 +292,10 @@ def main() -> None:
     print("| method | seconds | ratio |\n|---|---|---|")
     print(f"| double backpropagation through the adaptation (reference method) | {full:.3f} | 1.0x |")
     print(
-        f"| J^T H_KL J v, KL part by double backpropagation (previous) | {previous_seconds:.3f} | "
+        f"| J^T H_KL J v, double backpropagation per task (previous) | {previous_seconds:.3f} | "
         f"{full / previous_seconds:.1f}x |"
     )
-    print(f"| J^T G^T H_out G J v (MetaObjective) | {ours:.3f} | {full / ours:.1f}x |")
+    print(f"| J^T G^T H_out G J v, linearised actor per task (MetaObjective) | {ours:.3f} | {full / ours:.1f}x |")
 
 
 if __name__ == "__main__":

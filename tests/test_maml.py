@@ -14,7 +14,17 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective
-from sb3_meta.maml.maml import TaskSamples, conjugate_gradient, discounted_returns, gae_advantages, inner_update
+from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, linearize, mlp_layers
+from sb3_meta.maml.maml import (
+    TaskSamples,
+    _flat,
+    _kl_to_current,
+    conjugate_gradient,
+    discounted_returns,
+    gae_advantages,
+    inner_update,
+    reinforce_output_loss,
+)
 from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_entropy, gaussian_kl, gaussian_log_prob
 
 NAV = "sb3_meta/PointNav-v0"
@@ -166,6 +176,86 @@ def test_conjugate_gradient_solves_and_returns_the_curvature():
     products.clear()
     x, curvature = conjugate_gradient(product, th.zeros(6, dtype=th.float64), max_iter=6)
     assert not products and not x.any() and float(curvature) == 0.0
+
+
+def _gradient_and_hessian(actor: FunctionalActor, observations: th.Tensor, loss) -> tuple[th.Tensor, th.Tensor]:
+    """The gradient and Hessian of ``loss`` of the actor's outputs, in the flat parameters, by autograd."""
+    names = list(actor.parameter_dict())
+    shapes = [param.shape for param in actor.parameters()]
+
+    def of_flat(vector: th.Tensor) -> th.Tensor:
+        chunks = th.split(vector, [int(np.prod(shape)) for shape in shapes])
+        params = {name: chunk.view(shape) for name, chunk, shape in zip(names, chunks, shapes, strict=True)}
+        return loss(*actor_forward(actor, params, observations))
+
+    theta = flat_theta(actor)
+    return th.autograd.functional.jacobian(of_flat, theta), th.autograd.functional.hessian(of_flat, theta)
+
+
+@pytest.mark.parametrize(
+    "net_arch, activation_fn, implementation",
+    [
+        ([3, 4], th.nn.Tanh, MlpLinearization),
+        ([3], th.nn.ReLU, MlpLinearization),
+        ([], th.nn.Tanh, MlpLinearization),
+        ([3, 4], th.nn.Tanh, AutogradLinearization),
+        ([3], th.nn.ELU, AutogradLinearization),  # not an activation of the MLP path: linearize falls back
+    ],
+)
+def test_linearization_products_match_autograd_hessian(net_arch, activation_fn, implementation):
+    th.manual_seed(0)
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    policy = ActorCriticPolicy(
+        box, spaces.Box(-1, 1, (2,), np.float32), lambda _: 1e-3, net_arch=net_arch, activation_fn=activation_fn
+    ).double()
+    actor = FunctionalActor(policy)
+    assert (mlp_layers(actor) is None) == (activation_fn is th.nn.ELU)
+    generator = th.Generator().manual_seed(5)
+    samples = random_samples(generator, 1, n_samples=9)[0]
+    action_mask = th.tensor([True, False])
+    params = {name: param.detach() for name, param in actor.parameter_dict().items()}
+    shapes = [param.shape for param in actor.parameters()]
+
+    def make(loss, second_order: bool = True):
+        if implementation is AutogradLinearization:
+            return AutogradLinearization(actor, params, samples.observations, loss, second_order)
+        return linearize(actor, params, samples.observations, loss, second_order)
+
+    def split(vector: th.Tensor) -> tuple[th.Tensor, ...]:
+        chunks = th.split(vector, [int(np.prod(shape)) for shape in shapes])
+        return tuple(chunk.view(shape) for chunk, shape in zip(chunks, shapes, strict=True))
+
+    # The inner loss: full Hessian products (with the network's own curvature).
+    inner_loss = reinforce_output_loss(samples, action_mask)
+    inner = make(inner_loss)
+    assert isinstance(inner, implementation)
+    gradient, hessian = _gradient_and_hessian(actor, samples.observations, inner_loss)
+    th.testing.assert_close(_flat(inner.loss_gradient), gradient)
+    th.testing.assert_close(inner.loss, inner_loss(*actor_forward(actor, params, samples.observations)))
+    # The KL to the current policy: zero gradient, so its Hessian is the Gauss-Newton product.
+    kl = make(_kl_to_current(action_mask))
+    _, kl_hessian = _gradient_and_hessian(
+        actor, samples.observations, lambda m, s: gaussian_kl(m, s, *kl.outputs, action_mask).mean()
+    )
+    for _ in range(2):
+        vector = th.randn(gradient.shape, generator=generator, dtype=th.float64)
+        th.testing.assert_close(_flat(inner.hessian_vector_product(split(vector))), hessian @ vector)
+        th.testing.assert_close(_flat(kl.gauss_newton_product(split(vector))), kl_hessian @ vector)
+    # The vector-Jacobian product: the gradient of <outputs, y>.
+    cotangent = tuple(th.randn(output.shape, generator=generator, dtype=th.float64) for output in kl.outputs)
+    expected, _ = _gradient_and_hessian(
+        actor, samples.observations, lambda m, s: (m * cotangent[0]).sum() + (s * cotangent[1]).sum()
+    )
+    th.testing.assert_close(_flat(kl.vjp(cotangent)), expected)
+    # With tanh the network's curvature counts in the inner Hessian: Gauss-Newton alone would be wrong.
+    if activation_fn is th.nn.Tanh and net_arch:
+        gauss_newton = _flat(inner.gauss_newton_product(split(vector)))
+        assert (gauss_newton - hessian @ vector).norm() > 1e-3 * (hessian @ vector).norm()
+    # Without second order there is the gradient, and no Hessian products.
+    first_order = make(inner_loss, second_order=False)
+    th.testing.assert_close(_flat(first_order.loss_gradient), gradient)
+    with pytest.raises(RuntimeError, match="second_order=False"):
+        first_order.hessian_vector_product(split(vector))
 
 
 def test_linear_baseline_equals_numpy_least_squares():

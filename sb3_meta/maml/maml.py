@@ -22,6 +22,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env
 from sb3_meta.maml.baseline import LinearFeatureBaseline
+from sb3_meta.maml.linearization import ActorLinearization, OutputLoss, linearize
 from sb3_meta.maml.policies import (
     FunctionalActor,
     Params,
@@ -94,12 +95,29 @@ def gae_advantages(
     return advantages
 
 
+def reinforce_output_loss(samples: TaskSamples, action_mask: th.Tensor | None) -> OutputLoss:
+    """:return: the inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task, as a function of the
+    policy's outputs (mean, log_std) on its observations"""
+
+    def loss(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+        return -(gaussian_log_prob(mean, log_std, samples.actions, action_mask) * samples.advantages).mean()
+
+    return loss
+
+
 def reinforce_loss(
     actor: FunctionalActor, params: Params, samples: TaskSamples, action_mask: th.Tensor | None
 ) -> th.Tensor:
     """:return: the inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task under ``params``"""
-    mean, log_std = actor_forward(actor, params, samples.observations)
-    return -(gaussian_log_prob(mean, log_std, samples.actions, action_mask) * samples.advantages).mean()
+    return reinforce_output_loss(samples, action_mask)(*actor_forward(actor, params, samples.observations))
+
+
+def _kl_to_current(action_mask: th.Tensor | None) -> OutputLoss:
+    # The mean KL to the policy whose outputs these are (its value and output gradient there are zero).
+    def loss(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+        return gaussian_kl(mean, log_std, mean.detach(), log_std.detach(), action_mask).mean()
+
+    return loss
 
 
 def inner_update(
@@ -172,15 +190,10 @@ def conjugate_gradient(
 
 
 class _AdaptedTask(NamedTuple):
-    """The graphs of one task that the meta-gradient and the Hessian-vector products differentiate."""
+    """What the meta-gradient and the Hessian-vector products of one task differentiate."""
 
-    inner_steps: list[tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]]  # per inner step: (parameters, gradients)
-    adapted: tuple[th.Tensor, ...]  # theta', as leaves
-    outputs: tuple[th.Tensor, th.Tensor]  # mean and log_std of the post-adaptation batch at theta'
-    cotangents: tuple[th.Tensor, th.Tensor]  # leaves w shaped as the outputs
-    output_vjp: tuple[th.Tensor, ...]  # G^T w, G the Jacobian of the outputs in theta': linear in w, with its graph
-    kl_inputs: tuple[th.Tensor, th.Tensor]  # the outputs as leaves, for the KL's Hessian in output space
-    kl_output_grads: tuple[th.Tensor, th.Tensor]  # gradient of the mean KL in the outputs, with its graph
+    inner_steps: list[ActorLinearization]  # per inner step: the inner loss around that step's parameters
+    kl: ActorLinearization  # the KL to the old post-adaptation policy, around theta'
     old: tuple[th.Tensor, th.Tensor, th.Tensor]  # the old policy's mean, log_std and log-probabilities
 
 
@@ -195,10 +208,10 @@ class MetaObjective:
     ``theta``, where the new policy is the old one. Its Hessian in ``theta`` is therefore exactly ``J^T G^T H_out G J``,
     ``G`` the Jacobian of the outputs in ``theta'`` and ``H_out`` the KL's Hessian in the outputs: every term with a
     second derivative of the network or of the adaptation is multiplied by a zero gradient. The product is computed as
-    such, task by task: ``J`` and ``J^T`` by Hessian-vector products on the inner-loss graphs, ``G`` by the derivative
-    of the (linear) map ``w -> G^T w`` in ``w``, ``G^T`` by backpropagation through the post-adaptation forward pass.
-    That gives what double backpropagation through the whole adaptation (pytorch-maml-rl) gives, for a fraction of the
-    work, and keeps each task's tensors small enough to stay in cache.
+    such, task by task, from linearisations of the actor (``linearize``): ``J`` and ``J^T`` by Hessian-vector products
+    of the inner losses, the middle by a Gauss-Newton product at ``theta'``. That gives what double backpropagation
+    through the whole adaptation (pytorch-maml-rl) gives, for a fraction of the work, and keeps each task's tensors
+    small enough to stay in cache.
 
     :param actor: the functional view of the policy; its current parameters are ``theta``
     :param train_samples: for each inner step, the episodes of every task (``[step][task]``)
@@ -224,45 +237,34 @@ class MetaObjective:
         self._names = list(theta)
         self._tasks: list[_AdaptedTask] = []
         losses, gradient = [], th.zeros_like(_flat(list(theta.values())))
-        with th.enable_grad():
-            for task, samples in enumerate(valid_samples):
-                params, inner_steps = theta, []
-                for step_samples in train_samples:
-                    leaves = _requiring_grad(params)
-                    loss = reinforce_loss(actor, leaves, step_samples[task], action_mask)
-                    grads = th.autograd.grad(loss, tuple(leaves.values()), create_graph=not first_order)
-                    inner_steps.append((tuple(leaves.values()), grads))
-                    params = {
-                        name: (leaf - fast_lr * grad).detach()
-                        for (name, leaf), grad in zip(leaves.items(), grads, strict=True)
-                    }
-                adapted = _requiring_grad(params)
-                mean, log_std = actor_forward(actor, adapted, samples.observations)
-                cotangents = (th.zeros_like(mean, requires_grad=True), th.zeros_like(log_std, requires_grad=True))
-                output_vjp = th.autograd.grad((mean, log_std), tuple(adapted.values()), cotangents, create_graph=True)
-                old_mean, old_log_std = mean.detach(), log_std.detach()
-                kl_inputs = (old_mean.clone().requires_grad_(), old_log_std.clone().requires_grad_())
-                kl = gaussian_kl(*kl_inputs, old_mean, old_log_std, action_mask).mean()
-                kl_output_grads = th.autograd.grad(kl, kl_inputs, create_graph=True)
-                log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
-                old_log_prob = log_prob.detach()
-                # The ratio is 1 here; its gradient is that of the importance-sampled surrogate.
-                surrogate = -(th.exp(log_prob - old_log_prob) * samples.advantages).mean()
-                surrogate_grads = th.autograd.grad(surrogate, tuple(adapted.values()), retain_graph=True)
-                self._tasks.append(
-                    _AdaptedTask(
-                        inner_steps if not first_order else [],
-                        tuple(adapted.values()),
-                        (mean, log_std),
-                        cotangents,
-                        output_vjp,
-                        kl_inputs,
-                        kl_output_grads,
-                        (old_mean, old_log_std, old_log_prob),
-                    )
+        for task, samples in enumerate(valid_samples):
+            params, inner_steps = theta, []
+            for step_samples in train_samples:
+                inner = linearize(
+                    actor,
+                    params,
+                    step_samples[task].observations,
+                    reinforce_output_loss(step_samples[task], action_mask),
+                    second_order=not first_order,
                 )
-                losses.append(surrogate.detach())
-                gradient += _flat(self._transpose_jacobian_product(task, surrogate_grads)) / len(valid_samples)
+                inner_steps.append(inner)
+                params = {
+                    name: param - fast_lr * grad
+                    for (name, param), grad in zip(params.items(), inner.loss_gradient, strict=True)
+                }
+            kl = linearize(actor, params, samples.observations, _kl_to_current(action_mask))
+            with th.enable_grad():
+                mean, log_std = (output.clone().requires_grad_() for output in kl.outputs)
+                log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
+                # The ratio is 1 here; its gradient is that of the importance-sampled surrogate.
+                surrogate = -(th.exp(log_prob - log_prob.detach()) * samples.advantages).mean()
+                surrogate_output_grads = th.autograd.grad(surrogate, (mean, log_std))
+            self._tasks.append(
+                _AdaptedTask(inner_steps if not first_order else [], kl, (*kl.outputs, log_prob.detach()))
+            )
+            losses.append(surrogate.detach())
+            meta_gradient = self._transpose_jacobian_product(task, kl.vjp(surrogate_output_grads))
+            gradient += _flat(meta_gradient) / len(valid_samples)
         #: the surrogate loss at ``theta``, averaged over tasks
         self.loss = float(th.stack(losses).mean())
         #: its gradient with respect to ``theta`` (flat), through the adaptation
@@ -272,30 +274,19 @@ class MetaObjective:
         chunks = th.split(vector, [int(np.prod(shape)) for shape in self._shapes])
         return tuple(chunk.view(shape) for chunk, shape in zip(chunks, self._shapes, strict=True))
 
-    def _inner_hvp(self, task: int, step: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
-        leaves, grads = self._tasks[task].inner_steps[step]
-        return th.autograd.grad(grads, leaves, vector, retain_graph=True)
-
     def _jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
         # J v, the steps in order: each multiplies by (I - fast_lr * H_k).
-        for step in range(len(self._tasks[task].inner_steps)):
-            hessian_vector = self._inner_hvp(task, step, vector)
+        for inner in self._tasks[task].inner_steps:
+            hessian_vector = inner.hessian_vector_product(vector)
             vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
         return vector
 
     def _transpose_jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
         # J^T v, the steps in reverse order; each Hessian is symmetric.
-        for step in reversed(range(len(self._tasks[task].inner_steps))):
-            hessian_vector = self._inner_hvp(task, step, vector)
+        for inner in reversed(self._tasks[task].inner_steps):
+            hessian_vector = inner.hessian_vector_product(vector)
             vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
         return vector
-
-    def _kl_hvp(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
-        # G^T H_out G v at theta'.
-        graphs = self._tasks[task]
-        output_tangent = th.autograd.grad(graphs.output_vjp, graphs.cotangents, vector, retain_graph=True)
-        output_product = th.autograd.grad(graphs.kl_output_grads, graphs.kl_inputs, output_tangent, retain_graph=True)
-        return th.autograd.grad(graphs.outputs, graphs.adapted, output_product, retain_graph=True)
 
     def hessian_vector_product(self, vector: th.Tensor, damping: float = 0.0) -> th.Tensor:
         """
@@ -305,10 +296,9 @@ class MetaObjective:
         """
         product = th.zeros_like(vector)
         tangent = self._unflatten(vector)
-        with th.enable_grad():
-            for task in range(len(self._tasks)):
-                kl_product = self._kl_hvp(task, self._jacobian_product(task, tangent))
-                product += _flat(self._transpose_jacobian_product(task, kl_product))
+        for task, graphs in enumerate(self._tasks):
+            kl_product = graphs.kl.gauss_newton_product(self._jacobian_product(task, tangent))
+            product += _flat(self._transpose_jacobian_product(task, kl_product))
         return product / len(self._tasks) + damping * vector
 
     def evaluate(self, theta: th.Tensor) -> tuple[float, float]:

@@ -1,0 +1,299 @@
+"""
+The actor's outputs on a fixed batch around fixed parameters, with the Jacobian and Hessian products that MAML's
+meta-gradient and KL Hessian-vector products are made of.
+
+For outputs ``f(theta)`` (the Gaussian's mean on the batch and its log_std) and a scalar loss ``l`` of the outputs, the
+Hessian of ``l(f(theta))`` is ``G^T H_out G + R``: ``G`` the Jacobian of ``f``, ``H_out`` the Hessian of ``l`` in the
+outputs and ``R = sum_i c_i * d2 f_i`` the network's own curvature weighted by the loss gradient ``c`` in the outputs.
+The output-space parts (``c``, ``H_out``) are tiny and come from autograd on the loss alone; the network parts have
+two implementations: autograd on retained graphs for any actor, and forward-over-reverse by hand, on the activations
+of one forward pass, for the usual MLP actor (a chain of ``Linear`` layers with ``Tanh`` or ``ReLU``), which does the
+same products with fewer and fused operations.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from functools import cached_property
+
+import torch as th
+from torch import nn
+
+from sb3_meta.maml.policies import FunctionalActor, Params, actor_forward
+
+Outputs = tuple[th.Tensor, th.Tensor]  # mean (batch, action_dim), log_std (action_dim,)
+OutputLoss = Callable[[th.Tensor, th.Tensor], th.Tensor]  # (mean, log_std) -> scalar
+
+
+class _OutputCurvature:
+    """A scalar loss of the outputs at their current values: its value, gradient ``c`` and Hessian products."""
+
+    def __init__(self, loss: OutputLoss, outputs: Outputs, second_order: bool) -> None:
+        self._inputs = tuple(output.detach().requires_grad_() for output in outputs)
+        with th.enable_grad():
+            value = loss(*self._inputs)
+            self._gradient = th.autograd.grad(value, self._inputs, create_graph=second_order, materialize_grads=True)
+        self.value = value.detach()
+        self.gradient = tuple(gradient.detach() for gradient in self._gradient)
+
+    def hessian_product(self, tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+        with th.enable_grad():
+            return th.autograd.grad(self._gradient, self._inputs, tangent, retain_graph=True, materialize_grads=True)
+
+
+class ActorLinearization(ABC):
+    """
+    The actor's outputs on ``observations`` around ``params``, and a scalar loss of them.
+
+    Tangents and gradients are tuples of tensors in the order of ``params``.
+
+    :param actor: the functional view of the policy
+    :param params: the parameters to linearise around, named as ``actor.parameter_dict()``
+    :param observations: the batch ``(batch, obs_dim)``
+    :param loss: a scalar function of the outputs ``(mean, log_std)``
+    :param second_order: whether ``hessian_vector_product`` and ``gauss_newton_product`` will be called
+    """
+
+    def __init__(
+        self, actor: FunctionalActor, params: Params, observations: th.Tensor, loss: OutputLoss, second_order: bool
+    ) -> None:
+        self.names = list(params)
+        self.second_order = second_order
+        #: the outputs (mean, log_std), detached
+        self.outputs = self._forward(actor, params, observations)
+        self._loss = _OutputCurvature(loss, self.outputs, second_order)
+        #: the loss at ``params``
+        self.loss = self._loss.value
+        #: its gradient in the parameters, ``G^T c``
+        self.loss_gradient = self._loss_gradient(self._loss.gradient)
+
+    @abstractmethod
+    def _forward(self, actor: FunctionalActor, params: Params, observations: th.Tensor) -> Outputs:
+        """:return: the outputs, keeping what the products need"""
+
+    @abstractmethod
+    def _loss_gradient(self, output_gradient: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        """:return: ``G^T c`` for the loss gradient ``c`` in the outputs, keeping what ``R`` needs"""
+
+    @abstractmethod
+    def vjp(self, cotangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+        """:return: ``G^T y`` for an output cotangent ``y = (mean-shaped, log_std-shaped)``"""
+
+    @abstractmethod
+    def _products(self, tangent: Sequence[th.Tensor], curvature: bool) -> tuple[th.Tensor, ...]:
+        """:return: ``G^T H_out G v``, plus ``R v`` if ``curvature``"""
+
+    def gauss_newton_product(self, tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+        """:return: ``G^T H_out G v``: the loss's Hessian product wherever its output gradient is zero"""
+        self._check_second_order()
+        return self._products(tangent, curvature=False)
+
+    def hessian_vector_product(self, tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+        """:return: ``(G^T H_out G + R) v``, the product with the Hessian of the loss in the parameters"""
+        self._check_second_order()
+        return self._products(tangent, curvature=True)
+
+    def _check_second_order(self) -> None:
+        if not self.second_order:
+            raise RuntimeError("This linearization was made with second_order=False: it has no Hessian products")
+
+
+class AutogradLinearization(ActorLinearization):
+    """Any actor: products by autograd, on the forward graph and on the graph of ``w -> G^T w`` taken at ``w = c``."""
+
+    def _forward(self, actor: FunctionalActor, params: Params, observations: th.Tensor) -> Outputs:
+        self._leaves = tuple(param.detach().requires_grad_() for param in params.values())
+        with th.enable_grad():
+            self._graph_outputs = actor_forward(actor, dict(zip(self.names, self._leaves, strict=True)), observations)
+        return self._graph_outputs[0].detach(), self._graph_outputs[1].detach()
+
+    def _loss_gradient(self, output_gradient: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        # G^T w is linear in w: its derivative in w along v is G v; in the parameters it is R v when w = c.
+        self._cotangents = tuple(gradient.clone().requires_grad_(self.second_order) for gradient in output_gradient)
+        with th.enable_grad():
+            self._transposed = th.autograd.grad(
+                self._graph_outputs,
+                self._leaves,
+                self._cotangents,
+                retain_graph=True,
+                create_graph=self.second_order,
+                materialize_grads=True,
+            )
+        return tuple(gradient.detach() for gradient in self._transposed)
+
+    def vjp(self, cotangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+        with th.enable_grad():
+            return th.autograd.grad(
+                self._graph_outputs, self._leaves, cotangent, retain_graph=True, materialize_grads=True
+            )
+
+    def _products(self, tangent: Sequence[th.Tensor], curvature: bool) -> tuple[th.Tensor, ...]:
+        inputs = (*self._leaves, *self._cotangents) if curvature else self._cotangents
+        with th.enable_grad():
+            derivatives = th.autograd.grad(self._transposed, inputs, tangent, retain_graph=True, materialize_grads=True)
+        gauss_newton = self.vjp(self._loss.hessian_product(derivatives[-2:]))
+        if not curvature:
+            return gauss_newton
+        return tuple(r + g for r, g in zip(derivatives[:-2], gauss_newton, strict=True))
+
+
+class MlpLinearization(ActorLinearization):
+    """
+    The usual MLP actor (``mlp_layers`` is not ``None``), by hand: one forward pass keeps every layer's input and the
+    activations' derivatives; a product is a tangent forward pass and a (tangent) backward pass of a few matrix
+    products each, with no graph.
+    """
+
+    def __init__(
+        self,
+        actor: FunctionalActor,
+        params: Params,
+        observations: th.Tensor,
+        loss: OutputLoss,
+        second_order: bool,
+        layers: list[tuple[str, str, type[nn.Module] | None]],
+    ) -> None:
+        self._layers = layers
+        super().__init__(actor, params, observations, loss, second_order)
+
+    def _forward(self, actor: FunctionalActor, params: Params, observations: th.Tensor) -> Outputs:
+        self._params = params
+        self._log_std_index = self.names.index("log_std")
+        self._index = {name: index for index, name in enumerate(self.names)}
+        # Per layer: its input, and the activation's derivative at its output (None: no activation).
+        self._inputs: list[th.Tensor] = []
+        self._slopes: list[th.Tensor | None] = []
+        self._activated: list[th.Tensor | None] = []  # tanh outputs, for the second derivative
+        hidden = observations
+        with th.no_grad():
+            for weight, bias, activation in self._layers:
+                self._inputs.append(hidden)
+                hidden = th.addmm(params[bias], hidden, params[weight].T)
+                if activation is nn.Tanh:
+                    hidden = th.tanh(hidden)
+                    self._slopes.append(1.0 - hidden * hidden)
+                    self._activated.append(hidden)
+                elif activation is nn.ReLU:
+                    slope = (hidden > 0).to(hidden.dtype)
+                    hidden = hidden * slope
+                    self._slopes.append(slope)
+                    self._activated.append(None)
+                else:
+                    self._slopes.append(None)
+                    self._activated.append(None)
+        return hidden, params["log_std"].detach()
+
+    def _backward(
+        self, cotangent: th.Tensor, tangent: Sequence[th.Tensor] | None = None, forward_tangents: list | None = None
+    ) -> tuple[list[th.Tensor], list[th.Tensor]]:
+        """
+        Backpropagate a mean cotangent; with ``tangent`` (and the forward pass's tangents), the tangent of the
+        backward pass of ``c`` is added: the ``R v`` terms.
+
+        :return: gradients of the layers' weights and biases, and the cotangent at each layer's pre-activation
+        """
+        grads: list[th.Tensor] = [th.empty(0)] * len(self.names)
+        deltas: list[th.Tensor] = [th.empty(0)] * len(self._layers)
+        delta = cotangent
+        for layer in reversed(range(len(self._layers))):
+            weight, bias, _ = self._layers[layer]
+            deltas[layer] = delta
+            weight_grad = delta.T @ self._inputs[layer]
+            if tangent is not None and layer > 0:
+                # Tangent of c's backward pass: its weight gradient saw the tangent of the layer's input.
+                weight_grad.addmm_(self._primal_deltas[layer].T, forward_tangents[layer - 1][1])
+            grads[self._index[weight]], grads[self._index[bias]] = weight_grad, delta.sum(0)
+            if layer == 0:
+                break
+            hidden_grad = delta @ self._params[self._layers[layer][0]]
+            if tangent is not None:
+                hidden_grad.addmm_(self._primal_deltas[layer], tangent[self._index[weight]])
+            slope = self._slopes[layer - 1]
+            delta = hidden_grad if slope is None else hidden_grad * slope
+            if tangent is not None and self._activated[layer - 1] is not None:
+                delta.addcmul_(self._tanh_curvature[layer - 1], forward_tangents[layer - 1][0])
+        return grads, deltas
+
+    @cached_property
+    def _tanh_curvature(self) -> list[th.Tensor | None]:
+        # c's backward gradient at a tanh output times tanh'' = -2 y (1 - y^2): -2 y times the pre-activation cotangent.
+        return [
+            None if activated is None else -2.0 * activated * self._primal_deltas[layer]
+            for layer, activated in enumerate(self._activated)
+        ]
+
+    def _loss_gradient(self, output_gradient: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        grads, self._primal_deltas = self._backward(output_gradient[0])
+        grads[self._log_std_index] = output_gradient[1]
+        return tuple(grads)
+
+    def vjp(self, cotangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+        grads, _ = self._backward(cotangent[0])
+        grads[self._log_std_index] = cotangent[1]
+        return tuple(grads)
+
+    def _forward_tangent(self, tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, list[tuple[th.Tensor, th.Tensor]]]:
+        """:return: the mean's tangent ``G v`` and, per layer, the tangents of its pre-activation and output"""
+        per_layer = []
+        output = None
+        for layer, (weight, bias, _) in enumerate(self._layers):
+            pre_activation = th.addmm(tangent[self._index[bias]], self._inputs[layer], tangent[self._index[weight]].T)
+            if output is not None:
+                pre_activation.addmm_(output, self._params[weight].T)
+            slope = self._slopes[layer]
+            output = pre_activation if slope is None else pre_activation * slope
+            per_layer.append((pre_activation, output))
+        assert output is not None
+        return output, per_layer
+
+    def _products(self, tangent: Sequence[th.Tensor], curvature: bool) -> tuple[th.Tensor, ...]:
+        mean_tangent, per_layer = self._forward_tangent(tangent)
+        output_product = self._loss.hessian_product((mean_tangent, tangent[self._log_std_index]))
+        if curvature:
+            grads, _ = self._backward(output_product[0], tangent, per_layer)
+        else:
+            grads, _ = self._backward(output_product[0])
+        # log_std is an output itself: no curvature of its own.
+        grads[self._log_std_index] = output_product[1]
+        return tuple(grads)
+
+
+def mlp_layers(actor: FunctionalActor) -> list[tuple[str, str, type[nn.Module] | None]] | None:
+    """
+    :param actor: the functional view of a policy
+    :return: per ``Linear`` layer of the actor's mean, the names of its weight and bias and the activation after it
+        (``nn.Tanh``, ``nn.ReLU`` or ``None``), if the actor is such a chain on flat observations; else ``None``
+    """
+    if not actor._flat_features or not isinstance(actor.policy_net, nn.Sequential):
+        return None
+    modules = [(f"policy_net.{name}", module) for name, module in actor.policy_net.named_children()]
+    modules.append(("action_net", actor.action_net))
+    layers: list[tuple[str, str, type[nn.Module] | None]] = []
+    for prefix, module in modules:
+        if isinstance(module, nn.Linear) and module.bias is not None:
+            layers.append((f"{prefix}.weight", f"{prefix}.bias", None))
+        elif type(module) in (nn.Tanh, nn.ReLU) and layers and layers[-1][2] is None:
+            layers[-1] = (layers[-1][0], layers[-1][1], type(module))
+        else:
+            return None
+    names = {name for name, _ in actor.named_parameters()}
+    expected = {name for weight, bias, _ in layers for name in (weight, bias)} | {"log_std"}
+    return layers if names == expected and layers[-1][2] is None else None
+
+
+def linearize(
+    actor: FunctionalActor, params: Params, observations: th.Tensor, loss: OutputLoss, second_order: bool = True
+) -> ActorLinearization:
+    """
+    :param actor: the functional view of the policy
+    :param params: the parameters to linearise around, named as ``actor.parameter_dict()``
+    :param observations: the batch ``(batch, obs_dim)``
+    :param loss: a scalar function of the outputs ``(mean, log_std)``
+    :param second_order: whether Hessian products will be asked for
+    :return: the MLP implementation for the usual MLP actor, autograd's otherwise
+    """
+    layers = mlp_layers(actor)
+    if layers is None:
+        return AutogradLinearization(actor, params, observations, loss, second_order)
+    return MlpLinearization(actor, params, observations, loss, second_order, layers)
