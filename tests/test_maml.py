@@ -14,16 +14,16 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective
-from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, linearize, mlp_layers
+from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, OutputLoss, linearize, mlp_layers
 from sb3_meta.maml.maml import (
+    KLToCurrentLoss,
+    ReinforceLoss,
     TaskSamples,
     _flat,
-    _kl_to_current,
     conjugate_gradient,
     discounted_returns,
     gae_advantages,
     inner_update,
-    reinforce_output_loss,
 )
 from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_entropy, gaussian_kl, gaussian_log_prob
 
@@ -226,14 +226,14 @@ def test_linearization_products_match_autograd_hessian(net_arch, activation_fn, 
         return tuple(chunk.view(shape) for chunk, shape in zip(chunks, shapes, strict=True))
 
     # The inner loss: full Hessian products (with the network's own curvature).
-    inner_loss = reinforce_output_loss(samples, action_mask)
+    inner_loss = ReinforceLoss(samples, action_mask)
     inner = make(inner_loss)
     assert isinstance(inner, implementation)
     gradient, hessian = _gradient_and_hessian(actor, samples.observations, inner_loss)
     th.testing.assert_close(_flat(inner.loss_gradient), gradient)
     th.testing.assert_close(inner.loss, inner_loss(*actor_forward(actor, params, samples.observations)))
     # The KL to the current policy: zero gradient, so its Hessian is the Gauss-Newton product.
-    kl = make(_kl_to_current(action_mask))
+    kl = make(KLToCurrentLoss(action_mask))
     _, kl_hessian = _gradient_and_hessian(
         actor, samples.observations, lambda m, s: gaussian_kl(m, s, *kl.outputs, action_mask).mean()
     )
@@ -256,6 +256,29 @@ def test_linearization_products_match_autograd_hessian(net_arch, activation_fn, 
     th.testing.assert_close(_flat(first_order.loss_gradient), gradient)
     with pytest.raises(RuntimeError, match="second_order=False"):
         first_order.hessian_vector_product(split(vector))
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_closed_form_output_curvatures_match_autograd(masked):
+    generator = th.Generator().manual_seed(6)
+    samples = random_samples(generator, 1, n_samples=11)[0]
+    action_mask = th.tensor([False, True]) if masked else None
+    mean = th.randn(11, 2, generator=generator, dtype=th.float64)
+    log_std = th.randn(2, generator=generator, dtype=th.float64)
+    tangent = (
+        th.randn(11, 2, generator=generator, dtype=th.float64),
+        th.randn(2, generator=generator, dtype=th.float64),
+    )
+    for loss in (ReinforceLoss(samples, action_mask), KLToCurrentLoss(action_mask)):
+        closed_form = loss.curvature(mean, log_std, second_order=True)
+        by_autograd = OutputLoss.curvature(loss, mean, log_std, second_order=True)
+        th.testing.assert_close(closed_form.value, by_autograd.value)
+        th.testing.assert_close(closed_form.gradient, by_autograd.gradient)
+        th.testing.assert_close(closed_form.hessian_product(tangent), by_autograd.hessian_product(tangent))
+        assert closed_form.hessian_product(tangent)[0].abs().sum() > 0
+        if masked:
+            assert not closed_form.hessian_product(tangent)[1][0] and not closed_form.gradient[0][:, 0].any()
+        assert loss.curvature(mean, log_std, second_order=False).hessian_product is None
 
 
 def test_linear_baseline_equals_numpy_least_squares():

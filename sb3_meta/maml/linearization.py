@@ -16,6 +16,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from functools import cached_property
+from typing import NamedTuple
 
 import torch as th
 from torch import nn
@@ -23,23 +24,54 @@ from torch import nn
 from sb3_meta.maml.policies import FunctionalActor, Params, actor_forward
 
 Outputs = tuple[th.Tensor, th.Tensor]  # mean (batch, action_dim), log_std (action_dim,)
-OutputLoss = Callable[[th.Tensor, th.Tensor], th.Tensor]  # (mean, log_std) -> scalar
 
 
-class _OutputCurvature:
-    """A scalar loss of the outputs at their current values: its value, gradient ``c`` and Hessian products."""
+class OutputCurvature(NamedTuple):
+    """A loss at fixed outputs: its value, its gradient ``c`` in the outputs and products with its Hessian there."""
 
-    def __init__(self, loss: OutputLoss, outputs: Outputs, second_order: bool) -> None:
-        self._inputs = tuple(output.detach().requires_grad_() for output in outputs)
+    value: th.Tensor
+    gradient: tuple[th.Tensor, th.Tensor]
+    hessian_product: Callable[[Sequence[th.Tensor]], tuple[th.Tensor, ...]] | None  # None: first order only
+
+
+class OutputLoss(ABC):
+    """A scalar loss of the actor's outputs: the Gaussian's mean ``(batch, action_dim)``, log_std ``(action_dim,)``."""
+
+    @abstractmethod
+    def __call__(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+        """:return: the loss (a differentiable scalar)"""
+
+    def curvature(self, mean: th.Tensor, log_std: th.Tensor, second_order: bool) -> OutputCurvature:
+        """
+        The loss's derivatives at these outputs, by autograd on the loss alone (tiny next to the network: losses with
+        a closed form override this, as it is called for every product).
+
+        :param mean: the mean at which to take them
+        :param log_std: the log_std at which to take them
+        :param second_order: whether Hessian products will be asked for
+        """
+        inputs = (mean.detach().requires_grad_(), log_std.detach().requires_grad_())
         with th.enable_grad():
-            value = loss(*self._inputs)
-            self._gradient = th.autograd.grad(value, self._inputs, create_graph=second_order, materialize_grads=True)
-        self.value = value.detach()
-        self.gradient = tuple(gradient.detach() for gradient in self._gradient)
+            value = self(*inputs)
+            gradient = th.autograd.grad(value, inputs, create_graph=second_order, materialize_grads=True)
 
-    def hessian_product(self, tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
-        with th.enable_grad():
-            return th.autograd.grad(self._gradient, self._inputs, tangent, retain_graph=True, materialize_grads=True)
+        def hessian_product(tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+            with th.enable_grad():
+                return th.autograd.grad(gradient, inputs, tangent, retain_graph=True, materialize_grads=True)
+
+        detached = (gradient[0].detach(), gradient[1].detach())
+        return OutputCurvature(value.detach(), detached, hessian_product if second_order else None)
+
+
+def _matmul(a: th.Tensor, b: th.Tensor, accumulate: th.Tensor | None = None) -> th.Tensor:
+    """
+    ``a @ b``, or ``accumulate += a @ b`` in place. A product of many rows and a few columns (an action-sized layer) is
+    computed as ``(b^T a^T)^T``: BLAS (MKL) fills a few rows about 3 times faster than a few columns.
+    """
+    if b.shape[1] < 8 <= a.shape[0]:
+        product = (b.T @ a.T).T
+        return product if accumulate is None else accumulate.add_(product)
+    return a @ b if accumulate is None else accumulate.addmm_(a, b)
 
 
 class ActorLinearization(ABC):
@@ -62,11 +94,14 @@ class ActorLinearization(ABC):
         self.second_order = second_order
         #: the outputs (mean, log_std), detached
         self.outputs = self._forward(actor, params, observations)
-        self._loss = _OutputCurvature(loss, self.outputs, second_order)
+        self._loss = loss.curvature(*self.outputs, second_order)
         #: the loss at ``params``
         self.loss = self._loss.value
-        #: its gradient in the parameters, ``G^T c``
-        self.loss_gradient = self._loss_gradient(self._loss.gradient)
+
+    @cached_property
+    def loss_gradient(self) -> tuple[th.Tensor, ...]:
+        """The loss gradient in the parameters, ``G^T c``, computed when first asked (a zero ``c`` needs none)."""
+        return self._loss_gradient(self._loss.gradient)
 
     @abstractmethod
     def _forward(self, actor: FunctionalActor, params: Params, observations: th.Tensor) -> Outputs:
@@ -97,6 +132,10 @@ class ActorLinearization(ABC):
     def _check_second_order(self) -> None:
         if not self.second_order:
             raise RuntimeError("This linearization was made with second_order=False: it has no Hessian products")
+
+    def _output_hessian_product(self, output_tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+        assert self._loss.hessian_product is not None
+        return self._loss.hessian_product(output_tangent)
 
 
 class AutogradLinearization(ActorLinearization):
@@ -129,10 +168,11 @@ class AutogradLinearization(ActorLinearization):
             )
 
     def _products(self, tangent: Sequence[th.Tensor], curvature: bool) -> tuple[th.Tensor, ...]:
+        self.loss_gradient  # noqa: B018  (builds the graph of G^T w)
         inputs = (*self._leaves, *self._cotangents) if curvature else self._cotangents
         with th.enable_grad():
             derivatives = th.autograd.grad(self._transposed, inputs, tangent, retain_graph=True, materialize_grads=True)
-        gauss_newton = self.vjp(self._loss.hessian_product(derivatives[-2:]))
+        gauss_newton = self.vjp(self._output_hessian_product(derivatives[-2:]))
         if not curvature:
             return gauss_newton
         return tuple(r + g for r, g in zip(derivatives[:-2], gauss_newton, strict=True))
@@ -199,16 +239,16 @@ class MlpLinearization(ActorLinearization):
         for layer in reversed(range(len(self._layers))):
             weight, bias, _ = self._layers[layer]
             deltas[layer] = delta
-            weight_grad = delta.T @ self._inputs[layer]
+            weight_grad = _matmul(delta.T, self._inputs[layer])
             if tangent is not None and layer > 0:
                 # Tangent of c's backward pass: its weight gradient saw the tangent of the layer's input.
-                weight_grad.addmm_(self._primal_deltas[layer].T, forward_tangents[layer - 1][1])
+                _matmul(self._primal_deltas[layer].T, forward_tangents[layer - 1][1], accumulate=weight_grad)
             grads[self._index[weight]], grads[self._index[bias]] = weight_grad, delta.sum(0)
             if layer == 0:
                 break
-            hidden_grad = delta @ self._params[self._layers[layer][0]]
+            hidden_grad = _matmul(delta, self._params[weight])
             if tangent is not None:
-                hidden_grad.addmm_(self._primal_deltas[layer], tangent[self._index[weight]])
+                _matmul(self._primal_deltas[layer], tangent[self._index[weight]], accumulate=hidden_grad)
             slope = self._slopes[layer - 1]
             delta = hidden_grad if slope is None else hidden_grad * slope
             if tangent is not None and self._activated[layer - 1] is not None:
@@ -219,11 +259,12 @@ class MlpLinearization(ActorLinearization):
     def _tanh_curvature(self) -> list[th.Tensor | None]:
         # c's backward gradient at a tanh output times tanh'' = -2 y (1 - y^2): -2 y times the pre-activation cotangent.
         return [
-            None if activated is None else -2.0 * activated * self._primal_deltas[layer]
+            None if activated is None else th.mul(activated, self._primal_deltas[layer]).mul_(-2.0)
             for layer, activated in enumerate(self._activated)
         ]
 
     def _loss_gradient(self, output_gradient: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        # Keeps the cotangents at the pre-activations in the backward pass of c: the R v terms need them.
         grads, self._primal_deltas = self._backward(output_gradient[0])
         grads[self._log_std_index] = output_gradient[1]
         return tuple(grads)
@@ -238,9 +279,11 @@ class MlpLinearization(ActorLinearization):
         per_layer = []
         output = None
         for layer, (weight, bias, _) in enumerate(self._layers):
-            pre_activation = th.addmm(tangent[self._index[bias]], self._inputs[layer], tangent[self._index[weight]].T)
+            pre_activation = _matmul(self._inputs[layer], tangent[self._index[weight]].T).add_(
+                tangent[self._index[bias]]
+            )
             if output is not None:
-                pre_activation.addmm_(output, self._params[weight].T)
+                _matmul(output, self._params[weight].T, accumulate=pre_activation)
             slope = self._slopes[layer]
             output = pre_activation if slope is None else pre_activation * slope
             per_layer.append((pre_activation, output))
@@ -249,8 +292,9 @@ class MlpLinearization(ActorLinearization):
 
     def _products(self, tangent: Sequence[th.Tensor], curvature: bool) -> tuple[th.Tensor, ...]:
         mean_tangent, per_layer = self._forward_tangent(tangent)
-        output_product = self._loss.hessian_product((mean_tangent, tangent[self._log_std_index]))
+        output_product = self._output_hessian_product((mean_tangent, tangent[self._log_std_index]))
         if curvature:
+            self.loss_gradient  # noqa: B018  (the backward pass of c)
             grads, _ = self._backward(output_product[0], tangent, per_layer)
         else:
             grads, _ = self._backward(output_product[0])

@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env
 from sb3_meta.maml.baseline import LinearFeatureBaseline
-from sb3_meta.maml.linearization import ActorLinearization, OutputLoss, linearize
+from sb3_meta.maml.linearization import ActorLinearization, OutputCurvature, OutputLoss, linearize
 from sb3_meta.maml.policies import (
     FunctionalActor,
     Params,
@@ -95,29 +95,80 @@ def gae_advantages(
     return advantages
 
 
-def reinforce_output_loss(samples: TaskSamples, action_mask: th.Tensor | None) -> OutputLoss:
-    """:return: the inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task, as a function of the
-    policy's outputs (mean, log_std) on its observations"""
+def _kept_dimensions(log_std: th.Tensor, action_mask: th.Tensor | None) -> th.Tensor:
+    # 1.0 on the meaningful action dimensions, 0.0 on the padded ones: zero derivatives there, as indexing gives.
+    return th.ones_like(log_std) if action_mask is None else action_mask.to(log_std.dtype)
 
-    def loss(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-        return -(gaussian_log_prob(mean, log_std, samples.actions, action_mask) * samples.advantages).mean()
 
-    return loss
+class ReinforceLoss(OutputLoss):
+    """
+    The inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task, as a function of the policy's outputs
+    on its observations, with its derivatives in closed form.
+
+    :param samples: the task's episodes
+    :param action_mask: meaningful action dimensions (``None``: all)
+    """
+
+    def __init__(self, samples: TaskSamples, action_mask: th.Tensor | None) -> None:
+        self.samples, self.action_mask = samples, action_mask
+
+    def __call__(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+        return -(
+            gaussian_log_prob(mean, log_std, self.samples.actions, self.action_mask) * self.samples.advantages
+        ).mean()
+
+    def curvature(self, mean: th.Tensor, log_std: th.Tensor, second_order: bool) -> OutputCurvature:
+        # l = sum_i w_i sum_d (z_id^2 / 2 + log_std_d) + const, z = (a - mean) / std, w = advantage / n_samples.
+        kept = _kept_dimensions(log_std, self.action_mask)
+        inverse_std = th.exp(-log_std)
+        z = (self.samples.actions - mean) * inverse_std
+        weights = (self.samples.advantages / len(self.samples.advantages)).unsqueeze(-1)
+        weighted_slope = weights * z * inverse_std  # -dl/dmean
+        gradient = (-weighted_slope * kept, -(weights * (z * z - 1.0)).sum(0) * kept)
+        mean_curvature = weights * inverse_std * inverse_std * kept  # d2l/dmean2
+        cross_curvature = 2.0 * weighted_slope * kept  # d2l/dmean dlog_std
+        log_std_curvature = 2.0 * (weights * z * z).sum(0) * kept  # d2l/dlog_std2
+
+        def hessian_product(tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+            mean_tangent, log_std_tangent = tangent
+            return (
+                mean_curvature * mean_tangent + cross_curvature * log_std_tangent,
+                (cross_curvature * mean_tangent).sum(0) + log_std_curvature * log_std_tangent,
+            )
+
+        return OutputCurvature(self(mean, log_std), gradient, hessian_product if second_order else None)
+
+
+class KLToCurrentLoss(OutputLoss):
+    """
+    The mean ``KL(pi || pi_current)`` to the policy whose outputs the derivatives are taken at: value and gradient are
+    zero there, its Hessian in closed form (the Fisher information of the Gaussian).
+
+    :param action_mask: meaningful action dimensions (``None``: all)
+    """
+
+    def __init__(self, action_mask: th.Tensor | None) -> None:
+        self.action_mask = action_mask
+
+    def __call__(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+        return gaussian_kl(mean, log_std, mean.detach(), log_std.detach(), self.action_mask).mean()
+
+    def curvature(self, mean: th.Tensor, log_std: th.Tensor, second_order: bool) -> OutputCurvature:
+        kept = _kept_dimensions(log_std, self.action_mask)
+        mean_curvature = th.exp(-2.0 * log_std) * kept / mean.shape[0]
+
+        def hessian_product(tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
+            return tangent[0] * mean_curvature, 2.0 * kept * tangent[1]
+
+        zeros = (th.zeros_like(mean), th.zeros_like(log_std))
+        return OutputCurvature(mean.new_zeros(()), zeros, hessian_product if second_order else None)
 
 
 def reinforce_loss(
     actor: FunctionalActor, params: Params, samples: TaskSamples, action_mask: th.Tensor | None
 ) -> th.Tensor:
     """:return: the inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task under ``params``"""
-    return reinforce_output_loss(samples, action_mask)(*actor_forward(actor, params, samples.observations))
-
-
-def _kl_to_current(action_mask: th.Tensor | None) -> OutputLoss:
-    # The mean KL to the policy whose outputs these are (its value and output gradient there are zero).
-    def loss(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-        return gaussian_kl(mean, log_std, mean.detach(), log_std.detach(), action_mask).mean()
-
-    return loss
+    return ReinforceLoss(samples, action_mask)(*actor_forward(actor, params, samples.observations))
 
 
 def inner_update(
@@ -244,7 +295,7 @@ class MetaObjective:
                     actor,
                     params,
                     step_samples[task].observations,
-                    reinforce_output_loss(step_samples[task], action_mask),
+                    ReinforceLoss(step_samples[task], action_mask),
                     second_order=not first_order,
                 )
                 inner_steps.append(inner)
@@ -252,7 +303,7 @@ class MetaObjective:
                     name: param - fast_lr * grad
                     for (name, param), grad in zip(params.items(), inner.loss_gradient, strict=True)
                 }
-            kl = linearize(actor, params, samples.observations, _kl_to_current(action_mask))
+            kl = linearize(actor, params, samples.observations, KLToCurrentLoss(action_mask))
             with th.enable_grad():
                 mean, log_std = (output.clone().requires_grad_() for output in kl.outputs)
                 log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
