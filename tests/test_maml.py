@@ -14,7 +14,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective
-from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, OutputLoss, linearize, mlp_layers
+from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, OutputLoss, linearize
 from sb3_meta.maml.maml import (
     KLToCurrentLoss,
     ReinforceLoss,
@@ -25,7 +25,14 @@ from sb3_meta.maml.maml import (
     gae_advantages,
     inner_update,
 )
-from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_entropy, gaussian_kl, gaussian_log_prob
+from sb3_meta.maml.policies import (
+    FunctionalActor,
+    actor_forward,
+    batched_actor_forward,
+    gaussian_entropy,
+    gaussian_kl,
+    gaussian_log_prob,
+)
 
 NAV = "sb3_meta/PointNav-v0"
 
@@ -209,7 +216,7 @@ def test_linearization_products_match_autograd_hessian(net_arch, activation_fn, 
         box, spaces.Box(-1, 1, (2,), np.float32), lambda _: 1e-3, net_arch=net_arch, activation_fn=activation_fn
     ).double()
     actor = FunctionalActor(policy)
-    assert (mlp_layers(actor) is None) == (activation_fn is th.nn.ELU)
+    assert (actor.mlp_layers is None) == (activation_fn is th.nn.ELU)
     generator = th.Generator().manual_seed(5)
     samples = random_samples(generator, 1, n_samples=9)[0]
     action_mask = th.tensor([True, False])
@@ -279,6 +286,28 @@ def test_closed_form_output_curvatures_match_autograd(masked):
         if masked:
             assert not closed_form.hessian_product(tangent)[1][0] and not closed_form.gradient[0][:, 0].any()
         assert loss.curvature(mean, log_std, second_order=False).hessian_product is None
+
+
+@pytest.mark.parametrize("activation_fn", [th.nn.Tanh, th.nn.ReLU, th.nn.ELU])
+def test_batched_forward_equals_per_task_forward(activation_fn):
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    policy = ActorCriticPolicy(box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3, activation_fn=activation_fn)
+    actor = FunctionalActor(policy)
+    assert (actor.mlp_layers is None) == (activation_fn is th.nn.ELU)  # ELU: the vmap path
+    generator = th.Generator().manual_seed(7)
+    per_task = [
+        {
+            name: param.detach() + 0.1 * th.randn(param.shape, generator=generator)
+            for name, param in actor.named_parameters()
+        }
+        for _ in range(3)
+    ]
+    obs = th.randn(3, 5, 2, generator=generator)
+    mean, log_std = batched_actor_forward(actor, MAML._stack(per_task), obs)
+    for task, params in enumerate(per_task):
+        expected_mean, expected_log_std = actor_forward(actor, params, obs[task])
+        th.testing.assert_close(mean[task], expected_mean)
+        th.testing.assert_close(log_std[task], expected_log_std)
 
 
 def test_linear_baseline_equals_numpy_least_squares():

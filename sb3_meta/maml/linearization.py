@@ -21,7 +21,7 @@ from typing import NamedTuple
 import torch as th
 from torch import nn
 
-from sb3_meta.maml.policies import FunctionalActor, Params, actor_forward
+from sb3_meta.maml.policies import FunctionalActor, MlpLayers, Params, actor_forward
 
 Outputs = tuple[th.Tensor, th.Tensor]  # mean (batch, action_dim), log_std (action_dim,)
 
@@ -180,8 +180,8 @@ class AutogradLinearization(ActorLinearization):
 
 class MlpLinearization(ActorLinearization):
     """
-    The usual MLP actor (``mlp_layers`` is not ``None``), by hand: one forward pass keeps every layer's input and the
-    activations' derivatives; a product is a tangent forward pass and a (tangent) backward pass of a few matrix
+    The usual MLP actor (its ``mlp_layers`` are not ``None``), by hand: one forward pass keeps every layer's input and
+    the activations' derivatives; a product is a tangent forward pass and a (tangent) backward pass of a few matrix
     products each, with no graph.
     """
 
@@ -192,7 +192,7 @@ class MlpLinearization(ActorLinearization):
         observations: th.Tensor,
         loss: OutputLoss,
         second_order: bool,
-        layers: list[tuple[str, str, type[nn.Module] | None]],
+        layers: MlpLayers,
     ) -> None:
         self._layers = layers
         super().__init__(actor, params, observations, loss, second_order)
@@ -303,29 +303,6 @@ class MlpLinearization(ActorLinearization):
         return tuple(grads)
 
 
-def mlp_layers(actor: FunctionalActor) -> list[tuple[str, str, type[nn.Module] | None]] | None:
-    """
-    :param actor: the functional view of a policy
-    :return: per ``Linear`` layer of the actor's mean, the names of its weight and bias and the activation after it
-        (``nn.Tanh``, ``nn.ReLU`` or ``None``), if the actor is such a chain on flat observations; else ``None``
-    """
-    if not actor._flat_features or not isinstance(actor.policy_net, nn.Sequential):
-        return None
-    modules = [(f"policy_net.{name}", module) for name, module in actor.policy_net.named_children()]
-    modules.append(("action_net", actor.action_net))
-    layers: list[tuple[str, str, type[nn.Module] | None]] = []
-    for prefix, module in modules:
-        if isinstance(module, nn.Linear) and module.bias is not None:
-            layers.append((f"{prefix}.weight", f"{prefix}.bias", None))
-        elif type(module) in (nn.Tanh, nn.ReLU) and layers and layers[-1][2] is None:
-            layers[-1] = (layers[-1][0], layers[-1][1], type(module))
-        else:
-            return None
-    names = {name for name, _ in actor.named_parameters()}
-    expected = {name for weight, bias, _ in layers for name in (weight, bias)} | {"log_std"}
-    return layers if names == expected and layers[-1][2] is None else None
-
-
 def linearize(
     actor: FunctionalActor, params: Params, observations: th.Tensor, loss: OutputLoss, second_order: bool = True
 ) -> ActorLinearization:
@@ -337,7 +314,7 @@ def linearize(
     :param second_order: whether Hessian products will be asked for
     :return: the MLP implementation for the usual MLP actor, autograd's otherwise
     """
-    layers = mlp_layers(actor)
+    layers = actor.mlp_layers
     if layers is None:
         return AutogradLinearization(actor, params, observations, loss, second_order)
     return MlpLinearization(actor, params, observations, loss, second_order, layers)

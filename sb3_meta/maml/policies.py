@@ -16,8 +16,11 @@ from torch.func import functional_call, vmap
 MlpPolicy = ActorCriticPolicy
 
 Params = dict[str, th.Tensor]
+#: per ``Linear`` layer of an MLP actor's mean: the names of its weight and bias, and the activation after it
+MlpLayers = list[tuple[str, str, type[nn.Module] | None]]
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+_ACTIVATIONS = {nn.Tanh: th.tanh, nn.ReLU: th.relu}
 
 
 class FunctionalActor(nn.Module):
@@ -52,6 +55,26 @@ class FunctionalActor(nn.Module):
         self.log_std = policy.log_std
         # A flat Box through FlattenExtractor is already the features: skipping it keeps vmap's work minimal.
         self._flat_features = isinstance(self.features_extractor, FlattenExtractor)
+        #: the layers of the mean if the actor is a chain of ``Linear`` layers, each followed by ``nn.Tanh``,
+        #: ``nn.ReLU`` or nothing, on flat observations (SB3's MLP policies); else ``None``
+        self.mlp_layers = self._find_mlp_layers()
+
+    def _find_mlp_layers(self) -> MlpLayers | None:
+        if not self._flat_features or not isinstance(self.policy_net, nn.Sequential):
+            return None
+        modules = [(f"policy_net.{name}", module) for name, module in self.policy_net.named_children()]
+        modules.append(("action_net", self.action_net))
+        layers: MlpLayers = []
+        for prefix, module in modules:
+            if isinstance(module, nn.Linear) and module.bias is not None:
+                layers.append((f"{prefix}.weight", f"{prefix}.bias", None))
+            elif type(module) in _ACTIVATIONS and layers and layers[-1][2] is None:
+                layers[-1] = (layers[-1][0], layers[-1][1], type(module))
+            else:
+                return None
+        names = {name for name, _ in self.named_parameters()}
+        expected = {name for weight, bias, _ in layers for name in (weight, bias)} | {"log_std"}
+        return layers if names == expected and layers[-1][2] is None else None
 
     def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -93,7 +116,15 @@ def batched_actor_forward(actor: FunctionalActor, params: Params, obs: th.Tensor
     :param obs: observations ``(n_tasks, batch, obs_dim)``
     :return: mean ``(n_tasks, batch, action_dim)`` and log standard deviation ``(n_tasks, action_dim)``
     """
-    return vmap(functional_call, in_dims=(None, 0, 0))(actor, params, (obs,))
+    if actor.mlp_layers is None:
+        return vmap(functional_call, in_dims=(None, 0, 0))(actor, params, (obs,))
+    # The usual MLP: batched matrix products, several times faster than vmap at acting's small batches.
+    hidden = obs
+    for weight, bias, activation in actor.mlp_layers:
+        hidden = th.baddbmm(params[bias].unsqueeze(1), hidden, params[weight].transpose(1, 2))
+        if activation is not None:
+            hidden = _ACTIVATIONS[activation](hidden)
+    return hidden, params["log_std"]
 
 
 def _masked(values: th.Tensor, action_mask: th.Tensor | None) -> th.Tensor:
