@@ -5,10 +5,12 @@ meta-gradient and KL Hessian-vector products are made of.
 For outputs ``f(theta)`` (the Gaussian's mean on the batch and its log_std) and a scalar loss ``l`` of the outputs, the
 Hessian of ``l(f(theta))`` is ``G^T H_out G + R``: ``G`` the Jacobian of ``f``, ``H_out`` the Hessian of ``l`` in the
 outputs and ``R = sum_i c_i * d2 f_i`` the network's own curvature weighted by the loss gradient ``c`` in the outputs.
-The output-space parts (``c``, ``H_out``) are tiny and come from autograd on the loss alone; the network parts have
-two implementations: autograd on retained graphs for any actor, and forward-over-reverse by hand, on the activations
-of one forward pass, for the usual MLP actor (a chain of ``Linear`` layers with ``Tanh`` or ``ReLU``), which does the
-same products with fewer and fused operations.
+The output-space parts (``c``, ``H_out``) are tiny and come from the loss itself (``OutputLoss.curvature``: autograd on
+the loss alone, or a closed form); the network parts have two implementations: autograd on retained graphs for any
+actor, and forward-over-reverse by hand, on the activations of one forward pass, for the usual MLP actor (a chain of
+``Linear`` layers with ``Tanh`` or ``ReLU``), which does the same products with fewer and fused operations and no
+graph: about 1.4 times faster per KL Hessian-vector product at pytorch-maml-rl's navigation sizes
+(``benchmarks/maml.py``).
 """
 
 from __future__ import annotations
@@ -225,7 +227,10 @@ class MlpLinearization(ActorLinearization):
         return hidden, params["log_std"].detach()
 
     def _backward(
-        self, cotangent: th.Tensor, tangent: Sequence[th.Tensor] | None = None, forward_tangents: list | None = None
+        self,
+        cotangent: th.Tensor,
+        tangent: Sequence[th.Tensor] | None = None,
+        forward_tangents: list[tuple[th.Tensor, th.Tensor]] | None = None,
     ) -> tuple[list[th.Tensor], list[th.Tensor]]:
         """
         Backpropagate a mean cotangent; with ``tangent`` (and the forward pass's tangents), the tangent of the
