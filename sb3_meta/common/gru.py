@@ -10,8 +10,10 @@ step. ``GRU`` computes the same function as ``nn.GRU`` (PyTorch's gate equations
   matrix product each too);
 - forward loops over time with one ``h @ W_hh^T`` product and four element-wise operations per step, keeping the gates;
 - backward first computes, for all steps at once, the local derivatives that do not depend on the incoming gradient,
-  then loops back over time with one product and two element-wise operations per step, and finally computes the
+  then loops back over time with one element-wise product and one matrix product per step, and finally computes the
   recurrent weight and bias gradients as one matrix product and one sum over all steps.
+
+The backward pass is not itself differentiable (no second-order gradients through the recurrence).
 
 ``GRU`` subclasses ``nn.GRU``: it has the same parameters (and state dict), and runs ``nn.GRU``'s own forward where the
 fast path does not apply: without autograd (in inference, ``nn.GRU``'s loop in C++ is faster), and for bidirectional
