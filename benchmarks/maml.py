@@ -223,11 +223,15 @@ def full_graph_hvp_seconds(model: MAML, objective: MetaObjective, repeats: int =
     return (time.perf_counter() - start) / repeats
 
 
-def product_seconds(objective: MetaObjective, vector: th.Tensor, repeats: int = 3) -> float:
-    start = time.perf_counter()
+def product_seconds(objectives: list[MetaObjective], vector: th.Tensor, repeats: int = 3) -> list[float]:
+    """:return: seconds per Hessian-vector product of each objective, the objectives taking turns"""
+    seconds = [0.0] * len(objectives)
     for _ in range(repeats):
-        objective.hessian_vector_product(vector)
-    return (time.perf_counter() - start) / repeats
+        for index, objective in enumerate(objectives):
+            start = time.perf_counter()
+            objective.hessian_vector_product(vector)
+            seconds[index] += (time.perf_counter() - start) / repeats
+    return seconds
 
 
 def median(values: list[float]) -> float:
@@ -245,6 +249,7 @@ def main() -> None:
     th.set_num_threads(args.threads)
 
     models, wall, cpu = measure(args.rounds, args.seed)
+    profiles = {name: profile_iteration(model) for name, model in models.items()}
     print(f"MAML-TRPO, PointNav 'all', 20 tasks x 20 episodes x 100 steps, torch threads {args.threads},")
     print(f"{args.rounds} timed meta-iterations per row, the rows taking turns (medians)\n")
     header = [
@@ -258,7 +263,6 @@ def main() -> None:
     ]
     print("| " + " | ".join(header) + " |")
     print("|" + "|".join("-" * (len(column) + 2) for column in header) + "|")
-    profiles = {name: profile_iteration(model) for name, model in models.items()}
     base_wall, base_cpu = median(wall["previous"]), median(cpu["previous"])
     for name in models:
         seconds, cpu_seconds = median(wall[name]), median(cpu[name])
@@ -287,8 +291,11 @@ def main() -> None:
     objective = MetaObjective(model.actor, [samples], valid, model.fast_lr, False, None)
     vector = th.randn_like(objective.gradient)
     full = full_graph_hvp_seconds(model, objective)
-    previous_seconds, ours = product_seconds(previous, vector), product_seconds(objective, vector)
-    print("Hessian-vector product of the KL, same batch, side by side\n")
+    previous_seconds, ours = product_seconds([previous, objective], vector)
+    product, previous_product = objective.hessian_vector_product(vector), previous.hessian_vector_product(vector)
+    difference = float((product - previous_product).norm() / previous_product.norm())
+    print("Hessian-vector product of the KL, same batch, side by side (current vs previous: relative difference")
+    print(f"{difference:.1e}, float32)\n")
     print("| method | seconds | ratio |\n|---|---|---|")
     print(f"| double backpropagation through the adaptation (reference method) | {full:.3f} | 1.0x |")
     print(

@@ -400,7 +400,7 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     :param normalize_advantage: normalise the advantages of each task's batch
     :param baseline_reg_coeff: ridge coefficient of the linear feature baseline
     :param target_kl: TRPO's trust region: the largest mean KL between old and new post-adaptation policies
-    :param cg_max_steps: conjugate-gradient iterations
+    :param cg_max_steps: conjugate-gradient iterations, one KL Hessian-vector product each (the step size needs no more)
     :param cg_damping: damping added to the Hessian in the conjugate gradient
     :param line_search_shrinking_factor: step-size factor between line-search trials
     :param line_search_max_iter: line-search trials
