@@ -33,7 +33,7 @@ SelfVariBAD = TypeVar("SelfVariBAD", bound="VariBAD")
 
 #: The VariBAD reference code's settings (DESIGN.md section 4): ``VariBAD.from_preset(name, env)``. ``pointrobot``
 #: (sparse navigation) gives the defaults; ``mujoco`` is cheetah-vel/dir's (ant-dir: override ``n_steps=200`` and
-#: ``batch_size=3200``, one minibatch of the 16 x 200 steps). Episodes per trial come from the env id (3 for
+#: ``batch_size`` as DESIGN.md section 4 gives them). Episodes per trial come from the env id (3 for
 #: navigation, 2 for MuJoCo), as there. Both presets use the reference's value loss: Huber, the predictions clipped
 #: to 0.1 around the collection's values.
 VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
