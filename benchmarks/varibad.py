@@ -1,15 +1,16 @@
 """Frames per second of VariBAD at the reference pointrobot settings, and where the time goes; prints a table.
 
-    python benchmarks/varibad.py [--frames 32000] [--threads 1 2] [--nn-gru]
+    python benchmarks/varibad.py [--rounds 8] [--threads 2 1] [--nn-gru]
     python benchmarks/varibad.py --profile "subsampled 50 x 50" --threads 1
 
 SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 200 steps per update, 2 epochs of 8 minibatches,
 3 VAE updates of 15 trials per PPO update (the package defaults), with the full ELBO (15 x 301 x 300 decoder passes
 per VAE update) and with the ELBO subsampled 50 x 50. Every iteration updates (no pre-collection), so the figures are
 those of steady training. ``--nn-gru`` adds rows whose encoder runs torch's ``nn.GRU`` (the same weights) instead of
-sb3_meta's ``GRU``. Rows run one after another in this process, so ratios between rows of one run are the figures to
-quote on a shared machine. ``--profile ELBO`` runs that row alone (the first of ``--threads``) under cProfile instead
-and prints the functions that took the most time, with the time spent inside them and below.
+sb3_meta's ``GRU``. Each row first learns one update untimed (start-up), then the rows take turns for ``--rounds``
+timed updates, so that a varying load on a shared machine hits them alike. ``--profile ELBO`` runs that row alone
+(the first of ``--threads``) under cProfile instead and prints the functions that took the most time, with the time
+spent inside them and below.
 """
 
 from __future__ import annotations
@@ -58,11 +59,17 @@ class TimedVariBAD(VariBAD):
         self.timings["VAE updates"] += self._vae_time
 
 
-def run(elbo: str, threads: int, frames: int, encoder_gru: str = "sb3_meta") -> tuple[float, TimedVariBAD]:
-    th.set_num_threads(threads)
-    subsample = ELBO_SUBSAMPLING[elbo]
+#: Frames of one update: 16 envs x 200 steps.
+FRAMES_PER_UPDATE = 16 * 200
+
+#: A row: ELBO setting, encoder GRU ("sb3_meta" or "nn.GRU"), torch threads.
+Row = tuple[str, str, int]
+
+
+def build(elbo: str, encoder_gru: str = "sb3_meta") -> TimedVariBAD:
+    """:return: the model of a row, after one untimed update"""
     env = make_meta_vec_env("sb3_meta/SparsePointNav-v0", n_envs=16, seed=0, episodes_per_trial=3)
-    model = TimedVariBAD("MlpVariBADPolicy", env, seed=0, vae_precollect_frames=0, **subsample)
+    model = TimedVariBAD("MlpVariBADPolicy", env, seed=0, vae_precollect_frames=0, **ELBO_SUBSAMPLING[elbo])
     if encoder_gru == "nn.GRU":
         encoder = model.vae.encoder
         torch_gru = nn.GRU(encoder.gru.input_size, encoder.hidden_size)
@@ -70,36 +77,60 @@ def run(elbo: str, threads: int, frames: int, encoder_gru: str = "sb3_meta") -> 
         encoder.gru = torch_gru
         model.vae_optimizer = th.optim.Adam(model.vae.parameters(), lr=model.vae_learning_rate)
     model._vae_time = 0.0
-    start = time.perf_counter()
-    model.learn(frames)
-    return time.perf_counter() - start, model
+    model.learn(FRAMES_PER_UPDATE)  # start-up, untimed
+    model.timings.clear()
+    model.n_vae_updates = 0
+    return model
+
+
+def measure(rows: list[Row], rounds: int) -> dict[Row, tuple[float, TimedVariBAD]]:
+    """
+    Time one update of every row in turn, ``rounds`` times.
+
+    :return: per row, the wall seconds of its timed updates and its model (with the time shares)
+    """
+    models = {}
+    for row in rows:
+        th.set_num_threads(row[2])
+        models[row] = build(row[0], row[1])
+    seconds = dict.fromkeys(rows, 0.0)
+    for _ in range(rounds):
+        for row, model in models.items():
+            th.set_num_threads(row[2])
+            start = time.perf_counter()
+            model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
+            seconds[row] += time.perf_counter() - start
+    return {row: (seconds[row], models[row]) for row in rows}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=32_000, help="frames per row (10 updates of 3,200)")
+    parser.add_argument("--rounds", type=int, default=8, help="timed updates of 3,200 frames per row")
     parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="torch threads of each row")
     parser.add_argument("--nn-gru", action="store_true", help="add rows with torch's nn.GRU in the encoder")
     parser.add_argument("--profile", choices=ELBO_SUBSAMPLING, help="profile this row instead of printing the table")
     args = parser.parse_args()
     if args.profile:
+        th.set_num_threads(args.threads[0])
+        model = build(args.profile)
         profiler = cProfile.Profile()
-        profiler.runcall(run, args.profile, args.threads[0], args.frames)
+        profiler.runcall(model.learn, args.rounds * FRAMES_PER_UPDATE, reset_num_timesteps=False)
         pstats.Stats(profiler).sort_stats("cumulative").print_stats(40)
         return
+    encoders = ("sb3_meta", "nn.GRU") if args.nn_gru else ("sb3_meta",)
+    rows = [(elbo, encoder, threads) for threads in args.threads for elbo in ELBO_SUBSAMPLING for encoder in encoders]
+    results = measure(rows, args.rounds)
+    print(f"{args.rounds} timed updates of {FRAMES_PER_UPDATE:,} frames per row, the rows taking turns")
     print("| ELBO | encoder GRU | torch threads | frames/s | s / VAE update | collection | PPO update | VAE updates |")
     print("|---|---|---|---|---|---|---|---|")
-    for threads in args.threads:
-        for elbo in ELBO_SUBSAMPLING:
-            for encoder_gru in ("sb3_meta", "nn.GRU") if args.nn_gru else ("sb3_meta",):
-                seconds, model = run(elbo, threads, args.frames, encoder_gru)
-                share = {key: f"{100 * value / seconds:.0f}%" for key, value in model.timings.items()}
-                per_update = model.timings["VAE updates"] / max(model.n_vae_updates, 1)
-                print(
-                    f"| {elbo} | {encoder_gru} | {threads} | {model.num_timesteps / seconds:,.0f} | {per_update:.3f} | "
-                    f"{share['collection']} | {share['PPO update and normalisers']} | {share['VAE updates']} |",
-                    flush=True,
-                )
+    for (elbo, encoder_gru, threads), (seconds, model) in results.items():
+        share = {key: f"{100 * value / seconds:.0f}%" for key, value in model.timings.items()}
+        per_update = model.timings["VAE updates"] / max(model.n_vae_updates, 1)
+        fps = args.rounds * FRAMES_PER_UPDATE / seconds
+        print(
+            f"| {elbo} | {encoder_gru} | {threads} | {fps:,.0f} | {per_update:.3f} | "
+            f"{share['collection']} | {share['PPO update and normalisers']} | {share['VAE updates']} |"
+        )
 
 
 if __name__ == "__main__":
