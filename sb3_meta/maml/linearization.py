@@ -229,12 +229,11 @@ class MlpLinearization(ActorLinearization):
     def _backward(
         self,
         cotangent: th.Tensor,
-        tangent: Sequence[th.Tensor] | None = None,
-        forward_tangents: list[tuple[th.Tensor, th.Tensor]] | None = None,
+        tangents: tuple[Sequence[th.Tensor], list[tuple[th.Tensor, th.Tensor]]] | None = None,
     ) -> tuple[list[th.Tensor], list[th.Tensor]]:
         """
-        Backpropagate a mean cotangent; with ``tangent`` (and the forward pass's tangents), the tangent of the
-        backward pass of ``c`` is added: the ``R v`` terms.
+        Backpropagate a mean cotangent; with ``tangents`` (a parameter tangent and the forward tangents it gives), the
+        tangent of the backward pass of ``c`` is added: the ``R v`` terms.
 
         :return: gradients of the layers' weights and biases, and the cotangent at each layer's pre-activation
         """
@@ -245,19 +244,21 @@ class MlpLinearization(ActorLinearization):
             weight, bias, _ = self._layers[layer]
             deltas[layer] = delta
             weight_grad = _matmul(delta.T, self._inputs[layer])
-            if tangent is not None and layer > 0:
+            if tangents is not None and layer > 0:
                 # Tangent of c's backward pass: its weight gradient saw the tangent of the layer's input.
-                _matmul(self._primal_deltas[layer].T, forward_tangents[layer - 1][1], accumulate=weight_grad)
+                _matmul(self._primal_deltas[layer].T, tangents[1][layer - 1][1], accumulate=weight_grad)
             grads[self._index[weight]], grads[self._index[bias]] = weight_grad, delta.sum(0)
             if layer == 0:
                 break
             hidden_grad = _matmul(delta, self._params[weight])
-            if tangent is not None:
-                _matmul(self._primal_deltas[layer], tangent[self._index[weight]], accumulate=hidden_grad)
+            if tangents is not None:
+                _matmul(self._primal_deltas[layer], tangents[0][self._index[weight]], accumulate=hidden_grad)
             slope = self._slopes[layer - 1]
             delta = hidden_grad if slope is None else hidden_grad * slope
-            if tangent is not None and self._activated[layer - 1] is not None:
-                delta.addcmul_(self._tanh_curvature[layer - 1], forward_tangents[layer - 1][0])
+            if tangents is not None:
+                curvature = self._tanh_curvature[layer - 1]
+                if curvature is not None:
+                    delta.addcmul_(curvature, tangents[1][layer - 1][0])
         return grads, deltas
 
     @cached_property
@@ -300,7 +301,7 @@ class MlpLinearization(ActorLinearization):
         output_product = self._output_hessian_product((mean_tangent, tangent[self._log_std_index]))
         if curvature:
             self.loss_gradient  # noqa: B018  (the backward pass of c)
-            grads, _ = self._backward(output_product[0], tangent, per_layer)
+            grads, _ = self._backward(output_product[0], (tangent, per_layer))
         else:
             grads, _ = self._backward(output_product[0])
         # log_std is an output itself: no curvature of its own.
