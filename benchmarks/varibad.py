@@ -7,8 +7,9 @@ SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 200 steps per updat
 3 VAE updates of 15 trials per PPO update (the package defaults), with the full ELBO (15 x 301 x 300 decoder passes
 per VAE update) and with the ELBO subsampled 50 x 50. Every iteration updates (no pre-collection), so the figures are
 those of steady training. ``--nn-gru`` adds rows whose encoder runs torch's ``nn.GRU`` (the same weights) instead of
-sb3_meta's ``GRU``. Each row first learns one update untimed (start-up), then the rows take turns for ``--rounds``
-timed updates, so that a varying load on a shared machine hits them alike. ``--profile ELBO`` runs that row alone
+sb3_meta's ``GRU``. Each row first learns one update untimed (start-up), then the rows of a thread count take turns
+for ``--rounds`` timed updates, so that a varying load on a shared machine hits them alike (two threads suffer most
+from other jobs on the cores). ``--profile ELBO`` runs that row alone
 (the first of ``--threads``) under cProfile instead and prints the functions that took the most time, with the time
 spent inside them and below.
 """
@@ -85,22 +86,23 @@ def build(elbo: str, encoder_gru: str = "sb3_meta") -> TimedVariBAD:
 
 def measure(rows: list[Row], rounds: int) -> dict[Row, tuple[float, TimedVariBAD]]:
     """
-    Time one update of every row in turn, ``rounds`` times.
+    Time one update of every row of a thread count in turn, ``rounds`` times.
 
     :return: per row, the wall seconds of its timed updates and its model (with the time shares)
     """
-    models = {}
-    for row in rows:
-        th.set_num_threads(row[2])
-        models[row] = build(row[0], row[1])
-    seconds = dict.fromkeys(rows, 0.0)
-    for _ in range(rounds):
-        for row, model in models.items():
-            th.set_num_threads(row[2])
-            start = time.perf_counter()
-            model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
-            seconds[row] += time.perf_counter() - start
-    return {row: (seconds[row], models[row]) for row in rows}
+    results = {}
+    # Rows of one thread count at a time: resizing torch's thread pool at every turn would cost time of its own.
+    for threads in dict.fromkeys(row[2] for row in rows):
+        th.set_num_threads(threads)
+        models = {row: build(row[0], row[1]) for row in rows if row[2] == threads}
+        seconds = dict.fromkeys(models, 0.0)
+        for _ in range(rounds):
+            for row, model in models.items():
+                start = time.perf_counter()
+                model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
+                seconds[row] += time.perf_counter() - start
+        results.update({row: (seconds[row], model) for row, model in models.items()})
+    return results
 
 
 def main() -> None:
@@ -120,7 +122,7 @@ def main() -> None:
     encoders = ("sb3_meta", "nn.GRU") if args.nn_gru else ("sb3_meta",)
     rows = [(elbo, encoder, threads) for threads in args.threads for elbo in ELBO_SUBSAMPLING for encoder in encoders]
     results = measure(rows, args.rounds)
-    print(f"{args.rounds} timed updates of {FRAMES_PER_UPDATE:,} frames per row, the rows taking turns")
+    print(f"{args.rounds} timed updates of {FRAMES_PER_UPDATE:,} frames per row; rows of a thread count take turns")
     print("| ELBO | encoder GRU | torch threads | frames/s | s / VAE update | collection | PPO update | VAE updates |")
     print("|---|---|---|---|---|---|---|---|")
     for (elbo, encoder_gru, threads), (seconds, model) in results.items():
