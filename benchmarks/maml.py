@@ -30,7 +30,7 @@ from sb3_contrib.common.utils import conjugate_gradient_solver
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, MetaObjective
-from sb3_meta.maml.maml import TaskSamples, _flat, _requiring_grad, inner_update, reinforce_loss
+from sb3_meta.maml.maml import TaskSamples, _flat, inner_update, reinforce_loss
 from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_kl, gaussian_log_prob
 
 REFERENCE_SECONDS = 11.5
@@ -43,6 +43,10 @@ PROFILED = {
     "Hessian-vector products (CG + step size)": "hessian_vector_product",
     "line search": "evaluate",
 }
+
+
+def _requiring_grad(params: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+    return {name: param.detach().requires_grad_() for name, param in params.items()}
 
 
 class PreviousMetaObjective(MetaObjective):
@@ -130,9 +134,12 @@ class PreviousMetaObjective(MetaObjective):
         for task, samples in enumerate(self.valid_samples):
             params = start
             for step_samples in self.train_samples:
-                params = inner_update(
-                    self.actor, _requiring_grad(params), step_samples[task], self.fast_lr, self.action_mask
-                )
+                leaves = _requiring_grad(params)
+                loss = reinforce_loss(self.actor, leaves, step_samples[task], self.action_mask)
+                grads = th.autograd.grad(loss, tuple(leaves.values()))
+                params = {
+                    name: leaf - self.fast_lr * grad for (name, leaf), grad in zip(leaves.items(), grads, strict=True)
+                }
             with th.no_grad():
                 mean, log_std = actor_forward(self.actor, params, samples.observations)
                 old_mean, old_log_std, old_log_prob = self._old[task]

@@ -86,11 +86,14 @@ def test_functional_adaptation_matches_policy_updated_by_hand():
     th.testing.assert_close(
         gaussian_log_prob(mean, log_std, samples.actions), distribution.log_prob(samples.actions), rtol=1e-5, atol=1e-5
     )
-    # The functional result loaded into a copy acts as the policy updated by hand.
+    # The functional result loaded into a copy acts as the policy updated by hand (up to float32 rounding: the step's
+    # gradient is backpropagated by hand, not by autograd).
     loaded = copy.deepcopy(model.policy)
     FunctionalActor(loaded).load_parameters(adapted)
     obs = samples.observations[:16].numpy()
-    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], by_hand.predict(obs, deterministic=True)[0])
+    np.testing.assert_allclose(
+        loaded.predict(obs, deterministic=True)[0], by_hand.predict(obs, deterministic=True)[0], rtol=1e-5, atol=1e-7
+    )
     assert not np.allclose(
         model.policy.predict(obs, deterministic=True)[0], by_hand.predict(obs, deterministic=True)[0]
     )

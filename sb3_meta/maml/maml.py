@@ -183,21 +183,25 @@ def inner_update(
     One inner gradient step ``theta' = theta - fast_lr * grad(REINFORCE loss)`` on one task.
 
     :param actor: the functional view of the policy
-    :param params: the parameters to adapt (tensors that require grad, or part of a graph that does)
+    :param params: the parameters to adapt (with ``create_graph``: tensors that require grad, or part of a graph that
+        does)
     :param samples: the task's episodes
     :param fast_lr: inner step size
     :param action_mask: meaningful action dimensions (``None``: all)
-    :param create_graph: keep the step differentiable (second-order MAML)
+    :param create_graph: keep the step differentiable (second-order MAML through autograd); without it the gradient
+        is the one ``MetaObjective`` adapts with (``linearize``), so that acting, the objective and the line search
+        see the same adapted parameters
     :return: the adapted parameters
     """
-    with th.enable_grad():
-        loss = reinforce_loss(actor, params, samples, action_mask)
-        grads = th.autograd.grad(loss, tuple(params.values()), create_graph=create_graph)
+    if create_graph:
+        with th.enable_grad():
+            loss = reinforce_loss(actor, params, samples, action_mask)
+            grads = th.autograd.grad(loss, tuple(params.values()), create_graph=True)
+    else:
+        params = {name: param.detach() for name, param in params.items()}
+        loss_function = ReinforceLoss(samples, action_mask)
+        grads = linearize(actor, params, samples.observations, loss_function, second_order=False).loss_gradient
     return {name: param - fast_lr * grad for (name, param), grad in zip(params.items(), grads, strict=True)}
-
-
-def _requiring_grad(params: Params) -> Params:
-    return {name: param.detach().requires_grad_() for name, param in params.items()}
 
 
 def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
@@ -362,9 +366,7 @@ class MetaObjective:
         for task, samples in enumerate(self.valid_samples):
             params = start
             for step_samples in self.train_samples:
-                params = inner_update(
-                    self.actor, _requiring_grad(params), step_samples[task], self.fast_lr, self.action_mask
-                )
+                params = inner_update(self.actor, params, step_samples[task], self.fast_lr, self.action_mask)
             with th.no_grad():
                 mean, log_std = actor_forward(self.actor, params, samples.observations)
                 old_mean, old_log_std, old_log_prob = self._tasks[task].old
@@ -611,7 +613,7 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         """One inner step for every task, without a graph (for acting and test-time adaptation)."""
         adapted = []
         for params, task_samples in zip(per_task_params, samples, strict=True):
-            step = inner_update(actor, _requiring_grad(params), task_samples, self.fast_lr, action_mask)
+            step = inner_update(actor, params, task_samples, self.fast_lr, action_mask)
             adapted.append({name: value.detach() for name, value in step.items()})
         return adapted
 
