@@ -42,12 +42,13 @@ def small_model(**kwargs) -> MAML:
     return MAML("MlpPolicy", env, meta_batch_size=2, fast_batch_size=2, seed=0, **kwargs)
 
 
-def tiny_actor(seed: int = 0) -> FunctionalActor:
+def tiny_actor(seed: int = 0, activation_fn: type[th.nn.Module] = th.nn.Tanh) -> FunctionalActor:
     """A float64 policy with one hidden layer of 3 units: small enough for finite differences and full Hessians."""
     th.manual_seed(seed)
     box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
-    policy = ActorCriticPolicy(box, spaces.Box(-1, 1, (2,), np.float32), lambda _: 1e-3, net_arch=[3]).double()
-    return FunctionalActor(policy)
+    action_space = spaces.Box(-1, 1, (2,), np.float32)
+    policy = ActorCriticPolicy(box, action_space, lambda _: 1e-3, net_arch=[3], activation_fn=activation_fn)
+    return FunctionalActor(policy.double())
 
 
 def random_samples(generator: th.Generator, n_tasks: int, n_samples: int = 12) -> list[TaskSamples]:
@@ -119,10 +120,13 @@ def test_second_order_meta_gradient_matches_finite_differences(num_inner_steps):
     assert (first.gradient - second.gradient).norm() > 0.05 * second.gradient.norm()
 
 
-@pytest.mark.parametrize("num_inner_steps, masked", [(1, False), (2, False), (1, True)])
-def test_hessian_vector_product_matches_full_hessian(num_inner_steps, masked):
+@pytest.mark.parametrize(
+    "num_inner_steps, masked, activation_fn",
+    [(1, False, th.nn.Tanh), (2, False, th.nn.Tanh), (1, True, th.nn.Tanh), (2, True, th.nn.ELU)],
+)
+def test_hessian_vector_product_matches_full_hessian(num_inner_steps, masked, activation_fn):
     generator = th.Generator().manual_seed(2)
-    actor = tiny_actor(seed=3)
+    actor = tiny_actor(seed=3, activation_fn=activation_fn)  # ELU: products by autograd (AutogradLinearization)
     action_mask = th.tensor([True, False]) if masked else None
     train = [random_samples(generator, 3) for _ in range(num_inner_steps)]
     valid = random_samples(generator, 3)
