@@ -9,7 +9,8 @@ meta-batch on this kind of machine (DESIGN.md section 7).
 Rows: "previous" is the TRPO step of commit 999a660 (sb3-contrib's solver, which starts from noise, and one more
 product for the step size: 12 KL products; each by double backpropagation through the retained graphs of the inner-loss
 and KL gradients, kept below as ``PreviousMetaObjective``); "previous products, CG from zero" keeps those products with
-the current solver (10 products); "current" is ``MAML`` as it is (products on linearisations of the actor).
+the current solver (10 products); "current" is ``MAML`` as it is (products on linearisations of the actor). Collection
+and the inner steps for acting are the current ones in every row: the ratios are those of the TRPO step's changes.
 Each model first learns one meta-iteration untimed, then the rows take turns for ``--rounds`` timed meta-iterations,
 so that a varying load on the machine hits them alike; seconds per CPU second of this process are printed too: on a
 machine shared with other jobs they vary less than wall-clock seconds.
