@@ -333,14 +333,14 @@ class MetaObjective:
         # J v, the steps in order: each multiplies by (I - fast_lr * H_k).
         for inner in self._tasks[task].inner_steps:
             hessian_vector = inner.hessian_vector_product(vector)
-            vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
+            vector = tuple(th.add(v, hv, alpha=-self.fast_lr) for v, hv in zip(vector, hessian_vector, strict=True))
         return vector
 
     def _transpose_jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
         # J^T v, the steps in reverse order; each Hessian is symmetric.
         for inner in reversed(self._tasks[task].inner_steps):
             hessian_vector = inner.hessian_vector_product(vector)
-            vector = tuple(v - self.fast_lr * hv for v, hv in zip(vector, hessian_vector, strict=True))
+            vector = tuple(th.add(v, hv, alpha=-self.fast_lr) for v, hv in zip(vector, hessian_vector, strict=True))
         return vector
 
     def hessian_vector_product(self, vector: th.Tensor, damping: float = 0.0) -> th.Tensor:
