@@ -4,13 +4,22 @@ from sb3_meta.common.buffers import TrialRolloutBuffer, TrialSequenceSamples
 from sb3_meta.common.callbacks import TrialLoggerCallback
 from sb3_meta.common.env_util import DEFAULT_EPISODES_PER_TRIAL, episodes_per_trial_of, make_trial_env
 from sb3_meta.common.evaluation import evaluate_meta
+from sb3_meta.common.gru import GRU
 from sb3_meta.common.normalization import ReturnScaler
 from sb3_meta.common.policies import RecurrentTrialPolicy, TrialEmbedding
-from sb3_meta.common.recurrent import RecurrentState, initial_state, make_rnn, mask_state, process_sequences
+from sb3_meta.common.recurrent import (
+    RecurrentState,
+    initial_state,
+    make_rnn,
+    mask_state,
+    process_sequences,
+    rnn_step,
+)
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 
 __all__ = [
     "DEFAULT_EPISODES_PER_TRIAL",
+    "GRU",
     "RecurrentState",
     "RecurrentTrialPolicy",
     "ReturnScaler",
@@ -26,4 +35,5 @@ __all__ = [
     "make_trial_env",
     "mask_state",
     "process_sequences",
+    "rnn_step",
 ]

@@ -38,6 +38,7 @@ from sb3_meta.common.policies import RecurrentTrialPolicy
 from sb3_meta.envs import get_action_mask
 
 #: Value losses ``TrialRecurrentPPO`` accepts.
+#: Per-element value losses (``reduction="none"``), averaged after the optional clipping.
 VALUE_LOSSES = {"mse": th.nn.functional.mse_loss, "huber": th.nn.functional.smooth_l1_loss}
 
 SelfTrialRecurrentPPO = TypeVar("SelfTrialRecurrentPPO", bound="TrialRecurrentPPO")
@@ -56,6 +57,8 @@ class TrialRecurrentPPO(RecurrentPPO):
     :param env: an env id of the suite, a trial env, or a gymnasium meta-env (see ``make_trial_env``); ``None`` when
         loading
     :param normalize_reward: divide the rewards of the RL loss by the running deviation of the discounted return
+    :param clip_range_vf: clip the value around the collection's, in PPO2's pessimistic form (the larger of the
+        clipped and unclipped losses), as the VariBAD reference code; ``None``: no clipping
     :param value_loss: ``"mse"`` (SB3's) or ``"huber"`` (smooth L1, as the VariBAD reference code's PPO)
     :param sequence_length: cut sequences at most this long for backpropagation through time (from the stored
         states); ``None``: whole trial segments of the rollout
@@ -255,9 +258,16 @@ class TrialRecurrentPPO(RecurrentPPO):
                 ratio = th.exp(log_prob - batch.old_log_prob)
                 policy_loss = -th.min(advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
                 policy_loss = policy_loss.mean()
+                value_loss_fn = VALUE_LOSSES[self.value_loss]
+                value_losses_per_step = value_loss_fn(values, batch.returns, reduction="none")
                 if clip_range_vf is not None:
-                    values = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
-                value_loss = VALUE_LOSSES[self.value_loss](values, batch.returns)
+                    # The pessimistic form of PPO2 and the VariBAD reference code: the larger of the losses of the
+                    # value and of the value clipped around the collection's. SB3 keeps only the clipped one, whose
+                    # gradient vanishes once the value has moved past the range, stalling value learning.
+                    clipped = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
+                    clipped_losses = value_loss_fn(clipped, batch.returns, reduction="none")
+                    value_losses_per_step = th.max(value_losses_per_step, clipped_losses)
+                value_loss = value_losses_per_step.mean()
                 # Without an analytical entropy, estimate it by the log-probabilities, as SB3 does.
                 entropy_loss = th.mean(log_prob) if entropy is None else -th.mean(entropy[batch.mask])
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss

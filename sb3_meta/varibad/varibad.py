@@ -129,8 +129,9 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     :param policy: ``"MlpVariBADPolicy"`` or a ``VariBADPolicy`` class (the VAE's sizes go in
         ``policy_kwargs["vae_kwargs"]``)
     :param env: an env id of the suite, a trial env, or a gymnasium meta-env; ``None`` when loading
-    :param clip_range_vf: clipping of the value prediction around the collection's value (``None``: no clipping);
-        the reference code clips values by the PPO clip range, 0.1 in both presets
+    :param clip_range_vf: clipping of the value prediction around the collection's value, in the pessimistic form
+        (the larger of the clipped and unclipped losses; ``None``: no clipping); the reference code clips values by
+        the PPO clip range, 0.1 in both presets
     :param value_loss: ``"huber"`` (smooth L1, the reference code's value loss) or ``"mse"``
     :param episodes_per_trial: inner episodes per trial for an env id or an env without trials (``None``: 3 for
         navigation, 2 for MuJoCo, as in the reference code)
