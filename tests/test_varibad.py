@@ -145,7 +145,7 @@ def test_rl_loss_through_encoder_trains_the_encoder():
         assert changed == changes
 
 
-@pytest.mark.slow
+# About 25 s a seed: part of the default run, so that every run checks that VariBAD learns.
 @pytest.mark.parametrize("seed", [0, 1])
 def test_learns_dense_navigation(seed):
     # Goals on the right quarter of the circle: a budget of a minute is enough to learn where they lie.
