@@ -1,8 +1,8 @@
 # The quick navigation study: every algorithm and mode on a 2 x 2 grid (right and left: the two OOD pairs are the
-# opposite directions) with tiny budgets and smaller batches, one seed; it runs on 2 cores in a few minutes. Its
+# opposite directions) with small budgets and smaller batches, one seed; it runs on 2 cores in about 3 minutes. Its
 # numbers show the pipeline, not the paper's results: for those run studies/navigation.yml.
 name: navigation-quick
-description: Quick 2D navigation study (tiny budgets, 2 x 2 grid, one seed) to check the whole pipeline.
+description: Quick 2D navigation study (small budgets, 2 x 2 grid, one seed) to check the whole pipeline.
 train: {env: sb3_meta/PointNav-v0, splits: [right, left]}
 algorithms:
   maml:
@@ -12,7 +12,7 @@ algorithms:
   varibad:
     modes: [in_context, gradient, cmt]
 seeds: [0]
-budgets: {meta_train: 2e4, adaptation: 1e4, multi_task: 1e4}
+budgets: {meta_train: 8e4, adaptation: 4e4, multi_task: 4e4}
 n_evaluations: 5
 n_eval_trials: 4
 n_test_tasks: 1
