@@ -297,39 +297,12 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None) 
 
     markdown = summary_markdown(study["name"], rows)
     (out / "summary.md").write_text(markdown)
+    columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high"]
+    columns += ["n_seeds", "n_pairs", "n_undefined"]
     with open(out / "summary.csv", "w", newline="") as file:
         writer = csv.writer(file)
-        writer.writerow(
-            [
-                "setting",
-                "method",
-                "algorithm",
-                "mode",
-                "metric",
-                "mean",
-                "low",
-                "high",
-                "n_seeds",
-                "n_pairs",
-                "n_undefined",
-            ]
-        )
-        for row in rows:
-            writer.writerow(
-                [
-                    row.setting,
-                    row.method,
-                    row.algorithm,
-                    row.mode,
-                    row.metric,
-                    row.mean,
-                    row.low,
-                    row.high,
-                    row.n_seeds,
-                    row.n_pairs,
-                    row.n_undefined,
-                ]
-            )
+        writer.writerow(columns)
+        writer.writerows([getattr(row, column) for column in columns] for row in rows)
     with open(out / "pairs.csv", "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(
