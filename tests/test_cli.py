@@ -70,47 +70,15 @@ def test_train_adapt_enjoy(tmp_path, capsys):
     config = yaml.safe_load((run / "sb3_meta-PointNav-v0/config.yml").read_text())
     assert config["n_envs"] == 2 and config["n_timesteps"] == 400 and config["env_kwargs"]["split"] == "left"
     output = tmp_path / "adapt.json"
-    assert (
-        main(
-            [
-                "adapt",
-                str(run / "best_model.zip"),
-                "--split",
-                "right",
-                "--mode",
-                "in_context",
-                "--budget",
-                "1e3",
-                "--eval-trials",
-                "2",
-                "-o",
-                str(output),
-            ]
-        )
-        == 0
-    )
-    result = json.loads(output.read_text())
+
+    def adapt(mode: str, budget: str) -> dict:
+        command = ["adapt", str(run / "best_model.zip"), "--split", "right", "--mode", mode, "--budget", budget]
+        assert main([*command, "--eval-trials", "2", "-o", str(output)]) == 0
+        return json.loads(output.read_text())
+
+    result = adapt("in_context", "1e3")
     assert result["mode"] == "in_context" and result["split"] == "right" and result["budget"] == 1000
-    assert (
-        main(
-            [
-                "adapt",
-                str(run / "best_model.zip"),
-                "--split",
-                "right",
-                "--mode",
-                "gradient",
-                "--budget",
-                "200",
-                "--eval-trials",
-                "2",
-                "-o",
-                str(output),
-            ]
-        )
-        == 0
-    )
-    result = json.loads(output.read_text())
+    result = adapt("gradient", "200")
     assert result["mode"] == "gradient" and len(result["task"]) == 2 and result["curve"]["frames"][0] == 0
     assert main(["enjoy", str(run / "best_model.zip"), "--split", "right", "--n-trials", "2"]) == 0
     assert "episode 1 of the trial: return" in capsys.readouterr().out
