@@ -13,7 +13,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_meta.envs.core import KEEP_TASK, MetaEnv
+from sb3_meta.envs.core import MetaEnv
 from sb3_meta.envs.tasks import NAVIGATION_SPLITS, Arc, TaskSpace
 from sb3_meta.envs.wrappers import TrialObsLayout, TrialWrapper, trial_observation_space
 
@@ -302,4 +302,4 @@ class PointNavVecEnv(VecEnv):
         return [None] * self.num_envs
 
 
-__all__ = ["GOAL_RADIUS", "KEEP_TASK", "MAX_EPISODE_STEPS", "PointNavEnv", "PointNavVecEnv", "SparsePointNavEnv"]
+__all__ = ["GOAL_RADIUS", "MAX_EPISODE_STEPS", "PointNavEnv", "PointNavVecEnv", "SparsePointNavEnv"]
