@@ -1,6 +1,6 @@
 """Out-of-distribution adaptation of meta-trained models: ``adapt_ood``, its adapter callback and its result."""
 
-from sb3_meta.adaptation.adapt import ADAPTATION_MODES, adapt_ood, check_adaptation_spaces, pinned_task
+from sb3_meta.adaptation.adapt import ADAPTATION_MODES, adapt_ood, check_adaptation_spaces
 from sb3_meta.adaptation.baselines import expert_baseline, init_return, scratch_baseline, untrained_copy
 from sb3_meta.adaptation.callbacks import AdaptationCallback, BestModelCallback
 from sb3_meta.adaptation.result import AdaptationResult, write_json_atomic
@@ -14,7 +14,6 @@ __all__ = [
     "check_adaptation_spaces",
     "expert_baseline",
     "init_return",
-    "pinned_task",
     "scratch_baseline",
     "untrained_copy",
     "write_json_atomic",

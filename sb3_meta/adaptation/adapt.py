@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.adaptation.callbacks import AdaptationCallback
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.consistency.metrics import LearningCurve
-from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env
+from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
 
 #: The adaptation modes, in the paper's order.
 ADAPTATION_MODES = ("in_context", "gradient", "cmt")
@@ -61,16 +61,6 @@ def check_adaptation_spaces(model: Any, env: VecEnv) -> None:
                 "bodies, train and adapt on envs padded to one size: make_meta_vec_env(..., pad_to=OTHER_ENV_ID) "
                 "(sb3_meta.envs.PadObservationAction)"
             )
-
-
-def pinned_task(env: VecEnv) -> np.ndarray | None:
-    """:return: the task all of ``env``'s envs are pinned to, or ``None`` if they draw tasks from their split"""
-    tasks = env.get_attr("fixed_task")
-    if any(task is None for task in tasks):
-        return None
-    if any(not np.array_equal(task, tasks[0]) for task in tasks):
-        raise ValueError(f"The envs are pinned to different tasks {tasks}: adaptation runs on one task or one split")
-    return np.asarray(tasks[0])
 
 
 def adapt_ood(

@@ -21,6 +21,7 @@ from sb3_meta.envs.vec_env import (
     get_action_mask,
     make_meta_env,
     make_meta_vec_env,
+    pinned_task,
     register_envs,
     unwrapped_meta_env,
 )
@@ -55,6 +56,7 @@ __all__ = [
     "make_meta_env",
     "make_meta_vec_env",
     "parse_split",
+    "pinned_task",
     "register_envs",
     "trial_observation_space",
     "unwrapped_meta_env",

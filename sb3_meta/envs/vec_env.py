@@ -180,6 +180,19 @@ def _runs_trials(env: VecEnv) -> bool:
     return bool(env.env_is_wrapped(TrialWrapper, indices=[0])[0])
 
 
+def pinned_task(env: VecEnv) -> np.ndarray | None:
+    """
+    :return: the task all of ``env``'s envs are pinned to (``fix_task``), or ``None`` if any draws from its split;
+        ``ValueError`` if they are pinned to different tasks (an env runs one task or one split)
+    """
+    tasks = env.get_attr("fixed_task")
+    if any(task is None for task in tasks):
+        return None
+    if any(not np.array_equal(task, tasks[0]) for task in tasks):
+        raise ValueError(f"The envs are pinned to different tasks {tasks}: adaptation runs on one task or one split")
+    return np.asarray(tasks[0])
+
+
 def get_action_mask(env: VecEnv | gym.Env) -> np.ndarray | None:
     """:return: the padding wrapper's mask of meaningful action dimensions, or ``None`` for an unpadded env"""
     try:

@@ -20,7 +20,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
-from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env
+from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
 from sb3_meta.maml.baseline import LinearFeatureBaseline
 from sb3_meta.maml.linearization import ActorLinearization, OutputCurvature, OutputLoss, linearize
 from sb3_meta.maml.policies import (
@@ -829,13 +829,10 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         """
         if not isinstance(n_steps, int | np.integer) or n_steps < 0:
             raise ValueError(f"n_steps must be a non-negative integer, got {n_steps!r}")
-        fixed_tasks = env.get_attr("fixed_task")
-        if any(task is None for task in fixed_tasks) or any(
-            not np.array_equal(task, fixed_tasks[0]) for task in fixed_tasks
-        ):
+        if pinned_task(env) is None:
             raise ValueError(
                 "adapt() needs every env pinned to one test task (make_meta_vec_env(..., task=...) or "
-                f"env.env_method('fix_task', task)); the envs' pinned tasks are {fixed_tasks}"
+                f"env.env_method('fix_task', task)); the envs' pinned tasks are {env.get_attr('fixed_task')}"
             )
         adapted = copy.deepcopy(self.policy if policy is None else policy)
         actor = FunctionalActor(adapted)
