@@ -16,7 +16,7 @@ NAV = "sb3_meta/PointNav-v0"
 TRIAL_STEPS = 200  # 2 episodes of 100 steps
 
 
-def _model(rnn_type: str = "lstm", n_steps: int = 450, seed: int = 0, **kwargs) -> RL2:
+def _model(rnn_type: str = "gru", n_steps: int = 450, seed: int = 0, **kwargs) -> RL2:
     env = make_meta_vec_env(NAV, n_envs=2, seed=seed, episodes_per_trial=2)
     return RL2(
         "MlpRL2Policy", env, n_steps=n_steps, batch_size=300, policy_kwargs=dict(rnn_type=rnn_type), seed=seed, **kwargs
@@ -102,7 +102,7 @@ def test_save_load_round_trip(tmp_path):
     model.learn(400)
     model.save(tmp_path / "rl2")
     loaded = RL2.load(tmp_path / "rl2", env=make_meta_vec_env(NAV, n_envs=2, seed=3, episodes_per_trial=2))
-    assert isinstance(loaded.policy, RL2Policy) and loaded.policy.rnn_type == "lstm"
+    assert isinstance(loaded.policy, RL2Policy) and loaded.policy.rnn_type == "gru"
     env = make_meta_vec_env(NAV, n_envs=2, seed=1, episodes_per_trial=2)
     obs, states, starts = env.reset(), (None, None), np.ones(2, dtype=bool)
     for _ in range(150):
@@ -124,7 +124,7 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_predict_with_states():
-    model = _model()
+    model = _model("lstm")  # an LSTM state is a pair
     obs = make_meta_vec_env(NAV, n_envs=2, seed=0, episodes_per_trial=2).reset()
     action, state = model.predict(obs, deterministic=True)
     assert action.shape == (2, 2) and len(state) == 2 and state[0].shape == (1, 2, 128)

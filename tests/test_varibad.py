@@ -1,16 +1,20 @@
 """VariBAD: the posterior's resets, sequence processing, save/load, presets and learning."""
 
 import functools
+import inspect
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch as th
 
 from sb3_meta.common.evaluation import evaluate_meta
+from sb3_meta.consistency.study import load_zoo_hyperparams, parse_policy_kwargs
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad.vae import VariBADVAE
 from sb3_meta.varibad.varibad import VARIBAD_PRESETS, VariBAD
 
+ZOO_DIR = Path(__file__).parents[1] / "zoo_configs"
 SMALL = dict(
     n_steps=50,
     batch_size=100,
@@ -119,14 +123,16 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_presets_and_errors():
-    model = VariBAD.from_preset("mujoco", short_trials(), _init_setup_model=False)
-    assert model.kl_weight == 0.1 and model.elbo_terms == 50 and model.n_steps == 400
+    model = VariBAD.from_preset("cheetah-dir", short_trials(), _init_setup_model=False)
+    assert model.kl_weight == 0.1 and model.elbo_terms == 50 and model.n_steps == 200 and model.decode_steps is None
     default = VariBAD("MlpVariBADPolicy", short_trials())
     assert VARIBAD_PRESETS["pointrobot"]["vae_updates"] == default.vae_updates
     # The reference code's value loss: Huber, the prediction clipped by the PPO clip range.
-    for model in (default, VariBAD.from_preset("mujoco", short_trials())):
+    for model in (default, VariBAD.from_preset("cheetah-vel", short_trials())):
         assert model.value_loss == "huber" and model.clip_range_vf(1.0) == 0.1
-    with pytest.raises(ValueError, match="Unknown VariBAD preset 'cheetah'; accepted: pointrobot, mujoco"):
+    with pytest.raises(
+        ValueError, match="Unknown VariBAD preset 'cheetah'; accepted: pointrobot, cheetah-vel, cheetah-dir, ant-dir"
+    ):
         VariBAD.from_preset("cheetah", short_trials())
     with pytest.raises(ValueError, match="vae_batch_trials must be a positive integer, got 0"):
         VariBAD("MlpVariBADPolicy", short_trials(), vae_batch_trials=0)
@@ -165,3 +171,51 @@ def test_learns_dense_navigation(seed):
         before = untrained_vae.elbo(batch, noise=noise).reward_reconstruction
         after = model.vae.elbo(batch, noise=noise).reward_reconstruction
     assert after < 0.5 * before, (before, after)
+
+
+def test_ppo_clips_the_rl_gradient_alone(monkeypatch):
+    # The VAE's ELBO gradients must neither enter the PPO update's clipped norm nor outlive the VAE step.
+    model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **SMALL)
+    rl_parameters = {id(param) for param in model.policy.rl_parameters()}
+    vae_parameters = list(model.vae.parameters())
+    clip = th.nn.utils.clip_grad_norm_
+    norms = []
+
+    def spy(parameters, max_norm, *args, **kwargs):
+        parameters = list(parameters)
+        assert {id(param) for param in parameters} == rl_parameters
+        assert all(param.grad is None for param in vae_parameters)
+        expected = th.linalg.vector_norm(
+            th.stack([param.grad.norm() for param in parameters if param.grad is not None])
+        )
+        total = clip(parameters, max_norm, *args, **kwargs)
+        norms.append((total.item(), expected.item()))
+        return total
+
+    monkeypatch.setattr(th.nn.utils, "clip_grad_norm_", spy)
+    model.learn(3 * model.n_steps * model.n_envs)
+    assert len(norms) == 3 * model.n_epochs * 2  # 3 updates of 2 epochs of 2 minibatches, one group each
+    totals, expected_norms = zip(*norms, strict=True)
+    np.testing.assert_allclose(totals, expected_norms, rtol=1e-5)
+    assert max(total for total, _ in norms) < 1e3  # no ELBO-sized norm (about 3e5 when the VAE's gradients leaked in)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "preset"),
+    [
+        ("sb3_meta/PointNav-v0", "pointrobot"),
+        ("sb3_meta/SparsePointNav-v0", "pointrobot"),
+        ("sb3_meta/HalfCheetahVel-v0", "cheetah-vel"),
+        ("sb3_meta/HalfCheetahDir-v0", "cheetah-dir"),
+        ("sb3_meta/AntDir-v0", "ant-dir"),
+    ],
+)
+def test_zoo_config_is_the_preset(env_id, preset):
+    # The rl-zoo file and VARIBAD_PRESETS are two spellings of the reference settings: they must not drift apart.
+    entry = load_zoo_hyperparams(ZOO_DIR / "varibad.yml", env_id)
+    defaults = {name: param.default for name, param in inspect.signature(VariBAD.__init__).parameters.items()}
+    for key, value in VARIBAD_PRESETS[preset].items():
+        if key == "policy_kwargs":
+            assert parse_policy_kwargs(entry[key]) == value, key
+        else:
+            assert entry.get(key, defaults.get(key)) == value, key

@@ -1,8 +1,10 @@
 # RL² hyper-parameters in rl-baselines3-zoo format: one entry per env id of the suite.
-# Reference: the official VariBAD code's RL² settings (DESIGN.md section 4); n_timesteps are the paper's meta-training
-# budgets (its Table 3). Keys n_envs, env_kwargs and episodes_per_trial build the envs; the rest go to RL2(...).
-# batch_size is the minibatch size in steps: n_envs * n_steps / number of minibatches. The policy keeps RL2Policy's
-# defaults (recurrent 128, MLP 128); add policy_kwargs: "dict(rnn_type='gru')" for the reference GRU cell.
+# Reference: the official VariBAD code's RL² settings (config/pointrobot/args_pointrobot_rl2.py,
+# config/mujoco/args_*_rl2.py); n_timesteps are the paper's meta-training budgets (its Table 3). Keys n_envs, env_kwargs
+# and episodes_per_trial build the envs; the rest go to RL2(...). batch_size is the minibatch size in steps:
+# n_envs * n_steps / number of minibatches. The policy keeps RL2Policy's defaults, the reference's: GRU 128, latent
+# layer 2 x 128 with ReLU, MLP 128. The value loss is the reference's: Huber, clipped by the PPO clip range
+# (clip_range_vf), halved; advantages are normalised over the rollout (TrialRecurrentPPO's defaults).
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 5e6
   policy: MlpRL2Policy
@@ -15,6 +17,7 @@ sb3_meta/PointNav-v0:
   gamma: 0.99
   gae_lambda: 0.9
   clip_range: 0.1
+  clip_range_vf: 0.1
   ent_coef: !!float 1e-3
   max_grad_norm: 0.5
 
@@ -30,6 +33,7 @@ sb3_meta/SparsePointNav-v0:
   gamma: 0.99
   gae_lambda: 0.9
   clip_range: 0.1
+  clip_range_vf: 0.1
   ent_coef: !!float 1e-3
   max_grad_norm: 0.5
 
@@ -45,6 +49,7 @@ sb3_meta/HalfCheetahVel-v0:
   gamma: 0.97
   gae_lambda: 0.9
   clip_range: 0.1
+  clip_range_vf: 0.1
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
 
@@ -60,6 +65,7 @@ sb3_meta/HalfCheetahDir-v0:
   gamma: 0.97
   gae_lambda: 0.9
   clip_range: 0.1
+  clip_range_vf: 0.1
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
 
@@ -75,5 +81,6 @@ sb3_meta/AntDir-v0:
   gamma: 0.97
   gae_lambda: 0.9
   clip_range: 0.05
+  clip_range_vf: 0.05
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5

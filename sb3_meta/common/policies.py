@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from abc import abstractmethod
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -77,11 +78,31 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
     """
     Base of actor-critic policies with a recurrent state that persists across the episodes of a trial.
 
-    The constructor parameters are ``ActorCriticPolicy``'s. Subclasses implement ``initial_state`` and ``_latents``.
+    The constructor parameters are ``ActorCriticPolicy``'s, but Adam's epsilon defaults to 1e-8, the VariBAD
+    reference code's ``policy_eps`` for PPO (SB3's policies use 1e-5). Subclasses implement ``initial_state`` and
+    ``_latents``.
     """
 
     #: Float mask of the meaningful action dimensions of a padded env (see ``set_action_mask``), or ``None``.
     action_mask: th.Tensor | None = None
+
+    def __init__(
+        self,
+        *args: Any,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
+            optimizer_kwargs = {"eps": 1e-8}
+        super().__init__(*args, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, **kwargs)
+
+    def gradient_clip_groups(self) -> list[list[nn.Parameter]]:
+        """
+        :return: the groups of parameters whose gradient norm PPO clips, each group on its own: by default one group,
+            the parameters of ``self.optimizer``, so that parameters another optimiser trains never enter the norm
+        """
+        return [[param for group in self.optimizer.param_groups for param in group["params"]]]
 
     @abstractmethod
     def initial_state(self, n_envs: int) -> RecurrentState:

@@ -10,6 +10,12 @@ What it changes, and why:
 - training processes each minibatch of whole sequences with one recurrent call (``process_sequences``) instead of
   RecurrentPPO's Python loop over time whenever a sequence holds an episode start;
 - rewards for the RL loss can be normalised (``ReturnScaler``), as in the reference code;
+- the PPO loss is the VariBAD reference code's by default: advantages normalised once over the whole rollout (not per
+  minibatch), a Huber value loss clipped in PPO2's pessimistic form and halved (``0.5 * max(...)``) before
+  ``vf_coef``; ``advantage_normalization="minibatch"``, ``value_loss="mse"``, ``clip_range_vf=None`` and
+  ``value_loss_scale=1.0`` give SB3's;
+- gradients are clipped over the parameters the RL optimiser owns only (``RecurrentTrialPolicy.gradient_clip_groups``),
+  so that another optimiser's parameters (VariBAD's VAE) never enter the norm;
 - on a padded env (``pad_to``), log-probabilities and entropies count the meaningful action dimensions only;
 - every ``learn()`` logs per-episode-index returns (``TrialLoggerCallback``).
 
@@ -37,6 +43,10 @@ from sb3_meta.common.normalization import ReturnScaler
 from sb3_meta.common.policies import RecurrentTrialPolicy
 from sb3_meta.envs import get_action_mask
 
+#: Where ``TrialRecurrentPPO`` normalises the advantages: once over the rollout (the VariBAD reference code) or per
+#: minibatch (SB3's PPO).
+ADVANTAGE_NORMALIZATIONS = ("rollout", "minibatch")
+
 #: Value losses ``TrialRecurrentPPO`` accepts.
 #: Per-element value losses (``reduction="none"``), averaged after the optional clipping.
 VALUE_LOSSES = {"mse": th.nn.functional.mse_loss, "huber": th.nn.functional.smooth_l1_loss}
@@ -50,16 +60,23 @@ class TrialRecurrentPPO(RecurrentPPO):
 
     Parameters not listed are ``RecurrentPPO``'s (``batch_size`` counts steps: a minibatch holds whole sequences
     totalling about that many). The defaults are the point-robot settings that RL² and VariBAD share in the VariBAD
-    reference code (DESIGN.md section 4): 16 x 600 steps per update, 2 epochs of 8 minibatches, clip 0.1, lr 7e-4,
-    gamma 0.99, GAE lambda 0.9, entropy coefficient 1e-3, reward normalisation.
+    reference code: 16 x 600 steps per update, 2 epochs of 8 minibatches, clip 0.1, lr 7e-4, gamma 0.99, GAE lambda
+    0.9, entropy coefficient 1e-3, reward normalisation, and its PPO loss (Huber value loss clipped by 0.1, halved,
+    advantages normalised over the rollout).
 
     :param policy: a ``RecurrentTrialPolicy`` class or a name in ``policy_aliases``
     :param env: an env id of the suite, a trial env, or a gymnasium meta-env (see ``make_trial_env``); ``None`` when
         loading
     :param normalize_reward: divide the rewards of the RL loss by the running deviation of the discounted return
+    :param normalize_advantage: standardise the advantages
+    :param advantage_normalization: ``"rollout"``: standardise once over the whole rollout, as the VariBAD reference
+        code; ``"minibatch"``: per minibatch, as SB3's PPO
     :param clip_range_vf: clip the value around the collection's, in PPO2's pessimistic form (the larger of the
-        clipped and unclipped losses), as the VariBAD reference code; ``None``: no clipping
-    :param value_loss: ``"mse"`` (SB3's) or ``"huber"`` (smooth L1, as the VariBAD reference code's PPO)
+        clipped and unclipped losses), as the VariBAD reference code (by the PPO clip range, 0.1); ``None``: no
+        clipping
+    :param value_loss: ``"huber"`` (smooth L1, as the VariBAD reference code's PPO) or ``"mse"`` (SB3's)
+    :param value_loss_scale: factor of the value loss before ``vf_coef``: 0.5 as the reference code's
+        ``0.5 * max(...)``; 1.0 as SB3's PPO
     :param sequence_length: cut sequences at most this long for backpropagation through time (from the stored
         states); ``None``: whole trial segments of the rollout
     :param episodes_per_trial: inner episodes per trial when ``env`` is an env id or an env without trials
@@ -81,14 +98,16 @@ class TrialRecurrentPPO(RecurrentPPO):
         gamma: float = 0.99,
         gae_lambda: float = 0.9,
         clip_range: float | Schedule = 0.1,
-        clip_range_vf: float | Schedule | None = None,
+        clip_range_vf: float | Schedule | None = 0.1,
         normalize_advantage: bool = True,
+        advantage_normalization: str = "rollout",
         ent_coef: float = 1e-3,
         vf_coef: float = 0.5,
         max_grad_norm: float = 0.5,
         target_kl: float | None = None,
         normalize_reward: bool = True,
-        value_loss: str = "mse",
+        value_loss: str = "huber",
+        value_loss_scale: float = 0.5,
         sequence_length: int | None = None,
         episodes_per_trial: int | None = None,
         n_envs: int = 16,
@@ -129,7 +148,13 @@ class TrialRecurrentPPO(RecurrentPPO):
         )
         if value_loss not in VALUE_LOSSES:
             raise ValueError(f"Unknown value_loss {value_loss!r}; accepted: {', '.join(VALUE_LOSSES)}")
-        self.value_loss = value_loss
+        if advantage_normalization not in ADVANTAGE_NORMALIZATIONS:
+            raise ValueError(
+                f"Unknown advantage_normalization {advantage_normalization!r}; "
+                f"accepted: {', '.join(ADVANTAGE_NORMALIZATIONS)}"
+            )
+        self.value_loss, self.value_loss_scale = value_loss, value_loss_scale
+        self.advantage_normalization = advantage_normalization
         self.sequence_length = sequence_length
         # Built here, not in _setup_model, so that load() restores the saved statistics.
         self.reward_scaler = ReturnScaler(gamma) if normalize_reward else None
@@ -246,6 +271,10 @@ class TrialRecurrentPPO(RecurrentPPO):
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
         entropy_losses, pg_losses, value_losses, clip_fractions, approx_kl_divs = [], [], [], [], []
         continue_training = True
+        normalize_per_minibatch = self.normalize_advantage and self.advantage_normalization == "minibatch"
+        if self.normalize_advantage and self.advantage_normalization == "rollout":
+            self._normalize_rollout_advantages()
+        clip_groups = self.policy.gradient_clip_groups()
         for epoch in range(self.n_epochs):
             for batch in self.rollout_buffer.get(self.batch_size):
                 values, log_prob, entropy = self.policy.evaluate_actions(
@@ -253,7 +282,7 @@ class TrialRecurrentPPO(RecurrentPPO):
                 )
                 values, log_prob = values.flatten()[batch.mask], log_prob[batch.mask]  # (n_valid,)
                 advantages = batch.advantages
-                if self.normalize_advantage and len(advantages) > 1:
+                if normalize_per_minibatch and len(advantages) > 1:
                     advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
                 ratio = th.exp(log_prob - batch.old_log_prob)
                 policy_loss = -th.min(advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
@@ -267,7 +296,7 @@ class TrialRecurrentPPO(RecurrentPPO):
                     clipped = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
                     clipped_losses = value_loss_fn(clipped, batch.returns, reduction="none")
                     value_losses_per_step = th.max(value_losses_per_step, clipped_losses)
-                value_loss = value_losses_per_step.mean()
+                value_loss = self.value_loss_scale * value_losses_per_step.mean()
                 # Without an analytical entropy, estimate it by the log-probabilities, as SB3 does.
                 entropy_loss = th.mean(log_prob) if entropy is None else -th.mean(entropy[batch.mask])
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
@@ -288,7 +317,8 @@ class TrialRecurrentPPO(RecurrentPPO):
 
                 self.policy.optimizer.zero_grad()
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                for group in clip_groups:
+                    th.nn.utils.clip_grad_norm_(group, self.max_grad_norm)
                 self.policy.optimizer.step()
             self._n_updates += 1
             if not continue_training:
@@ -308,6 +338,11 @@ class TrialRecurrentPPO(RecurrentPPO):
         self.logger.record("train/clip_range", clip_range)
         if clip_range_vf is not None:
             self.logger.record("train/clip_range_vf", clip_range_vf)
+
+    def _normalize_rollout_advantages(self) -> None:
+        """Standardise the advantages of the whole rollout in place, as the reference code (unbiased std, eps 1e-5)."""
+        advantages = self.rollout_buffer.advantages
+        advantages[:] = (advantages - advantages.mean()) / (advantages.std(ddof=1) + 1e-5)
 
     def learn(
         self: SelfTrialRecurrentPPO,

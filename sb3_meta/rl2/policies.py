@@ -17,25 +17,27 @@ from sb3_meta.common.recurrent import RecurrentState, initial_state, make_rnn, p
 
 class RL2Policy(RecurrentTrialPolicy):
     """
-    The RL² actor-critic (Duan et al. 2016), with the sizes of the VariBAD reference code's RL² setting: the trial
-    observation is embedded (``TrialEmbedding``: observation 32, action 16, reward 16, plus the done flag), one
-    recurrent net of 128 units reads it, and actor and critic MLPs (128, tanh) read the recurrent output. The RL loss
-    trains the recurrent net through both heads, as in the reference code.
+    The RL² actor-critic (Duan et al. 2016) of the VariBAD reference code's RL² setting: the trial observation is
+    embedded (``TrialEmbedding``: observation 32, action 16, reward 16, plus the done flag), a GRU of 128 units reads
+    it, a linear layer maps its output to two 128-unit halves followed by ReLU (the reference's encoder heads of
+    "latent" mean and log-variance, ``add_nonlinearity_to_latent``, both fed to the policy), and actor and critic MLPs
+    (128, tanh) read that. The RL loss trains everything, and PPO clips the gradient of the recurrent part (embedding,
+    GRU, latent layer) and of the rest each on its own, as the reference code clips its encoder and its policy.
 
-    The default cell is an LSTM, not the reference GRU, for speed on CPU: PyTorch trains an LSTM through a fused oneDNN
-    kernel; ``rnn_type="gru"`` (the reference cell) builds sb3_meta's ``GRU``, whose training runs the recurrence as
-    one autograd function with a few operations per step in Python. That halves the cost of a GRU update against
-    ``nn.GRU``, but an LSTM update is still about 1.7x cheaper at the reference sizes (``benchmarks/recurrent.py``:
-    0.26 s per update of 9,600 frames with the LSTM, 0.45 s with sb3_meta's GRU, 0.86 s with ``nn.GRU``; 18,500,
-    14,100 and 8,800 frames/s in all, one thread).
+    ``rnn_type="lstm"`` builds PyTorch's LSTM instead, which trains through a fused oneDNN kernel: an update is about
+    1.7x cheaper than with sb3_meta's ``GRU`` at the reference sizes (``benchmarks/recurrent.py``: 0.26 s per update of
+    9,600 frames with the LSTM, 0.45 s with sb3_meta's GRU, 0.86 s with ``nn.GRU``; 18,500, 14,100 and 8,800
+    frames/s in all, one thread), but it is not the reference architecture.
 
     :param observation_space: the trial observation space
     :param action_space: the env's action space
     :param lr_schedule: learning rate schedule
     :param net_arch: actor and critic MLPs on the recurrent output (default ``dict(pi=[128], vf=[128])``)
     :param activation_fn: activation of the MLPs
-    :param rnn_type: ``"lstm"`` or ``"gru"``
+    :param rnn_type: ``"gru"`` (the reference cell) or ``"lstm"``
     :param hidden_size: size of the recurrent state
+    :param latent_dim: size of each half of the latent layer between the recurrent net and the MLPs (the reference's
+        ``latent_dim``, 128); ``None``: the MLPs read the recurrent output directly
     :param n_rnn_layers: number of stacked recurrent layers
     :param features_extractor_class: embedding of the trial observation (default ``TrialEmbedding``)
     :param features_extractor_kwargs: its keyword arguments (``action_dim`` is filled in for ``TrialEmbedding``)
@@ -49,9 +51,10 @@ class RL2Policy(RecurrentTrialPolicy):
         lr_schedule: Schedule,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
-        rnn_type: str = "lstm",
+        rnn_type: str = "gru",
         hidden_size: int = 128,
         n_rnn_layers: int = 1,
+        latent_dim: int | None = 128,
         features_extractor_class: type[BaseFeaturesExtractor] = TrialEmbedding,
         features_extractor_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
@@ -62,6 +65,7 @@ class RL2Policy(RecurrentTrialPolicy):
         if issubclass(features_extractor_class, TrialEmbedding):
             features_extractor_kwargs.setdefault("action_dim", get_action_dim(action_space))
         self.rnn_type, self.hidden_size, self.n_rnn_layers = rnn_type, hidden_size, n_rnn_layers
+        self.latent_dim = latent_dim
         super().__init__(
             observation_space,
             action_space,
@@ -76,9 +80,21 @@ class RL2Policy(RecurrentTrialPolicy):
     def _build_mlp_extractor(self) -> None:
         # The recurrent net sits between the embedding and the MLPs: build it here, before the optimizer is made.
         self.rnn = make_rnn(self.rnn_type, self.features_dim, self.hidden_size, self.n_rnn_layers)
+        if self.latent_dim is None:
+            self.latent_layer: nn.Module = nn.Identity()
+            latent_size = self.hidden_size
+        else:
+            self.latent_layer = nn.Sequential(nn.Linear(self.hidden_size, 2 * self.latent_dim), nn.ReLU())
+            latent_size = 2 * self.latent_dim
         self.mlp_extractor = MlpExtractor(
-            self.hidden_size, net_arch=self.net_arch, activation_fn=self.activation_fn, device=self.device
+            latent_size, net_arch=self.net_arch, activation_fn=self.activation_fn, device=self.device
         )
+
+    def gradient_clip_groups(self) -> list[list[nn.Parameter]]:
+        # The reference code clips its encoder (embedding, GRU, latent heads) and its policy each on its own.
+        recurrent = [*self.features_extractor.parameters(), *self.rnn.parameters(), *self.latent_layer.parameters()]
+        recurrent_ids = {id(param) for param in recurrent}
+        return [recurrent, [param for param in self.parameters() if id(param) not in recurrent_ids]]
 
     def initial_state(self, n_envs: int) -> RecurrentState:
         return initial_state(self.rnn, n_envs, self.device)
@@ -90,12 +106,17 @@ class RL2Policy(RecurrentTrialPolicy):
         features = self.extract_features(obs.reshape(n_seq * seq_len, *obs.shape[2:]))
         assert isinstance(features, th.Tensor), "one embedding for actor and critic"
         output, state = process_sequences(self.rnn, features.view(n_seq, seq_len, -1), state, episode_starts)
-        output = output.reshape(n_seq * seq_len, -1)
+        output = self.latent_layer(output.reshape(n_seq * seq_len, -1))
         return self.mlp_extractor.forward_actor(output), self.mlp_extractor.forward_critic(output), state
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(rnn_type=self.rnn_type, hidden_size=self.hidden_size, n_rnn_layers=self.n_rnn_layers)
+        data.update(
+            rnn_type=self.rnn_type,
+            hidden_size=self.hidden_size,
+            n_rnn_layers=self.n_rnn_layers,
+            latent_dim=self.latent_dim,
+        )
         return data
 
 

@@ -9,6 +9,7 @@ collected, no update runs: the first trials come from the untrained policy.
 
 from __future__ import annotations
 
+import copy
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
@@ -31,19 +32,42 @@ from sb3_meta.varibad.vae import (
 
 SelfVariBAD = TypeVar("SelfVariBAD", bound="VariBAD")
 
-#: The VariBAD reference code's settings (DESIGN.md section 4): ``VariBAD.from_preset(name, env)``. ``pointrobot``
-#: (sparse navigation) gives the defaults; ``mujoco`` is cheetah-vel/dir's (ant-dir: override ``n_steps=200`` and
-#: ``batch_size`` as DESIGN.md section 4 gives them). Episodes per trial come from the env id (3 for
-#: navigation, 2 for MuJoCo), as there. Both presets use the reference's value loss: Huber, the predictions clipped
-#: to 0.1 around the collection's values.
+#: The VariBAD reference code's per-env settings (its ``config/pointrobot/args_pointrobot_varibad.py`` and
+#: ``config/mujoco/args_{cheetah_vel,cheetah_dir,ant_dir}_varibad.py``): ``VariBAD.from_preset(name, env)``.
+#: ``pointrobot`` (navigation) gives the defaults. All four use 16 envs, 2 PPO epochs, lr 7e-4 (VAE 1e-3), GAE lambda
+#: 0.9, a VAE buffer of 10,000 trials and the reference's PPO loss (Huber value loss clipped by the PPO clip range);
+#: episodes per trial come from the env id (3 for navigation, 2 for MuJoCo), as there. ``docs/reference.md`` lists
+#: what still differs from the reference code.
+_MUJOCO: dict[str, Any] = dict(
+    n_steps=200,
+    batch_size=800,  # 4 minibatches of 16 x 200 steps
+    n_epochs=2,
+    clip_range=0.1,
+    clip_range_vf=0.1,
+    learning_rate=7e-4,
+    ent_coef=1e-2,
+    gamma=0.97,
+    gae_lambda=0.9,
+    vae_learning_rate=1e-3,
+    vae_buffer_size=10_000,
+    vae_batch_trials=10,
+    vae_updates=1,
+    vae_precollect_frames=0,
+    kl_weight=1.0,
+    elbo_terms=50,
+    decode_steps=None,
+    policy_kwargs=dict(
+        net_arch=dict(pi=[128] * 2, vf=[128] * 2),
+        vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True),
+    ),
+)
 VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
     "pointrobot": dict(
         n_steps=200,
-        batch_size=400,
+        batch_size=400,  # 8 minibatches of 16 x 200 steps
         n_epochs=2,
         clip_range=0.1,
         clip_range_vf=0.1,
-        value_loss="huber",
         learning_rate=7e-4,
         ent_coef=1e-3,
         gamma=0.99,
@@ -52,31 +76,15 @@ VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
         vae_buffer_size=10_000,
         vae_batch_trials=15,
         vae_updates=3,
+        vae_precollect_frames=5_000,
         kl_weight=1.0,
         elbo_terms=None,
         decode_steps=None,
         policy_kwargs=dict(net_arch=dict(pi=[128] * 3, vf=[128] * 3)),
     ),
-    "mujoco": dict(
-        n_steps=400,
-        batch_size=800,
-        n_epochs=2,
-        clip_range=0.1,
-        clip_range_vf=0.1,
-        value_loss="huber",
-        learning_rate=7e-4,
-        ent_coef=1e-2,
-        gamma=0.97,
-        gae_lambda=0.9,
-        vae_learning_rate=1e-3,
-        vae_buffer_size=10_000,
-        vae_batch_trials=10,
-        vae_updates=1,
-        kl_weight=0.1,
-        elbo_terms=50,
-        decode_steps=50,
-        policy_kwargs=dict(net_arch=dict(pi=[128] * 2, vf=[128] * 2)),
-    ),
+    "cheetah-vel": _MUJOCO,
+    "cheetah-dir": {**_MUJOCO, "kl_weight": 0.1, "vae_precollect_frames": 5_000},
+    "ant-dir": {**_MUJOCO, "clip_range": 0.05, "clip_range_vf": 0.05},
 }
 
 
@@ -123,8 +131,8 @@ class _TrialRecorder(BaseCallback):
 class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     """
     VariBAD: Bayes-adaptive deep RL via meta-learning (Zintgraf et al. 2020). Defaults are the reference code's
-    pointrobot settings (``VARIBAD_PRESETS["pointrobot"]``); ``VariBAD.from_preset("mujoco", env)`` gives the MuJoCo
-    ones. Parameters not listed are ``TrialRecurrentPPO``'s.
+    pointrobot settings (``VARIBAD_PRESETS["pointrobot"]``); ``VariBAD.from_preset("cheetah-vel", env)`` (or
+    ``"cheetah-dir"``, ``"ant-dir"``) gives the MuJoCo ones. Parameters not listed are ``TrialRecurrentPPO``'s.
 
     :param policy: ``"MlpVariBADPolicy"`` or a ``VariBADPolicy`` class (the VAE's sizes go in
         ``policy_kwargs["vae_kwargs"]``)
@@ -139,11 +147,12 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     :param vae_buffer_size: trials kept for the VAE updates (10,000)
     :param vae_batch_trials: trials per VAE update (15 for pointrobot, 10 for MuJoCo)
     :param vae_updates: VAE updates per PPO update (3 for pointrobot, 1 for MuJoCo)
-    :param vae_precollect_frames: frames collected by the untrained policy before the first update (5,000)
-    :param kl_weight: weight of the KL term of the ELBO (1.0 for pointrobot, 0.1 for MuJoCo)
+    :param vae_precollect_frames: frames collected by the untrained policy before the first update (5,000 for
+        pointrobot and cheetah-dir, 0 for cheetah-vel and ant-dir)
+    :param kl_weight: weight of the KL term of the ELBO (1.0; 0.1 for cheetah-dir)
     :param state_loss_coef: weight of the state reconstruction (with ``vae_kwargs["decode_state"]``)
     :param elbo_terms: ELBO terms per trial in a VAE update, drawn at random (``None``: all; 50 for MuJoCo)
-    :param decode_steps: decode steps per ELBO term, drawn at random (``None``: all; 50 for MuJoCo)
+    :param decode_steps: decode steps per ELBO term, drawn at random (``None``: all, as every preset)
     :param elbo_chunk_pairs: (latent, step) pairs per chunk of the ELBO's decoder passes (a speed setting)
     """
 
@@ -217,12 +226,14 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         """
         Build VariBAD with the reference settings of ``preset`` (``VARIBAD_PRESETS``), overridden by ``kwargs``.
 
-        :param preset: ``"pointrobot"`` or ``"mujoco"``
+        :param preset: a key of ``VARIBAD_PRESETS``: ``"pointrobot"``, ``"cheetah-vel"``, ``"cheetah-dir"`` or
+            ``"ant-dir"``
         :param env: as for ``VariBAD``
         """
         if preset not in VARIBAD_PRESETS:
             raise ValueError(f"Unknown VariBAD preset {preset!r}; accepted: {', '.join(VARIBAD_PRESETS)}")
-        return cls(kwargs.pop("policy", "MlpVariBADPolicy"), env, **{**VARIBAD_PRESETS[preset], **kwargs})
+        settings = copy.deepcopy(VARIBAD_PRESETS[preset])
+        return cls(kwargs.pop("policy", "MlpVariBADPolicy"), env, **{**settings, **kwargs})
 
     @property
     def vae(self) -> VariBADVAE:
@@ -273,6 +284,8 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             self.vae_optimizer.zero_grad()
             terms.loss.backward()
             self.vae_optimizer.step()
+            # No gradient outlives the step: the RL update that follows must see the RL loss's gradient alone.
+            self.vae_optimizer.zero_grad(set_to_none=True)
             values = {
                 "vae_loss": terms.loss,
                 "reward_reconstruction_loss": terms.reward_reconstruction,
