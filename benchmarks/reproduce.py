@@ -1,0 +1,282 @@
+"""
+Do sb3-meta's RL², VariBAD and MAML learn as the implementations the paper ran? Meta-train each algorithm with its
+reference preset (``zoo_configs/``) on navigation and compare, on fresh tasks of the training split, the untrained
+policy, the trained one and the oracle (a policy that knows the goal and walks straight to it).
+
+For RL² and VariBAD the table gives the return of each episode index of a trial (in-context adaptation); for MAML
+the return before and after its inner steps (its meta-test procedure). "Gap closed" is
+``(trained - untrained) / (oracle - untrained)`` on the last episode of a trial (RL², VariBAD) or after the inner
+steps (MAML). Each run's learning curve (evaluated along meta-training) is kept with its result; ``--plots`` draws
+them against the untrained and oracle returns.
+
+Runs are independent and their results are written atomically under ``--out``: an interrupted run starts again, the
+finished ones are read back. One torch thread per process; ``--workers`` runs that many in parallel processes.
+
+    python benchmarks/reproduce.py                                   # every run at the paper's budgets
+    python benchmarks/reproduce.py --runs rl2:PointNav-v0:all --frames 1e6
+    python benchmarks/reproduce.py --workers 2 --plots docs/reproduction
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import platform
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ZOO_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
+
+#: (algorithm, env id, split, frames): the paper's meta-training budgets (its Table 3) on dense navigation; sparse
+#: navigation at the largest budget that fits in about an hour of one core here (the paper's is 2e7).
+DEFAULT_RUNS = [
+    ("rl2", "sb3_meta/PointNav-v0", "all", 5_000_000),
+    ("rl2", "sb3_meta/PointNav-v0", "left", 5_000_000),
+    ("varibad", "sb3_meta/PointNav-v0", "all", 5_000_000),
+    ("varibad", "sb3_meta/PointNav-v0", "left", 5_000_000),
+    ("maml", "sb3_meta/PointNav-v0", "all", 10_000_000),
+    ("maml", "sb3_meta/PointNav-v0", "left", 10_000_000),
+    ("rl2", "sb3_meta/SparsePointNav-v0", "left", 20_000_000),
+    ("varibad", "sb3_meta/SparsePointNav-v0", "left", 5_000_000),
+    ("maml", "sb3_meta/SparsePointNav-v0", "left", 10_000_000),
+]
+
+
+@dataclass(frozen=True)
+class Run:
+    """One meta-training to reproduce: the algorithm, the env id and split, the frame budget and the seed."""
+
+    algorithm: str
+    env_id: str
+    split: str
+    frames: int
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.algorithm}-{self.env_id.split('/')[-1]}-{self.split}-{self.frames:.0e}-seed{self.seed}"
+
+
+def oracle_return(env_id: str, split: str, n_goals: int, seed: int) -> float:
+    """
+    Mean episode return of the oracle on ``n_goals`` goals of the split: it moves straight to the goal at the largest
+    step the action bound allows (``STEP_SIZE`` along the larger coordinate) and stays there.
+    """
+    import gymnasium as gym
+
+    from sb3_meta.envs.navigation import STEP_SIZE
+
+    rng = np.random.default_rng(seed)
+    space = gym.make(env_id, split=split).unwrapped.task_space
+    returns = []
+    for _ in range(n_goals):
+        goal = np.asarray(space.sample(rng), dtype=np.float64)
+        env = gym.make(env_id, task=goal)
+        position, _ = env.reset(seed=seed)
+        total, done = 0.0, False
+        while not done:
+            delta = goal - position
+            action = delta / max(STEP_SIZE, float(np.abs(delta).max()))
+            position, reward, terminated, truncated, _ = env.step(action.astype(np.float32))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+def _evaluate(model: Any, eval_env: Any, algorithm: str, n_trials: int) -> dict[str, list[float]]:
+    """Per-episode-index returns (RL², VariBAD) or the returns before and after the inner steps (MAML)."""
+    if algorithm == "maml":
+        before, _ = model.evaluate_return(eval_env, n_trials, meta_test=False)
+        after, _ = model.evaluate_return(eval_env, n_trials, meta_test=True)
+        return {"returns": [before, after]}
+    from sb3_meta.common import evaluate_meta
+
+    returns = evaluate_meta(model, eval_env, n_trials=n_trials, return_trial_returns=True)
+    return {"returns": returns.mean(axis=0).tolist(), "stderr": (returns.std(axis=0) / np.sqrt(len(returns))).tolist()}
+
+
+def _curve_callback(eval_env: Any, algorithm: str, every: int, n_trials: int) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class CurveCallback(BaseCallback):
+        """Evaluate at rollout starts, every ``every`` frames (the weights change between rollouts only)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.frames: list[int] = []
+            self.returns: list[list[float]] = []
+            self.next_frame = 0
+
+        def _on_rollout_start(self) -> None:
+            if self.num_timesteps >= self.next_frame:
+                self.frames.append(int(self.num_timesteps))
+                self.returns.append(_evaluate(self.model, eval_env, algorithm, n_trials)["returns"])
+                self.next_frame = self.num_timesteps + every
+
+        def _on_step(self) -> bool:
+            return True
+
+    return CurveCallback()
+
+
+def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: bool = False) -> dict[str, Any]:
+    """Meta-train one run and evaluate the untrained and trained policies and the oracle."""
+    import torch as th
+
+    th.set_num_threads(1)
+    from sb3_meta.consistency.study import load_zoo_hyperparams, make_model
+    from sb3_meta.envs import make_meta_vec_env
+
+    hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{run.algorithm}.yml", run.env_id)
+
+    def env(seed: int, n_envs: int | None = None) -> Any:
+        return make_meta_vec_env(
+            run.env_id,
+            split=run.split,
+            n_envs=n_envs or hyperparams.get("n_envs", 1),
+            seed=seed,
+            episodes_per_trial=hyperparams.get("episodes_per_trial"),
+        )
+
+    model = make_model(run.algorithm, hyperparams, env(run.seed), run.seed)
+    # Evaluation envs of their own seeds: the curve's and the final evaluation's tasks are not training's.
+    curve_env, final_env = env(run.seed + 10_000, 16), env(run.seed + 20_000, 16)
+    untrained = _evaluate(model, final_env, run.algorithm, n_eval_trials)
+    callback = _curve_callback(curve_env, run.algorithm, max(1, run.frames // n_curve_points), max(10, n_eval_trials // 5))
+    start = time.perf_counter()
+    model.learn(run.frames, callback=callback, progress_bar=progress_bar)
+    seconds = time.perf_counter() - start
+    trained = _evaluate(model, final_env, run.algorithm, n_eval_trials)
+    return {
+        "run": run.__dict__,
+        "untrained": untrained,
+        "trained": trained,
+        "oracle": oracle_return(run.env_id, run.split, n_eval_trials, run.seed + 30_000),
+        "curve": {"frames": callback.frames, "returns": callback.returns},
+        "num_timesteps": int(model.num_timesteps),
+        "seconds": seconds,
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch 1 thread",
+    }
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as handle:
+        json.dump(data, handle, indent=1)
+    os.replace(handle.name, path)
+
+
+def _run_and_save(args: tuple[Run, Path, int, int, bool]) -> dict[str, Any]:
+    run, out, n_eval_trials, n_curve_points, progress_bar = args
+    path = out / f"{run.name}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    result = run_one(run, n_eval_trials, n_curve_points, progress_bar)
+    _write_json(path, result)
+    return result
+
+
+def gap_closed(result: dict[str, Any]) -> float:
+    """``(trained - untrained) / (oracle - untrained)`` on the last episode index (after the inner steps for MAML)."""
+    untrained, trained = result["untrained"]["returns"][-1], result["trained"]["returns"][-1]
+    return (trained - untrained) / (result["oracle"] - untrained)
+
+
+def print_table(results: list[dict[str, Any]]) -> None:
+    header = (
+        f"{'algorithm':9} {'env':18} {'split':6} {'frames':>7} {'untrained (per episode)':>26} "
+        f"{'trained (per episode)':>26} {'oracle':>7} {'gap closed':>10} {'minutes':>7}"
+    )
+    print(header)
+    print("-" * len(header))
+    for result in results:
+        run = result["run"]
+        untrained = " ".join(f"{value:7.2f}" for value in result["untrained"]["returns"])
+        trained = " ".join(f"{value:7.2f}" for value in result["trained"]["returns"])
+        print(
+            f"{run['algorithm']:9} {run['env_id'].split('/')[-1]:18} {run['split']:6} {run['frames']:7.0e} "
+            f"{untrained:>26} {trained:>26} {result['oracle']:7.2f} {gap_closed(result):10.0%} "
+            f"{result['seconds'] / 60:7.1f}"
+        )
+    print("MAML's two columns: before and after its inner steps. RL² and VariBAD: episodes 1..k of a trial.")
+
+
+def plot_curves(results: list[dict[str, Any]], folder: Path) -> None:
+    """One PNG per run: the evaluation return along meta-training, with the untrained and oracle returns."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for result in results:
+        run = result["run"]
+        frames = np.array(result["curve"]["frames"])
+        returns = np.array(result["curve"]["returns"])  # (n_points, episodes per trial or 2)
+        figure, axes = plt.subplots(figsize=(6, 3.6))
+        labels = (
+            ["before inner steps", "after inner steps"]
+            if run["algorithm"] == "maml"
+            else [f"episode {index + 1}" for index in range(returns.shape[1])]
+        )
+        for index, label in enumerate(labels):
+            axes.plot(frames, returns[:, index], label=label)
+        axes.axhline(result["oracle"], color="black", linestyle="--", label="oracle")
+        axes.axhline(result["untrained"]["returns"][-1], color="grey", linestyle=":", label="untrained")
+        axes.set_xlabel("meta-training frames")
+        axes.set_ylabel("return per episode")
+        axes.set_title(f"{run['algorithm']} on {run['env_id'].split('/')[-1]} ({run['split']})")
+        axes.legend(fontsize=8)
+        figure.tight_layout()
+        figure.savefig(folder / f"{Run(**run).name}.png", dpi=120)
+        plt.close(figure)
+
+
+def _parse_run(text: str, frames: int | None, seed: int) -> Run:
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"run {text!r} must be ALGORITHM:ENV:SPLIT, e.g. rl2:PointNav-v0:all")
+    algorithm, env, split = parts
+    env_id = env if "/" in env else f"sb3_meta/{env}"
+    default = {(a, e, s): f for a, e, s, f in DEFAULT_RUNS}.get((algorithm, env_id, split), 5_000_000)
+    return Run(algorithm, env_id, split, frames or default, seed)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", nargs="+", help="ALGORITHM:ENV:SPLIT, e.g. rl2:PointNav-v0:all (default: all)")
+    parser.add_argument("--frames", type=float, help="meta-training frames of every run (default: each run's own)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--eval-trials", type=int, default=100, help="trials (tasks for MAML) per final evaluation")
+    parser.add_argument("--curve-points", type=int, default=25, help="evaluations along each meta-training")
+    parser.add_argument("--workers", type=int, default=1, help="runs in parallel, one process each")
+    parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="folder of the runs' results")
+    parser.add_argument("--plots", type=Path, help="write each run's learning curve as a PNG into this folder")
+    parser.add_argument("--progress", action="store_true", help="progress bars (one worker)")
+    args = parser.parse_args()
+    frames = None if args.frames is None else int(args.frames)
+    if args.runs:
+        runs = [_parse_run(text, frames, seed) for seed in args.seeds for text in args.runs]
+    else:
+        runs = [Run(a, e, s, frames or f, seed) for seed in args.seeds for a, e, s, f in DEFAULT_RUNS]
+    jobs = [(run, args.out, args.eval_trials, args.curve_points, args.progress) for run in runs]
+    if args.workers > 1:
+        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+            results = pool.map(_run_and_save, jobs, chunksize=1)
+    else:
+        results = [_run_and_save(job) for job in jobs]
+    print_table(results)
+    if args.plots:
+        plot_curves(results, args.plots)
+
+
+if __name__ == "__main__":
+    main()
