@@ -437,3 +437,21 @@ def test_describe_meta_vec_env_rebuilds_the_same_tasks(env_id, kwargs):
     assert twin.get_attr("task_space")[0] == env.get_attr("task_space")[0]
     assert_same(twin.get_attr("fixed_task")[0], env.get_attr("fixed_task")[0])
     assert_same(get_action_mask(twin), get_action_mask(env))
+
+
+@pytest.mark.parametrize("env_id", ["sb3_meta/HalfCheetahVel-v0", "sb3_meta/AntDir-v0"])
+def test_building_a_mujoco_env_prints_nothing(env_id, capfd):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym.make(env_id).reset(seed=0)
+    assert [str(item.message) for item in caught] == []
+    assert capfd.readouterr() == ("", "")
+
+
+def test_other_mujoco_warnings_still_reach_python():
+    import mujoco
+
+    with pytest.warns(RuntimeWarning, match="MuJoCo: something else"):
+        mujoco.get_mju_user_warning()("something else")

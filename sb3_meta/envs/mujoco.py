@@ -21,12 +21,20 @@ from sb3_meta.envs.tasks import DIRECTION_SPLITS, VELOCITY_SPLITS, Interval, Tas
 MAX_EPISODE_STEPS = 200
 
 
+#: MuJoCo warnings known to be harmless here: MuJoCo 4 deprecates the ``settotalmass`` compiler attribute of
+#: gymnasium's v5 XML files, and says so each time a body is built (once per env and per worker); the masses are the
+#: same either way.
+HARMLESS_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+
+
 def _forward_mujoco_warning(message: str) -> None:
+    if any(known in message for known in HARMLESS_MUJOCO_WARNINGS):
+        return
     warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
 
 
-# Without a handler MuJoCo appends its warnings (e.g. MuJoCo 4's deprecation of gymnasium's 'settotalmass') to
-# MUJOCO_LOG.TXT in the working directory; Python warnings can be filtered and are shown once per place.
+# Without a handler MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory; as Python warnings they
+# can be filtered and are shown once per place. The known harmless one is dropped, every other one is forwarded.
 if mujoco.get_mju_user_warning() is None:
     mujoco.set_mju_user_warning(_forward_mujoco_warning)
 
