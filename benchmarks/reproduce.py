@@ -150,7 +150,8 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     # Evaluation envs of their own seeds: the curve's and the final evaluation's tasks are not training's.
     curve_env, final_env = env(run.seed + 10_000, 16), env(run.seed + 20_000, 16)
     untrained = _evaluate(model, final_env, run.algorithm, n_eval_trials)
-    callback = _curve_callback(curve_env, run.algorithm, max(1, run.frames // n_curve_points), max(10, n_eval_trials // 5))
+    every, curve_trials = max(1, run.frames // n_curve_points), max(10, n_eval_trials // 5)
+    callback = _curve_callback(curve_env, run.algorithm, every, curve_trials)
     start = time.perf_counter()
     model.learn(run.frames, callback=callback, progress_bar=progress_bar)
     seconds = time.perf_counter() - start
