@@ -10,7 +10,7 @@ import pytest
 
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.metrics import LearningCurve, consistency_rate, consistency_score, summarize
-from sb3_meta.consistency.report import write_report
+from sb3_meta.consistency.report import method_name, write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
 from tests.test_study import fake_job, small_spec
 
@@ -102,9 +102,10 @@ def test_summary_equals_metrics(study, mode, metric):
     assert float(row["mean"]) == pytest.approx(summary.mean)
     assert float(row["low"]) == pytest.approx(summary.low) and float(row["high"]) == pytest.approx(summary.high)
     assert int(row["n_seeds"]) == 3 and int(row["n_pairs"]) == 2
-    # Single-task: the left expert learnt nothing, so right -> left is undefined for every seed.
-    expected_undefined = 3 if (mode != "cmt" and metric == "score") else 0
+    # Single-task: the left expert learnt nothing, so right -> left is undefined for every seed, score and rate.
+    expected_undefined = 3 if mode != "cmt" else 0
     assert int(row["n_undefined"]) == sum(n for _, n in per_seed.values()) == expected_undefined
+    assert int(row["n_flagged"]) == 0
 
 
 def test_pairs_csv(study):
@@ -113,8 +114,67 @@ def test_pairs_csv(study):
     # rl2: 3 modes x 2 x 2 pairs x 3 seeds
     assert len(rows) == 3 * 4 * 3
     left = [r for r in rows if r["mode"] == "gradient" and r["test_split"] == "left"]
-    assert all(r["score"] == "nan" for r in left)
+    assert all(r["score"] == "nan" and r["rate"] == "nan" for r in left)
     assert all(r["rate"] == "nan" for r in rows if r["mode"] == "in_context")
+
+
+EXPERT = [-10.0, -6.0, -2.0, -2.0, -2.0]  # smoothed -10, -8, -6, -5, -4.4: R_init -10, R 5.6 higher, t = 1
+FLAT = [-10.0] * 5  # never above R_init: score 0, t = 0, rate 1 / 0.01
+PEAKS_THEN_FALLS = [-12.0, -9.9, -14.0, -14.0, -14.0]  # smoothed peak -10.95 at frame 125 of 500: t = 0.25
+RISES = [-8.0, -4.0, -4.0, -4.0, -4.0]  # smoothed -8, -6, -5.33, -5, -4.8: peak at the end, t = 1
+
+
+def hand_made_curves(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, with the curves above: right -> left stays flat, left -> right peaks then falls."""
+    result = fake_job(job, store, progress_bar)
+    if job.kind == "expert":
+        result["curve"]["returns"] = EXPERT
+    elif job.kind == "adapt":
+        pair = (job.train.split, job.test.split)
+        result["curve"]["returns"] = {("right", "left"): FLAT, ("left", "right"): PEAKS_THEN_FALLS}.get(pair, RISES)
+    return result
+
+
+def test_flagged_pairs_are_marked_and_their_rates_left_out(tmp_path):
+    spec = small_spec(train={"env": "sb3_meta/PointNav-v0", "splits": ["right", "left", "up"]}, seeds=[0])
+    spec["algorithms"] = {"rl2": {"modes": ["gradient"]}}
+    run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=hand_made_curves, progress_bar=False)
+    report = write_report(tmp_path)
+    pairs = {(r["train_split"], r["test_split"]): r for r in read_csv(report / "pairs.csv")}
+    flat, falls, rises = pairs["right", "left"], pairs["left", "right"], pairs["up", "right"]
+    # Flat at R_init: score 0; t_scratch 1, t_adapted 0, rate 1 / 0.01 = 100.
+    assert float(flat["score"]) == 0.0 and float(flat["rate"]) == pytest.approx(100.0)
+    assert (flat["never_above_init"], flat["fast_without_gain"]) == ("True", "True")
+    # Peaks at -10.95 then falls: score -0.95 / 5.6, rate 1 / (0.25 + 0.01); its -9.9 did rise above R_init.
+    assert float(falls["score"]) == pytest.approx(-0.95 / 5.6) and float(falls["rate"]) == pytest.approx(1 / 0.26)
+    assert (falls["never_above_init"], falls["fast_without_gain"]) == ("False", "True")
+    assert float(rises["score"]) == pytest.approx(5.2 / 5.6) and float(rises["rate"]) == pytest.approx(1 / 1.01)
+    assert sum(r["never_above_init"] == "True" or r["fast_without_gain"] == "True" for r in pairs.values()) == 2
+    # Six OOD pairs: the two flagged ones stay in the score mean, and out of the rate mean.
+    summary = {row["metric"]: row for row in read_csv(report / "summary.csv")}
+    assert float(summary["score"]["mean"]) == pytest.approx((0.0 - 0.95 / 5.6 + 4 * 5.2 / 5.6) / 6)
+    assert float(summary["rate"]["mean"]) == pytest.approx(1 / 1.01)
+    assert all(int(row["n_flagged"]) == 2 and int(row["n_undefined"]) == 0 for row in summary.values())
+    assert "| RL²-GA | 0.59 [0.59, 0.59] | 0.99 [0.99, 0.99] | 1 | 6 | 0 | 2 |" in (report / "summary.md").read_text()
+
+
+def test_maml_rows_are_the_papers(tmp_path):
+    assert method_name("maml", "gradient") == "MAML" and method_name("maml", "in_context") == "MAML-frozen"
+    assert method_name("maml", "cmt") == "MAML-CMT" and method_name("rl2", "in_context") == "RL²-default"
+    spec = small_spec(algorithms={"maml": {"modes": ["in_context", "gradient", "cmt"]}}, seeds=[0])
+    run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    report = write_report(tmp_path)
+    summary = (report / "summary.md").read_text()
+    assert "| MAML |" in summary and "| MAML-CMT |" in summary and "MAML-frozen" not in summary
+    assert {row["mode"] for row in read_csv(report / "summary.csv")} == {"gradient", "cmt"}
+    assert not (report / "heatmaps/score-maml-in_context.png").exists()
+    assert not (report / "curves/maml-in_context.png").exists()
+    # The frozen evaluation stays in pairs.csv under its own name, and in the tables when asked for.
+    methods = {row["method"] for row in read_csv(report / "pairs.csv")}
+    assert methods == {"MAML", "MAML-frozen", "MAML-CMT"}
+    everything = write_report(tmp_path, tmp_path / "all", paper_rows_only=False)
+    assert "| MAML-frozen |" in (everything / "summary.md").read_text()
+    assert (everything / "heatmaps/score-maml-in_context.png").exists()
 
 
 def test_report_needs_a_study(tmp_path):

@@ -87,6 +87,22 @@ def test_paper_studies_load():
     } <= set(counts)
     # 3 algorithms x 3 seeds x (4 meta + 4 expert + 4 scratch + 16 x 3 adapt)
     assert counts["navigation"] == 3 * 3 * (4 + 4 + 4 + 48)
+    # 3 x 3 x (6 meta + 2 expert (one per direction) + 1 scratch + 6 x (2 directions x 2 single-task modes + 1 cmt))
+    assert counts["cheetah-vel-to-dir"] == 3 * 3 * (6 + 2 + 1 + 6 * (2 * 2 + 1))
+
+
+def test_cheetah_vel_to_dir_tests_multi_task_on_both_directions():
+    # The paper's multi-task test runs in both directions; each single-task job runs in one direction.
+    jobs = StudySpec.from_yaml(REPO / "studies" / "cheetah-vel-to-dir.yml").jobs()
+    multi_task = [job for job in jobs if job.kind == "scratch" or job.mode == "cmt"]
+    assert len(multi_task) == 3 * 3 * (1 + 6)
+    assert all(job.test.split == "both" and job.task is None for job in multi_task)
+    single_task = [job for job in jobs if job.kind == "expert" or job.mode in ("in_context", "gradient")]
+    directions: dict[tuple, list] = {}
+    for job in single_task:
+        directions.setdefault((job.kind, job.algorithm, job.mode, job.train, job.seed), []).append(job.task)
+    assert len(directions) == 3 * 3 * (1 + 6 * 2)
+    assert all(sorted(tasks) == [[-1.0], [1.0]] for tasks in directions.values())
 
 
 def test_test_tasks_fixed_and_distinct():

@@ -5,13 +5,29 @@ average over the last ``SMOOTHING_WINDOW`` evaluations (fewer at the start)::
 
     smoothed[i] = mean(returns[max(0, i - 4) : i + 1])
     R = max(smoothed)                                              # peak return
-    t = frames[i] / F  for the first i with  smoothed[i] >= R_init + 0.98 * (R - R_init)
+    t = min(1, frames[i] / F)  for the first i with  smoothed[i] >= R_init + 0.98 * (R - R_init)
 
 The paper writes the threshold as ``0.98 * R``; that is the same when ``R_init = 0`` and is never reached when
-returns are negative (as in navigation), so the threshold is 98% of the improvement over the untrained policy.
+returns are negative (as in navigation), so the threshold is 98% of the improvement over the untrained policy. ``t``
+is a fraction of the budget: the last evaluation lands at the first rollout boundary at or past ``F``, and frames past
+the budget count as the budget, so ``t <= 1``.
 
     score = (R_adapted - R_init) / (R_scratch - R_init)
-    rate  = t_scratch / (t_adapted + 0.01)                         # at most 100
+    rate  = t_scratch / (t_adapted + 0.01)                         # at most 1 / 0.01 = 100
+
+Edge cases:
+
+- The baseline learnt nothing when ``R_scratch - R_init <= noise``, where ``noise`` is the larger of the standard error
+  of the baseline's frame-0 evaluation (when its curve carries ``stderrs``) and ``LEARNT_NOTHING_TOLERANCE * max(1,
+  |R_init|, |R_scratch|)``. The relative tolerance stands in for the evaluation noise when the curve has no standard
+  errors, and keeps an exactly repeatable evaluation (standard error 0) from turning a rounding-sized improvement into
+  a huge ratio; the 1 keeps it from vanishing for returns near 0 (sparse rewards). Then score AND rate are undefined:
+  NaN, never 0.
+- ``never_above_init``: no evaluation of the adapted curve exceeds ``R_init``. Its time to peak is the time to reach
+  its own start, so its rate says nothing about adaptation speed.
+- ``fast_without_gain``: score <= 0 with rate > 1, a curve that peaks early because it then falls.
+
+The last two are flags for the report (``sb3_meta.consistency.report``), not changes to the values.
 """
 
 from __future__ import annotations
@@ -30,6 +46,9 @@ SMOOTHING_WINDOW = 5
 PEAK_FRACTION = 0.98
 #: Added to the adapted time so that the rate stays finite (paper figure 5: "the maximal rate is 100").
 RATE_EPSILON = 0.01
+#: Relative tolerance of "learnt nothing" (``improvement_noise``): an improvement over ``R_init`` up to 0.1% of the
+#: returns' magnitude (taken as at least 1) is no learning, whatever standard error the curve carries.
+LEARNT_NOTHING_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -39,12 +58,17 @@ class LearningCurve:
 
     :param frames: frames of training before each evaluation, non-decreasing, starting at the first evaluation
     :param returns: evaluation return at each of those frames
+    :param stderrs: standard error of each of those evaluations (``None``: not recorded); the first one is the noise
+        level of ``R_init`` when the curve is a baseline's
     """
 
     frames: tuple[float, ...]
     returns: tuple[float, ...]
+    stderrs: tuple[float, ...] | None = None
 
-    def __init__(self, frames: Iterable[float], returns: Iterable[float]) -> None:
+    def __init__(
+        self, frames: Iterable[float], returns: Iterable[float], stderrs: Iterable[float] | None = None
+    ) -> None:
         frames_t, returns_t = tuple(float(f) for f in frames), tuple(float(r) for r in returns)
         if len(frames_t) == 0 or len(frames_t) != len(returns_t):
             raise ValueError(
@@ -55,8 +79,17 @@ class LearningCurve:
             raise ValueError(f"Learning-curve frames must be non-decreasing, got {list(frames_t)}")
         if not all(math.isfinite(value) for value in frames_t + returns_t):
             raise ValueError("Learning-curve frames and returns must be finite")
+        stderrs_t = None if stderrs is None else tuple(float(s) for s in stderrs)
+        if stderrs_t is not None and (
+            len(stderrs_t) != len(returns_t) or not all(math.isfinite(s) and s >= 0 for s in stderrs_t)
+        ):
+            raise ValueError(
+                f"Learning-curve stderrs must be one finite, non-negative value per return ({len(returns_t)}), "
+                f"got {list(stderrs_t)}"
+            )
         object.__setattr__(self, "frames", frames_t)
         object.__setattr__(self, "returns", returns_t)
+        object.__setattr__(self, "stderrs", stderrs_t)
 
     @classmethod
     def flat(cls, value: float, budget: float) -> LearningCurve:
@@ -64,11 +97,14 @@ class LearningCurve:
         return cls([0.0, budget], [value, value])
 
     def to_dict(self) -> dict[str, list[float]]:
-        return {"frames": list(self.frames), "returns": list(self.returns)}
+        data = {"frames": list(self.frames), "returns": list(self.returns)}
+        if self.stderrs is not None:
+            data["stderrs"] = list(self.stderrs)
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LearningCurve:
-        return cls(data["frames"], data["returns"])
+        return cls(data["frames"], data["returns"], data.get("stderrs"))
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -98,7 +134,7 @@ def peak_return(curve: LearningCurve) -> float:
 def time_to_peak(curve: LearningCurve, init_return: float, budget: float) -> float:
     """
     ``t``: the fraction of the budget spent before the smoothed curve first reaches
-    ``R_init + 0.98 * (R - R_init)``.
+    ``R_init + 0.98 * (R - R_init)``, at most 1 (frames past the budget count as the budget).
 
     :param curve: the learning curve
     :param init_return: ``R_init``, the evaluation return of the untrained policy
@@ -111,11 +147,36 @@ def time_to_peak(curve: LearningCurve, init_return: float, budget: float) -> flo
     threshold = init_return + PEAK_FRACTION * (peak - init_return)
     # With peak >= threshold the last comparison guards against rounding: the maximum itself always qualifies.
     first = int(np.argmax((smoothed >= threshold) | (smoothed == peak)))
-    return curve.frames[first] / budget
+    return min(1.0, curve.frames[first] / budget)
 
 
 def _peak(curve_or_return: LearningCurve | float) -> float:
     return peak_return(curve_or_return) if isinstance(curve_or_return, LearningCurve) else float(curve_or_return)
+
+
+def improvement_noise(scratch: LearningCurve | float, init_return: float) -> float:
+    """
+    The largest ``R_scratch - R_init`` that still means "learnt nothing": the standard error of the baseline's frame-0
+    evaluation when its curve carries one, but at least ``LEARNT_NOTHING_TOLERANCE * max(1, |R_init|, |R_scratch|)``.
+
+    :param scratch: the baseline's curve (its ``stderrs[0]`` is the noise of ``R_init``), or its peak return
+    :param init_return: ``R_init``
+    """
+    peak = _peak(scratch)
+    tolerance = LEARNT_NOTHING_TOLERANCE * max(1.0, abs(init_return), abs(peak))
+    stderrs = scratch.stderrs if isinstance(scratch, LearningCurve) else None
+    return tolerance if stderrs is None else max(stderrs[0], tolerance)
+
+
+def learnt_nothing(scratch: LearningCurve | float, init_return: float) -> bool:
+    """
+    Whether the baseline's improvement ``R_scratch - R_init`` is within the evaluation noise (``improvement_noise``):
+    score and rate are then undefined.
+
+    :param scratch: the baseline's curve, or its peak return
+    :param init_return: ``R_init``
+    """
+    return _peak(scratch) - init_return <= improvement_noise(scratch, init_return)
 
 
 def consistency_score(adapted: LearningCurve | float, scratch: LearningCurve | float, init_return: float) -> float:
@@ -126,12 +187,11 @@ def consistency_score(adapted: LearningCurve | float, scratch: LearningCurve | f
     :param scratch: the baseline learnt from scratch with the same components and budget (single task: the expert on
         the test task; multi-task: meta-learning on the test split), or its peak return
     :param init_return: ``R_init``, the evaluation return of the untrained policy on the test task(s)
-    :return: the score; NaN when ``R_scratch == R_init`` (the baseline learnt nothing, the score is undefined)
+    :return: the score; NaN when the baseline learnt nothing (``learnt_nothing``: the score is undefined)
     """
-    denominator = _peak(scratch) - init_return
-    if denominator == 0:
+    if learnt_nothing(scratch, init_return):
         return math.nan
-    return (_peak(adapted) - init_return) / denominator
+    return (_peak(adapted) - init_return) / (_peak(scratch) - init_return)
 
 
 def consistency_rate(adapted: LearningCurve, scratch: LearningCurve, init_return: float, budget: float) -> float:
@@ -142,8 +202,34 @@ def consistency_rate(adapted: LearningCurve, scratch: LearningCurve, init_return
     :param scratch: the from-scratch baseline's curve
     :param init_return: ``R_init``, the evaluation return of the untrained policy
     :param budget: ``F``, the frame budget both curves were given
+    :return: the rate; NaN when the baseline learnt nothing (``learnt_nothing``), as the score
     """
+    if learnt_nothing(scratch, init_return):
+        return math.nan
     return time_to_peak(scratch, init_return, budget) / (time_to_peak(adapted, init_return, budget) + RATE_EPSILON)
+
+
+def never_above_init(adapted: LearningCurve | float, init_return: float) -> bool:
+    """
+    Whether no evaluation of the adapted curve exceeds ``R_init``: such a curve "peaks" at once, so its rate would
+    read as fast adaptation where nothing was adapted.
+
+    :param adapted: the adaptation curve, or the return of in-context adaptation
+    :param init_return: ``R_init``
+    """
+    returns = adapted.returns if isinstance(adapted, LearningCurve) else (float(adapted),)
+    return max(returns) <= init_return
+
+
+def fast_without_gain(score: float, rate: float) -> bool:
+    """
+    Whether a pair has ``score <= 0`` but ``rate > 1``: a curve that peaks early because it then falls. False when
+    either is NaN.
+
+    :param score: the consistency score
+    :param rate: the consistency rate
+    """
+    return score <= 0 and rate > 1
 
 
 class Summary(NamedTuple):

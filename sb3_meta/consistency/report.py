@@ -5,16 +5,28 @@ the paper (Tables 1 and 2: the mean over out-of-distribution pairs), the adaptat
 Per seed and pair, the single-task modes compare each test task's adaptation curve with that task's expert, whose
 first evaluation (frame 0, untrained) is ``R_init``; the pair's value is the mean over the test tasks. The multi-task
 mode compares with meta-learning from scratch on the test split. Summaries average, per seed, the pairs whose train and
-test conditions differ, then report the mean over seeds with a bootstrap interval (``summarize``). An undefined score
-(``R_scratch == R_init``: the baseline learnt nothing) is NaN, left out of the means and counted in the tables. Rates
-are not computed for in-context adaptation, whose curve is flat by construction (the paper omits them too).
+test conditions differ, then report the mean over seeds with a bootstrap interval (``summarize``). Rates are not
+computed for in-context adaptation, whose curve is flat by construction (the paper omits them too).
+
+What the means leave out, and count in the tables:
+
+- undefined values: score and rate are NaN when the baseline learnt nothing (``metrics.learnt_nothing``);
+- the rates of flagged pairs: a pair is flagged when one of its test tasks has an adapted curve that never rises above
+  ``R_init`` (``metrics.never_above_init``) or a score <= 0 with a rate > 1 (``metrics.fast_without_gain``). Their
+  rates time no adaptation, so they are not averaged as fast adaptation; their scores (no gain, or a loss) are true
+  scores and stay in the score means. ``pairs.csv`` keeps every value with its flags.
+
+The tables, heatmaps and curves show the paper's rows; ``MAML-frozen`` (MAML's ``in_context`` mode: the meta-learned
+initialisation evaluated with its meta-test inner steps, no test-time training) is not one of them (``NOT_PAPER_ROWS``)
+and is shown only when asked for (``write_report(..., paper_rows_only=False)``); the paper's "MAML" of Table 1 adapts
+with its own inner-loop steps on the test task, our ``gradient`` mode (DESIGN.md section 6).
 
 Files written under the study folder (``report/`` by default)::
 
     index.html            links everything, shows the tables and heatmaps
     summary.md            the summary tables, per setting (single-task, multi-task)
     summary.csv           the same numbers, one row per algorithm x mode x metric
-    pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init
+    pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init, flags
     heatmaps/METRIC-ALGORITHM-MODE.png
     curves/ALGORITHM-MODE.png   adaptation curves of every pair with their baselines
 """
@@ -34,17 +46,34 @@ from typing import Any
 
 import numpy as np
 
-from sb3_meta.consistency.metrics import LearningCurve, consistency_rate, consistency_score, peak_return, summarize
+from sb3_meta.consistency.metrics import (
+    LearningCurve,
+    consistency_rate,
+    consistency_score,
+    fast_without_gain,
+    never_above_init,
+    peak_return,
+    summarize,
+)
 from sb3_meta.consistency.study import MULTI_TASK_MODES, Condition, Job, ResultStore
 
 METRICS = ("score", "rate")
+#: Flags of a pair (``metrics.never_above_init``, ``metrics.fast_without_gain``): columns of ``pairs.csv``.
+FLAGS = ("never_above_init", "fast_without_gain")
 ALGORITHM_NAMES = {"maml": "MAML", "rl2": "RL²", "varibad": "VariBAD"}
 MODE_NAMES = {"in_context": "default", "gradient": "GA", "cmt": "CMT"}
+#: Names that differ from ALGORITHM-MODE: the paper's "MAML" (Table 1) adapts with its own inner-loop steps (our
+#: ``gradient``); MAML's ``in_context`` keeps the meta-learned initialisation frozen across the budget.
+METHOD_NAMES = {("maml", "gradient"): "MAML", ("maml", "in_context"): "MAML-frozen"}
+#: (algorithm, mode) that are no row of the paper's tables, shown only when asked for.
+NOT_PAPER_ROWS = frozenset({("maml", "in_context")})
 
 
 def method_name(algorithm: str, mode: str) -> str:
-    """The paper's name of an algorithm in a mode: ``RL²-GA``, ``VariBAD-default``, ``MAML-CMT``..."""
-    return f"{ALGORITHM_NAMES.get(algorithm, algorithm)}-{MODE_NAMES.get(mode, mode)}"
+    """The paper's name of an algorithm in a mode: ``RL²-GA``, ``VariBAD-default``, ``MAML``, ``MAML-CMT``..."""
+    return METHOD_NAMES.get(
+        (algorithm, mode), f"{ALGORITHM_NAMES.get(algorithm, algorithm)}-{MODE_NAMES.get(mode, mode)}"
+    )
 
 
 def setting_of(mode: str) -> str:
@@ -66,11 +95,22 @@ class PairValue:
     baseline_return: float
     init_return: float
     n_tasks: int
+    never_above_init: bool
+    fast_without_gain: bool
 
     @property
     def ood(self) -> bool:
         """Whether the pair is out of distribution (train and test conditions differ)."""
         return self.train != self.test
+
+    @property
+    def flagged(self) -> bool:
+        """Whether one of the pair's test tasks is flagged (``FLAGS``)."""
+        return self.never_above_init or self.fast_without_gain
+
+    def averaged(self, metric: str) -> float:
+        """The metric as the means take it: NaN (left out) for the rate of a flagged pair."""
+        return math.nan if metric == "rate" and self.flagged else getattr(self, metric)
 
 
 def _nanmean(values: Sequence[float]) -> float:
@@ -88,7 +128,8 @@ def pair_values(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[PairValue
     Compute score and rate for every adaptation whose baseline is among the records too.
 
     :param records: (job, result) of a study (``ResultStore.records()``)
-    :return: one value per algorithm x mode x train x test x seed
+    :return: one value per algorithm x mode x train x test x seed: the means over its test tasks, flagged when one
+        of them is
     """
     baselines: dict[tuple, LearningCurve] = {}
     adaptations: list[tuple[Job, LearningCurve]] = []
@@ -105,12 +146,15 @@ def pair_values(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[PairValue
         init = baseline.returns[0]
         score = consistency_score(curve, baseline, init)
         rate = math.nan if job.mode == "in_context" else consistency_rate(curve, baseline, init, job.budget)
+        flags = (never_above_init(curve, init), fast_without_gain(score, rate))
         key = (job.algorithm, job.mode, job.train, job.test, job.seed)
-        per_task[key].append((score, rate, peak_return(curve), peak_return(baseline), init))
+        per_task[key].append((score, rate, peak_return(curve), peak_return(baseline), init, *flags))
     values = []
     for (algorithm, mode, train, test, seed), rows in per_task.items():
-        score, rate, adapted, baseline, init = (_nanmean(column) for column in zip(*rows, strict=True))
-        values.append(PairValue(algorithm, mode, train, test, seed, score, rate, adapted, baseline, init, len(rows)))
+        columns = list(zip(*rows, strict=True))
+        means = [_nanmean(column) for column in columns[: -len(FLAGS)]]
+        flags = [any(column) for column in columns[-len(FLAGS) :]]
+        values.append(PairValue(algorithm, mode, train, test, seed, *means, len(rows), *flags))
     return values
 
 
@@ -128,6 +172,7 @@ class SummaryRow:
     n_seeds: int
     n_pairs: int
     n_undefined: int
+    n_flagged: int
 
     @property
     def method(self) -> str:
@@ -136,7 +181,9 @@ class SummaryRow:
 
 def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) -> list[SummaryRow]:
     """
-    The paper's summary (Tables 1 and 2): per seed, the mean over OOD pairs; then ``summarize`` over seeds.
+    The paper's summary (Tables 1 and 2): per seed, the mean over OOD pairs; then ``summarize`` over seeds. The means
+    leave out undefined values (counted in ``n_undefined``) and the rates of flagged pairs (all flagged pair values
+    are counted in ``n_flagged``, whose scores stay in).
 
     :param values: the pair values
     :param order: (algorithm, mode) in the order of the table's rows
@@ -144,17 +191,20 @@ def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
     rows = []
     for algorithm, mode in order:
         ood = [v for v in values if v.algorithm == algorithm and v.mode == mode and v.ood]
+        n_flagged = sum(v.flagged for v in ood)
+        n_pairs = len({(v.train, v.test) for v in ood})
         for metric in METRICS:
             if metric == "rate" and mode == "in_context":
                 continue
             per_seed: dict[int, list[float]] = defaultdict(list)
             for value in ood:
-                per_seed[value.seed].append(getattr(value, metric))
-            n_undefined = sum(math.isnan(x) for seeds in per_seed.values() for x in seeds)
+                per_seed[value.seed].append(value.averaged(metric))
+            n_undefined = sum(math.isnan(getattr(v, metric)) for v in ood)
             summary = summarize([_nanmean(per_seed[seed]) for seed in sorted(per_seed)])
-            n_pairs = len({(v.train, v.test) for v in ood})
             rows.append(
-                SummaryRow(setting_of(mode), algorithm, mode, metric, *summary[:3], summary.n, n_pairs, n_undefined)
+                SummaryRow(
+                    setting_of(mode), algorithm, mode, metric, *summary[:3], summary.n, n_pairs, n_undefined, n_flagged
+                )
             )
     return rows
 
@@ -176,8 +226,8 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
             "Per seed the mean over out-of-distribution (train != test) pairs, then the mean over seeds "
             "[95% bootstrap interval over seeds].",
             "",
-            "| method | score | rate | seeds | OOD pairs | undefined |",
-            "|---|---|---|---|---|---|",
+            "| method | score | rate | seeds | OOD pairs | undefined | flagged |",
+            "|---|---|---|---|---|---|---|",
         ]
         methods = dict.fromkeys((row.algorithm, row.mode) for row in selected)
         for algorithm, mode in methods:
@@ -187,15 +237,18 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
                 row = cells.get(metric)
                 text.append("n/a" if row is None else f"{_format(row.mean)} [{_format(row.low)}, {_format(row.high)}]")
             score = cells["score"]
-            undefined = sum(row.n_undefined for row in cells.values())
             lines.append(
                 f"| {method_name(algorithm, mode)} | {text[0]} | {text[1]} | {score.n_seeds} | "
-                f"{score.n_pairs} | {undefined} |"
+                f"{score.n_pairs} | {score.n_undefined} | {score.n_flagged} |"
             )
         lines.append("")
     lines += [
-        "Rates are n/a for in-context adaptation (a flat curve). 'undefined' counts pair values whose expert or "
-        "scratch baseline learnt nothing (R_baseline == R_init), left out of the means.",
+        "Rates are n/a for in-context adaptation (a flat curve). 'undefined' counts pair values (pairs x seeds) whose "
+        "expert or scratch baseline learnt nothing (R_baseline - R_init within the evaluation noise): their score and "
+        "rate are NaN, left out of the means. 'flagged' counts pair values whose adapted curve never rises above "
+        "R_init or whose score <= 0 comes with a rate > 1 (it peaks early because it then falls): their scores stay "
+        "in the score means, their rates are left out of the rate means (they time no adaptation); pairs.csv marks "
+        "them and the heatmaps mark their cells with '*'.",
         "",
     ]
     return "\n".join(lines)
@@ -203,19 +256,30 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
 
 def _grid(
     values: Sequence[PairValue], metric: str, train: Sequence[Condition], test: Sequence[Condition]
-) -> np.ndarray:
-    cells: dict[tuple, list[float]] = defaultdict(list)
+) -> tuple[np.ndarray, np.ndarray]:
+    """:return: the mean over seeds of each cell, as the summary takes the values, and whether a cell is flagged"""
+    cells: dict[tuple, list[PairValue]] = defaultdict(list)
     for value in values:
-        cells[(value.train, value.test)].append(getattr(value, metric))
+        cells[(value.train, value.test)].append(value)
     grid = np.full((len(train), len(test)), math.nan)
+    flagged = np.zeros((len(train), len(test)), dtype=bool)
     for i, row in enumerate(train):
         for j, column in enumerate(test):
-            if cells.get((row, column)):
-                grid[i, j] = _nanmean(cells[(row, column)])
-    return grid
+            cell = cells.get((row, column), [])
+            grid[i, j] = _nanmean([value.averaged(metric) for value in cell])
+            flagged[i, j] = any(value.flagged for value in cell)
+    return grid, flagged
 
 
-def _heatmap(path: Path, grid: np.ndarray, metric: str, title: str, rows: list[str], columns: list[str]) -> None:
+def _heatmap(
+    path: Path,
+    grid: np.ndarray,
+    flagged: np.ndarray,
+    metric: str,
+    title: str,
+    rows: list[str],
+    columns: list[str],
+) -> None:
     from matplotlib import colors
     from matplotlib.figure import Figure
 
@@ -231,7 +295,7 @@ def _heatmap(path: Path, grid: np.ndarray, metric: str, title: str, rows: list[s
         # Green above 1 (positive transfer), red below, on a log scale: the rate lies in (0, 100].
         image = axes.imshow(grid, cmap="RdYlGn", norm=colors.LogNorm(vmin=1e-2, vmax=1e2))
     for (i, j), value in np.ndenumerate(grid):
-        axes.text(j, i, _format(value), ha="center", va="center", fontsize=8)
+        axes.text(j, i, _format(value) + ("*" if flagged[i, j] else ""), ha="center", va="center", fontsize=8)
     axes.set_xticks(range(len(columns)), columns, rotation=30, ha="right")
     axes.set_yticks(range(len(rows)), rows)
     axes.set_xlabel("test")
@@ -267,12 +331,14 @@ def _curves(path: Path, store_records: list[tuple[Job, dict]], algorithm: str, m
     figure.savefig(path, dpi=80)
 
 
-def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, paper_rows_only: bool = True) -> Path:
     """
     Write the report of a study folder.
 
     :param root: the study's output folder (``results/``, ``study.json``)
     :param out: where to write (``None``: ``ROOT/report``)
+    :param paper_rows_only: tables, heatmaps and curves show only the paper's rows, leaving out ``NOT_PAPER_ROWS``
+        (MAML-frozen); ``pairs.csv`` has every pair either way
     :return: the report folder (its ``index.html`` links the rest)
     """
     root = Path(root)
@@ -293,55 +359,27 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     with_env = len({c.env_id for c in train + test}) > 1
     layout = {"train": train, "test": test, "with_env": with_env}
     order = [(algorithm, mode) for algorithm, modes in study["algorithms"].items() for mode in modes]
+    if paper_rows_only:
+        order = [method for method in order if method not in NOT_PAPER_ROWS]
     rows = summary_rows(values, order)
 
     markdown = summary_markdown(study["name"], rows)
     (out / "summary.md").write_text(markdown)
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high"]
-    columns += ["n_seeds", "n_pairs", "n_undefined"]
+    columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged"]
     with open(out / "summary.csv", "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(columns)
         writer.writerows([getattr(row, column) for column in columns] for row in rows)
+    values_columns = ["seed", "ood", *METRICS, "adapted_return", "baseline_return", "init_return", "n_tasks", *FLAGS]
     with open(out / "pairs.csv", "w", newline="") as file:
         writer = csv.writer(file)
-        writer.writerow(
-            [
-                "algorithm",
-                "mode",
-                "train_env",
-                "train_split",
-                "test_env",
-                "test_split",
-                "seed",
-                "ood",
-                "score",
-                "rate",
-                "adapted_return",
-                "baseline_return",
-                "init_return",
-                "n_tasks",
-            ]
-        )
+        header = ["method", "algorithm", "mode", "train_env", "train_split", "test_env", "test_split"]
+        writer.writerow([*header, *values_columns])
         for v in sorted(values, key=lambda v: (v.algorithm, v.mode, str(v.train), str(v.test), v.seed)):
-            writer.writerow(
-                [
-                    v.algorithm,
-                    v.mode,
-                    v.train.env_id,
-                    v.train.split,
-                    v.test.env_id,
-                    v.test.split,
-                    v.seed,
-                    v.ood,
-                    v.score,
-                    v.rate,
-                    v.adapted_return,
-                    v.baseline_return,
-                    v.init_return,
-                    v.n_tasks,
-                ]
-            )
+            method = [method_name(v.algorithm, v.mode), v.algorithm, v.mode]
+            conditions = [v.train.env_id, v.train.split, v.test.env_id, v.test.split]
+            writer.writerow([*method, *conditions, *(getattr(v, column) for column in values_columns)])
 
     row_labels = [c.label(with_env) for c in train]
     column_labels = [c.label(with_env) for c in test]
@@ -352,9 +390,9 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None) 
             if metric == "rate" and mode == "in_context":
                 continue
             name = f"heatmaps/{metric}-{algorithm}-{mode}.png"
-            grid = _grid(selected, metric, train, test)
+            grid, flagged = _grid(selected, metric, train, test)
             title = f"{method_name(algorithm, mode)}: consistency {metric}"
-            _heatmap(out / name, grid, metric, title, row_labels, column_labels)
+            _heatmap(out / name, grid, flagged, metric, title, row_labels, column_labels)
             images[f"{setting_of(mode)} {metric}"].append((name, title))
         name = f"curves/{algorithm}-{mode}.png"
         _curves(out / name, records, algorithm, mode, layout)

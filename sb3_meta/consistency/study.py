@@ -47,7 +47,9 @@ ALGORITHMS: dict[str, tuple[str, str]] = {
     "varibad": ("sb3_meta.varibad", "VariBAD"),
     "maml": ("sb3_meta.maml", "MAML"),
 }
-#: Adaptation modes of each algorithm (DESIGN.md section 5); MAML's ``in_context`` is its own test-time inner steps.
+#: Adaptation modes of each algorithm (DESIGN.md section 5). MAML's ``in_context`` evaluates the frozen meta-learned
+#: initialisation with its meta-test inner steps ("MAML-frozen", no row of the paper's tables); the paper's "MAML"
+#: keeps taking inner-loop steps on the test task: ``gradient``.
 ALGORITHM_MODES: dict[str, tuple[str, ...]] = {
     "rl2": ("in_context", "gradient", "cmt"),
     "varibad": ("in_context", "gradient", "cmt"),
