@@ -183,7 +183,7 @@ def study(args: argparse.Namespace) -> Path:
     run_study(
         spec, out, backend=args.backend, n_workers=args.workers, address=args.address, progress_bar=not args.no_progress
     )
-    report = write_report(out)
+    report = write_report(out, paper_rows_only=not args.all_rows)
     print((report / "summary.md").read_text())
     print(f"Report: {report / 'index.html'}")
     return report
@@ -193,7 +193,7 @@ def report(args: argparse.Namespace) -> Path:
     """Write the report of a study folder and print its summary."""
     from sb3_meta.consistency.report import write_report
 
-    folder = write_report(args.folder, args.output)
+    folder = write_report(args.folder, args.output, paper_rows_only=not args.all_rows)
     print((folder / "summary.md").read_text())
     print(f"Report: {folder / 'index.html'}")
     return folder
@@ -278,11 +278,17 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
     command.add_argument("--workers", type=int, default=None, help="jobs at once (default: one per core)")
     command.add_argument("--no-progress", action="store_true", help="no progress bars")
+    command.add_argument(
+        "--all-rows", action="store_true", help="also show rows that are not the paper's (MAML-frozen) in the report"
+    )
     command.set_defaults(func=study)
 
     command = commands.add_parser("report", help="write heatmaps, summary tables and curves of a study folder")
     command.add_argument("folder", help="the study's output folder, e.g. runs/navigation-quick")
     command.add_argument("-o", "--output", default=None, help="report folder (default FOLDER/report)")
+    command.add_argument(
+        "--all-rows", action="store_true", help="also show rows that are not the paper's (MAML-frozen) in the report"
+    )
     command.set_defaults(func=report)
 
     command = commands.add_parser("enjoy", help="run a saved model and print its return per episode of a trial")

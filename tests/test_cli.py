@@ -22,11 +22,13 @@ def test_help(command, capsys):
 
 
 def test_report_command(tmp_path, capsys):
-    spec = StudySpec.from_dict(small_spec(algorithms={"maml": {"modes": ["gradient"]}}, seeds=[0]))
+    spec = StudySpec.from_dict(small_spec(algorithms={"maml": {"modes": ["gradient", "in_context"]}}, seeds=[0]))
     run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
     assert main(["report", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "| MAML-GA |" in out and (tmp_path / "report" / "index.html").exists()
+    assert "| MAML |" in out and "MAML-frozen" not in out and (tmp_path / "report" / "index.html").exists()
+    assert main(["report", str(tmp_path), "--all-rows"]) == 0
+    assert "| MAML-frozen |" in capsys.readouterr().out
 
 
 def test_study_command_bad_spec(tmp_path, capsys):
