@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -11,11 +12,14 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_meta.envs import make_meta_vec_env
-from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective
+from sb3_meta.adaptation import adapt_ood, expert_baseline
+from sb3_meta.envs import make_meta_env, make_meta_vec_env
+from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective, MlpPolicy
 from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, OutputLoss, linearize
 from sb3_meta.maml.maml import (
+    EpisodeBatch,
     KLToCurrentLoss,
     ReinforceLoss,
     TaskSamples,
@@ -51,12 +55,19 @@ def tiny_actor(seed: int = 0, activation_fn: type[th.nn.Module] = th.nn.Tanh) ->
     return FunctionalActor(policy.double())
 
 
+def random_weights(generator: th.Generator, n_samples: int) -> th.Tensor:
+    """Positive sample weights summing to 1, unequal as those of episodes of unequal lengths."""
+    weights = th.rand(n_samples, generator=generator, dtype=th.float64) + 0.5
+    return weights / weights.sum()
+
+
 def random_samples(generator: th.Generator, n_tasks: int, n_samples: int = 12) -> list[TaskSamples]:
     return [
         TaskSamples(
             th.randn(n_samples, 2, generator=generator, dtype=th.float64),
             th.randn(n_samples, 2, generator=generator, dtype=th.float64),
             th.randn(n_samples, generator=generator, dtype=th.float64),
+            random_weights(generator, n_samples),
         )
         for _ in range(n_tasks)
     ]
@@ -75,7 +86,7 @@ def test_functional_adaptation_matches_policy_updated_by_hand():
 
     by_hand = copy.deepcopy(model.policy)
     _, log_prob, _ = by_hand.evaluate_actions(samples.observations, samples.actions)
-    (-(log_prob * samples.advantages).mean()).backward()
+    (-(log_prob * samples.advantages * samples.weights).sum()).backward()
     with th.no_grad():
         for param in by_hand.parameters():
             if param.grad is not None:
@@ -150,7 +161,7 @@ def test_hessian_vector_product_matches_full_hessian(num_inner_steps, masked, ac
             for step_samples in train:
                 params = inner_update(actor, params, step_samples[task], 0.3, action_mask, create_graph=True)
             mean, log_std = actor_forward(actor, params, samples.observations)
-            kls.append(gaussian_kl(mean, log_std, *old[task], action_mask).mean())
+            kls.append((gaussian_kl(mean, log_std, *old[task], action_mask) * samples.weights).sum())
         return th.stack(kls).mean()
 
     hessian = th.autograd.functional.hessian(mean_kl, theta)
@@ -247,9 +258,9 @@ def test_linearization_products_match_autograd_hessian(net_arch, activation_fn, 
     th.testing.assert_close(_flat(inner.loss_gradient), gradient)
     th.testing.assert_close(inner.loss, inner_loss(*actor_forward(actor, params, samples.observations)))
     # The KL to the current policy: zero gradient, so its Hessian is the Gauss-Newton product.
-    kl = make(KLToCurrentLoss(action_mask))
+    kl = make(KLToCurrentLoss(samples.weights, action_mask))
     _, kl_hessian = _gradient_and_hessian(
-        actor, samples.observations, lambda m, s: gaussian_kl(m, s, *kl.outputs, action_mask).mean()
+        actor, samples.observations, lambda m, s: (gaussian_kl(m, s, *kl.outputs, action_mask) * samples.weights).sum()
     )
     for _ in range(2):
         vector = th.randn(gradient.shape, generator=generator, dtype=th.float64)
@@ -283,7 +294,7 @@ def test_closed_form_output_curvatures_match_autograd(masked):
         th.randn(11, 2, generator=generator, dtype=th.float64),
         th.randn(2, generator=generator, dtype=th.float64),
     )
-    for loss in (ReinforceLoss(samples, action_mask), KLToCurrentLoss(action_mask)):
+    for loss in (ReinforceLoss(samples, action_mask), KLToCurrentLoss(samples.weights, action_mask)):
         closed_form = loss.curvature(mean, log_std, second_order=True)
         by_autograd = OutputLoss.curvature(loss, mean, log_std, second_order=True)
         th.testing.assert_close(closed_form.value, by_autograd.value)
@@ -357,6 +368,44 @@ def test_returns_and_gae():
     th.testing.assert_close(one_step.flatten(), th.tensor([1 + 0.5 * 1.0 - 0.5, 2 + 0.5 * -1.0 - 1.0, 3 + 1.0, 0.0]))
 
 
+def test_every_episode_counts_equally_whatever_its_length():
+    # One task, two episodes: of 4 steps and of 2 (ended early). pytorch-maml-rl averages over each episode's steps,
+    # then over the episodes, and normalises the advantages with the same weights.
+    model = small_model()
+    generator = th.Generator().manual_seed(8)
+    mask = th.tensor([[[1.0, 1.0], [1.0, 1.0], [1.0, 0.0], [1.0, 0.0]]])  # (1 task, 4 steps, 2 episodes)
+    batch = EpisodeBatch(
+        th.randn(1, 4, 2, 2, generator=generator),
+        th.randn(1, 4, 2, 2, generator=generator),
+        th.randn(1, 4, 2, generator=generator),
+        mask,
+    )
+    samples = model._task_samples(batch)[0]
+    # The valid steps in (step, episode) order: episode 0 at steps 0-3, episode 1 at steps 0-1.
+    long_episode, short_episode = [0, 2, 4, 5], [1, 3]
+    th.testing.assert_close(samples.weights, th.tensor([1 / 8, 1 / 4, 1 / 8, 1 / 4, 1 / 8, 1 / 8]))
+    th.testing.assert_close((samples.weights * samples.advantages).sum(), th.tensor(0.0))
+    th.testing.assert_close((samples.weights * samples.advantages**2).sum(), th.tensor(1.0))
+    mean, log_std = actor_forward(model.actor, model._theta(), samples.observations)
+    per_step = -gaussian_log_prob(mean, log_std, samples.actions) * samples.advantages
+    expected = (per_step[long_episode].mean() + per_step[short_episode].mean()) / 2
+    th.testing.assert_close(ReinforceLoss(samples, None)(mean, log_std), expected)
+
+
+def test_mlp_policy_is_initialised_as_pytorch_maml_rl():
+    model = small_model()
+    assert type(model.policy) is MlpPolicy
+    layers = [module for module in model.actor.modules() if isinstance(module, th.nn.Linear)]
+    assert len(layers) == 3
+    for layer in layers:
+        fan_out, fan_in = layer.weight.shape
+        # Xavier-uniform: uniform on +-sqrt(6 / (fan_in + fan_out)), of variance 2 / (fan_in + fan_out).
+        assert float(layer.weight.detach().abs().max()) <= np.sqrt(6 / (fan_in + fan_out))
+        assert 0.7 < float(layer.weight.detach().var()) * (fan_in + fan_out) / 2 < 1.3
+        assert not layer.bias.any()
+    assert not model.policy.log_std.any()
+
+
 def test_masked_action_dimensions_get_no_gradient():
     generator = th.Generator().manual_seed(0)
     mask = th.tensor([True, False, True])
@@ -381,7 +430,9 @@ def test_masked_action_dimensions_get_no_gradient():
     # Through an inner step the padded action's weights stay as they were.
     box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
     actor = FunctionalActor(ActorCriticPolicy(box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3))
-    samples = TaskSamples(th.randn(8, 2, generator=generator), th.randn(8, 3, generator=generator), th.randn(8))
+    samples = TaskSamples(
+        th.randn(8, 2, generator=generator), th.randn(8, 3, generator=generator), th.randn(8), th.full((8,), 1 / 8)
+    )
     theta = {name: param.detach().requires_grad_() for name, param in actor.parameter_dict().items()}
     adapted = inner_update(actor, theta, samples, 0.1, mask)
     for name in ("action_net.weight", "action_net.bias", "log_std"):
@@ -439,6 +490,56 @@ def test_adapt_returns_adapted_policy_copy():
     further = model.adapt(test_env, n_steps=1, policy=adapted)
     assert not np.allclose(further.predict(obs, deterministic=True)[0], adapted.predict(obs, deterministic=True)[0])
     np.testing.assert_array_equal(model.adapt(test_env, n_steps=0).predict(obs, deterministic=True)[0], before)
+
+
+class EndsAfter(gym.Wrapper):
+    """Terminates every episode after ``length`` steps: episodes of unequal lengths, as AntDir's falls give."""
+
+    def __init__(self, env: gym.Env, length: int) -> None:
+        super().__init__(env)
+        self.length, self.steps = length, 0
+
+    def reset(self, **kwargs):
+        self.steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        return obs, reward, terminated or self.steps >= self.length, truncated, info
+
+
+def early_ending_env(lengths: list[int], task: list[float] | None = None) -> DummyVecEnv:
+    """PointNav envs (100 steps) whose episodes end after ``lengths[i]`` steps in env ``i``."""
+    env_kwargs = {} if task is None else {"task": task}
+    factories = [lambda length=length: EndsAfter(make_meta_env(NAV, **env_kwargs), length) for length in lengths]
+    env = DummyVecEnv(factories)
+    env.seed(0)
+    return env
+
+
+def test_only_live_steps_count_as_frames():
+    # Two tasks of two envs; per collection, 100 + 30 + 100 + 60 live steps, not 4 envs x 100 vectorised steps.
+    model = MAML("MlpPolicy", early_ending_env([100, 30, 100, 60]), meta_batch_size=2, fast_batch_size=2, seed=0)
+    callback = CountSteps()
+    model.learn(1, callback=callback)
+    assert model.num_timesteps == 2 * 290 and callback.calls == 2 * 100
+    # Gradient adaptation counts the same way: an inner step of two episodes of 100 and 40 steps is 140 frames.
+    result = adapt_ood(
+        small_model(), early_ending_env([100, 40], task=[0.0, 1.0]), "gradient", 420, eval_freq=1, n_eval_trials=2
+    )
+    assert result.curve.frames == (0, 140, 280, 420)
+
+
+@pytest.mark.parametrize("n_envs", [1, 8])
+@pytest.mark.parametrize("run", [adapt_ood, expert_baseline])
+def test_gradient_adaptation_steps_on_fast_batch_size_episodes(run, n_envs):
+    # Each inner step of test-time adaptation (and of the expert trained from scratch) is fast_batch_size = 2
+    # episodes of 100 steps, as in meta-training, whatever the size of the env given.
+    env = make_meta_vec_env(NAV, n_envs=n_envs, seed=3, task=[0.0, 1.0])
+    kwargs = {"mode": "gradient"} if run is adapt_ood else {}
+    result = run(small_model(), env, total_timesteps=1000, eval_freq=1, n_eval_trials=2, seed=0, **kwargs)
+    assert result.curve.frames == (0, 200, 400, 600, 800, 1000)
 
 
 def test_bad_input_is_named():

@@ -25,6 +25,7 @@ from sb3_meta.maml.baseline import LinearFeatureBaseline
 from sb3_meta.maml.linearization import ActorLinearization, OutputCurvature, OutputLoss, linearize
 from sb3_meta.maml.policies import (
     FunctionalActor,
+    MlpPolicy,
     Params,
     actor_forward,
     batched_actor_forward,
@@ -49,11 +50,19 @@ class EpisodeBatch(NamedTuple):
 
 
 class TaskSamples(NamedTuple):
-    """The valid steps of one task's episodes, flattened, with their normalised advantages."""
+    """
+    The valid steps of one task's episodes, flattened, with their normalised advantages and their weights.
+
+    Every mean over the steps is weighted so that each episode counts equally whatever its length, as
+    pytorch-maml-rl's ``weighted_mean`` (per episode) followed by a mean over episodes: a step of an episode of length
+    ``T`` among ``n_episodes`` weighs ``1 / (n_episodes * T)``. With episodes of equal length (navigation, cheetahs)
+    that is the plain mean; only early terminations (AntDir) make a difference.
+    """
 
     observations: th.Tensor  # (n_samples, obs_dim)
     actions: th.Tensor  # (n_samples, action_dim)
     advantages: th.Tensor  # (n_samples,)
+    weights: th.Tensor  # (n_samples,), positive, summing to 1
 
 
 def discounted_returns(rewards: th.Tensor, mask: th.Tensor, gamma: float) -> th.Tensor:
@@ -102,8 +111,8 @@ def _kept_dimensions(log_std: th.Tensor, action_mask: th.Tensor | None) -> th.Te
 
 class ReinforceLoss(OutputLoss):
     """
-    The inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task, as a function of the policy's outputs
-    on its observations, with its derivatives in closed form.
+    The inner-loop REINFORCE loss ``-sum(weight * log pi(a|s) * advantage)`` of one task (the episode-weighted mean,
+    ``TaskSamples``), as a function of the policy's outputs on its observations, with its derivatives in closed form.
 
     :param samples: the task's episodes
     :param action_mask: meaningful action dimensions (``None``: all)
@@ -113,16 +122,15 @@ class ReinforceLoss(OutputLoss):
         self.samples, self.action_mask = samples, action_mask
 
     def __call__(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-        return -(
-            gaussian_log_prob(mean, log_std, self.samples.actions, self.action_mask) * self.samples.advantages
-        ).mean()
+        log_prob = gaussian_log_prob(mean, log_std, self.samples.actions, self.action_mask)
+        return -(log_prob * self.samples.advantages * self.samples.weights).sum()
 
     def curvature(self, mean: th.Tensor, log_std: th.Tensor, second_order: bool) -> OutputCurvature:
-        # l = sum_i w_i sum_d (z_id^2 / 2 + log_std_d) + const, z = (a - mean) / std, w = advantage / n_samples.
+        # l = sum_i w_i sum_d (z_id^2 / 2 + log_std_d) + const, z = (a - mean) / std, w = advantage * weight.
         kept = _kept_dimensions(log_std, self.action_mask)
         inverse_std = th.exp(-log_std)
         z = (self.samples.actions - mean) * inverse_std
-        weights = (self.samples.advantages / len(self.samples.advantages)).unsqueeze(-1)
+        weights = (self.samples.advantages * self.samples.weights).unsqueeze(-1)
         weighted_slope = weights * z * inverse_std  # -dl/dmean
         gradient = (-weighted_slope * kept, -(weights * (z * z - 1.0)).sum(0) * kept)
         mean_curvature = weights * inverse_std * inverse_std * kept  # d2l/dmean2
@@ -141,24 +149,26 @@ class ReinforceLoss(OutputLoss):
 
 class KLToCurrentLoss(OutputLoss):
     """
-    The mean ``KL(pi || pi_current)`` to the policy whose outputs the derivatives are taken at: value and gradient are
-    zero there, its Hessian in closed form (the Fisher information of the Gaussian).
+    The weighted mean ``KL(pi || pi_current)`` to the policy whose outputs the derivatives are taken at: value and
+    gradient are zero there, its Hessian in closed form (the Fisher information of the Gaussian).
 
+    :param weights: the weight of each sample (``TaskSamples.weights``)
     :param action_mask: meaningful action dimensions (``None``: all)
     """
 
-    def __init__(self, action_mask: th.Tensor | None) -> None:
-        self.action_mask = action_mask
+    def __init__(self, weights: th.Tensor, action_mask: th.Tensor | None) -> None:
+        self.weights, self.action_mask = weights, action_mask
 
     def __call__(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-        return gaussian_kl(mean, log_std, mean.detach(), log_std.detach(), self.action_mask).mean()
+        return (gaussian_kl(mean, log_std, mean.detach(), log_std.detach(), self.action_mask) * self.weights).sum()
 
     def curvature(self, mean: th.Tensor, log_std: th.Tensor, second_order: bool) -> OutputCurvature:
         kept = _kept_dimensions(log_std, self.action_mask)
-        mean_curvature = th.exp(-2.0 * log_std) * kept / mean.shape[0]
+        mean_curvature = th.exp(-2.0 * log_std) * kept * self.weights.unsqueeze(-1)
+        log_std_curvature = 2.0 * kept * self.weights.sum()
 
         def hessian_product(tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
-            return tangent[0] * mean_curvature, 2.0 * kept * tangent[1]
+            return tangent[0] * mean_curvature, log_std_curvature * tangent[1]
 
         zeros = (th.zeros_like(mean), th.zeros_like(log_std))
         return OutputCurvature(mean.new_zeros(()), zeros, hessian_product if second_order else None)
@@ -167,7 +177,7 @@ class KLToCurrentLoss(OutputLoss):
 def reinforce_loss(
     actor: FunctionalActor, params: Params, samples: TaskSamples, action_mask: th.Tensor | None
 ) -> th.Tensor:
-    """:return: the inner-loop REINFORCE loss ``-mean(log pi(a|s) * advantage)`` of one task under ``params``"""
+    """:return: the inner-loop REINFORCE loss of one task (``ReinforceLoss``) under ``params``"""
     return ReinforceLoss(samples, action_mask)(*actor_forward(actor, params, samples.observations))
 
 
@@ -307,12 +317,12 @@ class MetaObjective:
                     name: param - fast_lr * grad
                     for (name, param), grad in zip(params.items(), inner.loss_gradient, strict=True)
                 }
-            kl = linearize(actor, params, samples.observations, KLToCurrentLoss(action_mask))
+            kl = linearize(actor, params, samples.observations, KLToCurrentLoss(samples.weights, action_mask))
             with th.enable_grad():
                 mean, log_std = (output.clone().requires_grad_() for output in kl.outputs)
                 log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
                 # The ratio is 1 here; its gradient is that of the importance-sampled surrogate.
-                surrogate = -(th.exp(log_prob - log_prob.detach()) * samples.advantages).mean()
+                surrogate = -(th.exp(log_prob - log_prob.detach()) * samples.advantages * samples.weights).sum()
                 surrogate_output_grads = th.autograd.grad(surrogate, (mean, log_std))
             self._tasks.append(
                 _AdaptedTask(inner_steps if not first_order else [], kl, (*kl.outputs, log_prob.detach()))
@@ -371,8 +381,9 @@ class MetaObjective:
                 mean, log_std = actor_forward(self.actor, params, samples.observations)
                 old_mean, old_log_std, old_log_prob = self._tasks[task].old
                 log_prob = gaussian_log_prob(mean, log_std, samples.actions, self.action_mask)
-                losses.append(-(th.exp(log_prob - old_log_prob) * samples.advantages).mean())
-                kls.append(gaussian_kl(mean, log_std, old_mean, old_log_std, self.action_mask).mean())
+                losses.append(-(th.exp(log_prob - old_log_prob) * samples.advantages * samples.weights).sum())
+                kl = gaussian_kl(mean, log_std, old_mean, old_log_std, self.action_mask)
+                kls.append((kl * samples.weights).sum())
         return float(th.stack(losses).mean()), float(th.stack(kls).mean())
 
 
@@ -385,11 +396,13 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     (linear feature baseline refit per task, GAE, normalised advantages) adapt the parameters through
     ``torch.func.functional_call`` on the policy's own layers; TRPO then updates the initial parameters on the
     post-adaptation episodes. Only the actor is meta-learned: the policy's value head is not used (the linear baseline
-    takes its place) and keeps its initial weights. ``num_timesteps`` counts every env step of every env.
+    takes its place) and keeps its initial weights. ``num_timesteps`` counts the steps of the episodes collected, in
+    every env; test-time adaptation repeats the inner step, on ``fast_batch_size`` episodes each (``adapt``).
 
     Defaults: meta_batch_size, fast_batch_size and fast_lr as in the MAML paper; the rest as pytorch-maml-rl.
 
-    :param policy: the policy model (``"MlpPolicy"``: ``ActorCriticPolicy``, net_arch 64,64, tanh)
+    :param policy: the policy model (``"MlpPolicy"``: ``sb3_meta.maml.MlpPolicy``, net_arch 64,64, tanh, initialised as
+        pytorch-maml-rl's), or another ``ActorCriticPolicy`` with Gaussian actions
     :param env: a vectorised meta-env of ``meta_batch_size * fast_batch_size`` envs (``make_meta_vec_env``), or a
         meta-env id, for which that env is made (seeded with ``seed``)
     :param fast_lr: inner-loop step size
@@ -415,7 +428,7 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
-    policy_aliases: ClassVar[dict[str, type[ActorCriticPolicy]]] = {"MlpPolicy": ActorCriticPolicy}
+    policy_aliases: ClassVar[dict[str, type[ActorCriticPolicy]]] = {"MlpPolicy": MlpPolicy}
     #: the TRPO problem of a meta-iteration: surrogate, meta-gradient and KL Hessian-vector products
     meta_objective_class: ClassVar[type[MetaObjective]] = MetaObjective
     policy: ActorCriticPolicy
@@ -543,7 +556,8 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         :param actor: the functional view of the policy that acts
         :param params: actor parameters with a leading task dimension ``n_tasks``
         :param n_tasks: number of tasks (groups of consecutive envs)
-        :param callback: called after every env step, which then counts in ``num_timesteps`` (``None``: neither)
+        :param callback: called after every vectorised step, whose live steps (those of episodes not yet ended) then
+            count in ``num_timesteps`` (``None``: neither)
         :return: the episodes, or ``None`` if the callback stopped training
         """
         n_envs = env.num_envs
@@ -564,10 +578,14 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
             actions.append(action)
             rewards.append(th.as_tensor(reward, dtype=th.float32))
             masks.append(th.as_tensor(running, dtype=th.float32))
+            n_live = int(running.sum())
             running &= ~dones
             obs = obs_next
             if callback is not None:
-                self.num_timesteps += n_envs
+                # Frames are the episodes' own steps: an env whose episode has ended (an AntDir fall) steps on with
+                # the others, its steps discarded, and they do not count against the budget (pytorch-maml-rl's
+                # sampler stops stepping it).
+                self.num_timesteps += n_live
                 callback.update_locals(locals())
                 if not callback.on_step():
                     return None
@@ -580,18 +598,28 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         return EpisodeBatch(by_task(observations), by_task(actions), by_task(rewards), by_task(masks))
 
     def _task_samples(self, batch: EpisodeBatch) -> list[TaskSamples]:
-        """Advantages of every task's episodes (baseline refit per task), flattened to the valid steps."""
+        """
+        Advantages of every task's episodes (baseline refit per task), flattened to the valid steps, with the weights
+        that make each episode count equally (``TaskSamples``).
+        """
         returns = discounted_returns(batch.rewards, batch.mask, self.gamma)
         baseline = LinearFeatureBaseline(self.baseline_reg_coeff).fit(batch.observations, returns, batch.mask)
         values = baseline.predict(batch.observations, batch.mask).to(batch.rewards.dtype)
         advantages = gae_advantages(batch.rewards, values, batch.mask, self.gamma, self.gae_lambda)
+        # Every episode has at least its first step, so no length is zero.
+        lengths = batch.mask.sum(1, keepdim=True)  # (n_tasks, 1, n_episodes)
+        weights = batch.mask / (lengths * batch.mask.shape[2])
         samples = []
         for task in range(batch.mask.shape[0]):
             valid = batch.mask[task].bool()
-            task_advantages = advantages[task][valid]
+            task_advantages, task_weights = advantages[task][valid], weights[task][valid]
             if self.normalize_advantage:
-                task_advantages = (task_advantages - task_advantages.mean()) / (task_advantages.std() + 1e-8)
-            samples.append(TaskSamples(batch.observations[task][valid], batch.actions[task][valid], task_advantages))
+                # pytorch-maml-rl's weighted_normalize: the weighted mean and the weighted (biased) deviation.
+                centred = task_advantages - (task_weights * task_advantages).sum()
+                task_advantages = centred / ((task_weights * centred * centred).sum().sqrt() + 1e-8)
+            samples.append(
+                TaskSamples(batch.observations[task][valid], batch.actions[task][valid], task_advantages, task_weights)
+            )
         return samples
 
     def _theta(self) -> Params:
@@ -633,7 +661,7 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         """
         Meta-train until ``total_timesteps`` env steps (pre- and post-adaptation episodes alike) have been collected.
 
-        :param total_timesteps: env steps to collect, counting every env
+        :param total_timesteps: env steps to collect: the steps of the episodes, in every env
         :param callback: called after every vectorised env step
         :param log_interval: log every this many meta-iterations
         :param tb_log_name: the name of the run for tensorboard
@@ -775,14 +803,33 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         value = float(np.mean(returns))
         return value, np.array([value])
 
+    def _inner_step_env(self, env: VecEnv) -> VecEnv:
+        """
+        The envs of one test-time inner step: ``env`` itself if it has ``fast_batch_size`` envs, else as many new envs
+        of its tasks, so that every step is ``fast_batch_size`` episodes, as in meta-training and in the paper, whatever
+        the size of the env given (the zoo's is meta-training's, ``meta_batch_size`` times larger). New envs rather
+        than a part of ``env``: a VecEnv steps all its envs at once, so spare envs would simulate episodes for nothing,
+        and too few would need several rounds of episodes per step.
+
+        :param env: envs made by ``make_meta_vec_env``, all pinned to the test task
+        """
+        if env.num_envs == self.fast_batch_size:
+            return env
+        return make_meta_vec_env(
+            **describe_meta_vec_env(env), n_envs=self.fast_batch_size, seed=int(self._task_rng.integers(2**31))
+        )
+
     def prepare_adaptation(self, env: VecEnv, mode: str) -> None:
         """
         Make ``env`` the adaptation env: for ``"cmt"`` a meta-training env (``meta_batch_size * fast_batch_size``
-        envs), for ``"gradient"`` any number of envs pinned to the test task, one episode each per inner step.
+        envs); for ``"gradient"`` envs pinned to the test task, of any number: ``fast_batch_size`` envs of its task
+        (``env`` itself if it has as many) collect each inner step's episodes.
         """
         check_for_correct_spaces(env, self.observation_space, self.action_space)
         if mode == "cmt":
             self._check_training_env(env)
+        else:
+            env = self._inner_step_env(env)
         # Not SB3's set_env, which insists on the training env's size: gradient adaptation uses its own.
         self.env, self.n_envs, self._last_obs = env, env.num_envs, None
 
@@ -791,8 +838,8 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     ) -> None:
         """
         ``"cmt"``: meta-training on the test split. ``"gradient"``: the inner REINFORCE step of meta-training, repeated
-        on the test task from the current weights, each step on one fresh episode per env (paper section 3.3: MAML
-        adapts by policy gradient; here for the whole budget).
+        on the test task from the current weights, each step on ``fast_batch_size`` fresh episodes at ``fast_lr``
+        (paper section 3.3: MAML adapts by policy gradient; here for the whole budget).
         """
         if mode != "gradient":
             super().adaptation_learn(total_timesteps, callback, progress_bar, mode)
@@ -819,10 +866,11 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
 
     def adapt(self, env: VecEnv, n_steps: int = 1, policy: ActorCriticPolicy | None = None) -> ActorCriticPolicy:
         """
-        Test-time adaptation: ``n_steps`` inner REINFORCE steps on one test task, each on one fresh episode per env.
+        Test-time adaptation: ``n_steps`` inner REINFORCE steps on one test task, each on ``fast_batch_size`` fresh
+        episodes, as meta-training's inner step.
 
-        :param env: envs all pinned to the test task (``make_meta_vec_env(env_id, task=..., n_envs=...)``; as many
-            envs as ``fast_batch_size`` repeats meta-training's inner step)
+        :param env: envs all pinned to the test task (``make_meta_vec_env(env_id, task=..., n_envs=...)``); with other
+            than ``fast_batch_size`` envs, that many envs of its task are made for the adaptation and closed after it
         :param n_steps: inner steps (0 returns a copy of the policy)
         :param policy: continue adapting this policy (one returned by an earlier call) instead of the meta-trained one
         :return: a copy of the policy with the adapted weights, ready for ``predict``
@@ -838,10 +886,13 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         actor = FunctionalActor(adapted)
         action_mask = self._action_mask(env)
         params = {name: param.detach() for name, param in actor.parameter_dict().items()}
+        step_env = self._inner_step_env(env) if n_steps > 0 else env
         for _ in range(n_steps):
-            batch = self._collect_episodes(env, actor, self._stack([params]), 1)
+            batch = self._collect_episodes(step_env, actor, self._stack([params]), 1)
             assert batch is not None
             params = self._adapt_all(actor, [params], self._task_samples(batch), action_mask)[0]
+        if step_env is not env:
+            step_env.close()
         actor.load_parameters(params)
         adapted.set_training_mode(False)
         return adapted

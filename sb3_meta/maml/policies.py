@@ -12,15 +12,34 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 from torch.func import functional_call, vmap
 
-#: SB3's actor-critic MLP policy (net_arch 64,64 and tanh by default, as pytorch-maml-rl's Gaussian MLP).
-MlpPolicy = ActorCriticPolicy
-
 Params = dict[str, th.Tensor]
 #: per ``Linear`` layer of an MLP actor's mean: the names of its weight and bias, and the activation after it
 MlpLayers = list[tuple[str, str, type[nn.Module] | None]]
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _ACTIVATIONS = {nn.Tanh: th.tanh, nn.ReLU: th.relu}
+
+
+class MlpPolicy(ActorCriticPolicy):
+    """
+    SB3's actor-critic MLP policy (net_arch 64,64 and tanh by default, as pytorch-maml-rl's Gaussian MLP), initialised
+    as pytorch-maml-rl initialises its policy: Xavier-uniform weights and zero biases in every ``Linear`` layer, and
+    standard deviation 1 (SB3's ``log_std_init`` of 0). SB3's orthogonal initialisation, with gain 0.01 on the action
+    layer, would start every task from means near zero instead. ``ortho_init=False`` leaves torch's initialisation.
+    """
+
+    @staticmethod
+    def init_weights(module: nn.Module, gain: float = 1) -> None:
+        """
+        pytorch-maml-rl's ``weight_init``, in place of SB3's orthogonal one (``ActorCriticPolicy._build`` applies it).
+
+        :param module: a module of the policy; only ``Linear`` layers are initialised
+        :param gain: the gain SB3's orthogonal initialisation gives the module, unused: Xavier's is 1 for every layer
+        """
+        if isinstance(module, nn.Linear):
+            nn.init.xavier_uniform_(module.weight)
+            if module.bias is not None:
+                nn.init.zeros_(module.bias)
 
 
 class FunctionalActor(nn.Module):
