@@ -31,7 +31,8 @@ from sb3_contrib.common.utils import conjugate_gradient_solver
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.maml import MAML, MetaObjective
-from sb3_meta.maml.maml import TaskSamples, _flat, inner_update, reinforce_loss
+from sb3_meta.maml.losses import TaskSamples, inner_update, reinforce_loss
+from sb3_meta.maml.objective import _flat
 from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_kl, gaussian_log_prob
 
 REFERENCE_SECONDS = 11.5
@@ -44,6 +45,13 @@ PROFILED = {
     "Hessian-vector products (CG + step size)": "hessian_vector_product",
     "line search": "evaluate",
 }
+#: The files of MAML's own functions of those names (and ``learn``): the linearisations' namesakes are left out.
+PROFILED_FILES = (
+    "sb3_meta/maml/maml.py",
+    "sb3_meta/maml/objective.py",
+    "sb3_meta/maml/losses.py",
+    "benchmarks/maml.py",
+)
 
 
 def _requiring_grad(params: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
@@ -205,9 +213,7 @@ def profile_iteration(model: MAML) -> tuple[dict[str, float], float, int]:
 
     def cumulative(function: str, column: int = 3) -> float:
         return sum(
-            value[column]
-            for key, value in stats.items()
-            if key[2] == function and key[0].endswith(("sb3_meta/maml/maml.py", "benchmarks/maml.py"))
+            value[column] for key, value in stats.items() if key[2] == function and key[0].endswith(PROFILED_FILES)
         )
 
     parts = {label: cumulative(function) for label, function in PROFILED.items()}

@@ -15,20 +15,13 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_meta.adaptation import adapt_ood, expert_baseline
+from sb3_meta.common.conjugate_gradient import conjugate_gradient
 from sb3_meta.envs import make_meta_env, make_meta_vec_env
 from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective, MlpPolicy
 from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, OutputLoss, linearize
-from sb3_meta.maml.maml import (
-    EpisodeBatch,
-    KLToCurrentLoss,
-    ReinforceLoss,
-    TaskSamples,
-    _flat,
-    conjugate_gradient,
-    discounted_returns,
-    gae_advantages,
-    inner_update,
-)
+from sb3_meta.maml.losses import KLToCurrentLoss, ReinforceLoss, TaskSamples, inner_update
+from sb3_meta.maml.maml import EpisodeBatch
+from sb3_meta.maml.objective import _flat
 from sb3_meta.maml.policies import (
     FunctionalActor,
     actor_forward,
@@ -37,6 +30,7 @@ from sb3_meta.maml.policies import (
     gaussian_kl,
     gaussian_log_prob,
 )
+from sb3_meta.maml.returns import discounted_returns, gae_advantages
 
 NAV = "sb3_meta/PointNav-v0"
 

@@ -1,11 +1,17 @@
-"""MAML-TRPO (Finn et al. 2017) on an SB3 ``ActorCriticPolicy``, with the defaults of pytorch-maml-rl (DESIGN.md 4)."""
+"""
+MAML-TRPO (Finn et al. 2017) on an SB3 ``ActorCriticPolicy``, with the defaults of pytorch-maml-rl (DESIGN.md 4).
+
+``MAML`` collects the episodes, adapts and takes the TRPO step; the maths it calls lives beside it: returns and GAE in
+``returns``, the inner loss and step in ``losses``, the TRPO problem through the adaptation in ``objective`` (on the
+linearised actor of ``linearization``), and the conjugate gradient in ``sb3_meta.common.conjugate_gradient``.
+"""
 
 from __future__ import annotations
 
 import copy
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
@@ -19,19 +25,14 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.common.conjugate_gradient import conjugate_gradient
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
 from sb3_meta.maml.baseline import LinearFeatureBaseline
-from sb3_meta.maml.linearization import ActorLinearization, OutputCurvature, OutputLoss, linearize
-from sb3_meta.maml.policies import (
-    FunctionalActor,
-    MlpPolicy,
-    Params,
-    actor_forward,
-    batched_actor_forward,
-    gaussian_kl,
-    gaussian_log_prob,
-)
+from sb3_meta.maml.losses import TaskSamples, inner_update
+from sb3_meta.maml.objective import MetaObjective
+from sb3_meta.maml.policies import FunctionalActor, MlpPolicy, Params, batched_actor_forward
+from sb3_meta.maml.returns import discounted_returns, gae_advantages
 
 SelfMAML = TypeVar("SelfMAML", bound="MAML")
 
@@ -47,344 +48,6 @@ class EpisodeBatch(NamedTuple):
     def mean_return(self) -> float:
         """:return: the undiscounted episode return, averaged over all episodes"""
         return float((self.rewards * self.mask).sum(1).mean())
-
-
-class TaskSamples(NamedTuple):
-    """
-    The valid steps of one task's episodes, flattened, with their normalised advantages and their weights.
-
-    Every mean over the steps is weighted so that each episode counts equally whatever its length, as
-    pytorch-maml-rl's ``weighted_mean`` (per episode) followed by a mean over episodes: a step of an episode of length
-    ``T`` among ``n_episodes`` weighs ``1 / (n_episodes * T)``. With episodes of equal length (navigation, cheetahs)
-    that is the plain mean; only early terminations (AntDir) make a difference.
-    """
-
-    observations: th.Tensor  # (n_samples, obs_dim)
-    actions: th.Tensor  # (n_samples, action_dim)
-    advantages: th.Tensor  # (n_samples,)
-    weights: th.Tensor  # (n_samples,), positive, summing to 1
-
-
-def discounted_returns(rewards: th.Tensor, mask: th.Tensor, gamma: float) -> th.Tensor:
-    """
-    :param rewards: ``(n_tasks, n_steps, n_episodes)``
-    :param mask: same shape, 1 on the steps of an episode
-    :param gamma: discount factor
-    :return: reward-to-go ``sum_k gamma^k r_{t+k}`` within each episode, same shape
-    """
-    returns = th.zeros_like(rewards)
-    running = th.zeros_like(rewards[:, 0])
-    for step in reversed(range(rewards.shape[1])):
-        running = (rewards[:, step] + gamma * running) * mask[:, step]
-        returns[:, step] = running
-    return returns
-
-
-def gae_advantages(
-    rewards: th.Tensor, values: th.Tensor, mask: th.Tensor, gamma: float, gae_lambda: float
-) -> th.Tensor:
-    """
-    Generalised advantage estimation; an episode end is a terminal (the value after it is 0), as in pytorch-maml-rl.
-
-    :param rewards: ``(n_tasks, n_steps, n_episodes)``
-    :param values: baseline values, same shape
-    :param mask: same shape, 1 on the steps of an episode
-    :param gamma: discount factor
-    :param gae_lambda: GAE lambda (1.0: return minus baseline)
-    :return: advantages, same shape, 0 on masked-out steps
-    """
-    advantages = th.zeros_like(rewards)
-    running = th.zeros_like(rewards[:, 0])
-    next_values = th.zeros_like(rewards[:, 0])
-    for step in reversed(range(rewards.shape[1])):
-        delta = rewards[:, step] + gamma * next_values - values[:, step]
-        running = (delta + gamma * gae_lambda * running) * mask[:, step]
-        advantages[:, step] = running
-        next_values = values[:, step] * mask[:, step]
-    return advantages
-
-
-def _kept_dimensions(log_std: th.Tensor, action_mask: th.Tensor | None) -> th.Tensor:
-    # 1.0 on the meaningful action dimensions, 0.0 on the padded ones: zero derivatives there, as indexing gives.
-    return th.ones_like(log_std) if action_mask is None else action_mask.to(log_std.dtype)
-
-
-class ReinforceLoss(OutputLoss):
-    """
-    The inner-loop REINFORCE loss ``-sum(weight * log pi(a|s) * advantage)`` of one task (the episode-weighted mean,
-    ``TaskSamples``), as a function of the policy's outputs on its observations, with its derivatives in closed form.
-
-    :param samples: the task's episodes
-    :param action_mask: meaningful action dimensions (``None``: all)
-    """
-
-    def __init__(self, samples: TaskSamples, action_mask: th.Tensor | None) -> None:
-        self.samples, self.action_mask = samples, action_mask
-
-    def __call__(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-        log_prob = gaussian_log_prob(mean, log_std, self.samples.actions, self.action_mask)
-        return -(log_prob * self.samples.advantages * self.samples.weights).sum()
-
-    def curvature(self, mean: th.Tensor, log_std: th.Tensor, second_order: bool) -> OutputCurvature:
-        # l = sum_i w_i sum_d (z_id^2 / 2 + log_std_d) + const, z = (a - mean) / std, w = advantage * weight.
-        kept = _kept_dimensions(log_std, self.action_mask)
-        inverse_std = th.exp(-log_std)
-        z = (self.samples.actions - mean) * inverse_std
-        weights = (self.samples.advantages * self.samples.weights).unsqueeze(-1)
-        weighted_slope = weights * z * inverse_std  # -dl/dmean
-        gradient = (-weighted_slope * kept, -(weights * (z * z - 1.0)).sum(0) * kept)
-        mean_curvature = weights * inverse_std * inverse_std * kept  # d2l/dmean2
-        cross_curvature = 2.0 * weighted_slope * kept  # d2l/dmean dlog_std
-        log_std_curvature = 2.0 * (weights * z * z).sum(0) * kept  # d2l/dlog_std2
-
-        def hessian_product(tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
-            mean_tangent, log_std_tangent = tangent
-            return (
-                mean_curvature * mean_tangent + cross_curvature * log_std_tangent,
-                (cross_curvature * mean_tangent).sum(0) + log_std_curvature * log_std_tangent,
-            )
-
-        return OutputCurvature(self(mean, log_std), gradient, hessian_product if second_order else None)
-
-
-class KLToCurrentLoss(OutputLoss):
-    """
-    The weighted mean ``KL(pi || pi_current)`` to the policy whose outputs the derivatives are taken at: value and
-    gradient are zero there, its Hessian in closed form (the Fisher information of the Gaussian).
-
-    :param weights: the weight of each sample (``TaskSamples.weights``)
-    :param action_mask: meaningful action dimensions (``None``: all)
-    """
-
-    def __init__(self, weights: th.Tensor, action_mask: th.Tensor | None) -> None:
-        self.weights, self.action_mask = weights, action_mask
-
-    def __call__(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-        return (gaussian_kl(mean, log_std, mean.detach(), log_std.detach(), self.action_mask) * self.weights).sum()
-
-    def curvature(self, mean: th.Tensor, log_std: th.Tensor, second_order: bool) -> OutputCurvature:
-        kept = _kept_dimensions(log_std, self.action_mask)
-        mean_curvature = th.exp(-2.0 * log_std) * kept * self.weights.unsqueeze(-1)
-        log_std_curvature = 2.0 * kept * self.weights.sum()
-
-        def hessian_product(tangent: Sequence[th.Tensor]) -> tuple[th.Tensor, ...]:
-            return tangent[0] * mean_curvature, log_std_curvature * tangent[1]
-
-        zeros = (th.zeros_like(mean), th.zeros_like(log_std))
-        return OutputCurvature(mean.new_zeros(()), zeros, hessian_product if second_order else None)
-
-
-def reinforce_loss(
-    actor: FunctionalActor, params: Params, samples: TaskSamples, action_mask: th.Tensor | None
-) -> th.Tensor:
-    """:return: the inner-loop REINFORCE loss of one task (``ReinforceLoss``) under ``params``"""
-    return ReinforceLoss(samples, action_mask)(*actor_forward(actor, params, samples.observations))
-
-
-def inner_update(
-    actor: FunctionalActor,
-    params: Params,
-    samples: TaskSamples,
-    fast_lr: float,
-    action_mask: th.Tensor | None,
-    create_graph: bool = False,
-) -> Params:
-    """
-    One inner gradient step ``theta' = theta - fast_lr * grad(REINFORCE loss)`` on one task.
-
-    :param actor: the functional view of the policy
-    :param params: the parameters to adapt (with ``create_graph``: tensors that require grad, or part of a graph that
-        does)
-    :param samples: the task's episodes
-    :param fast_lr: inner step size
-    :param action_mask: meaningful action dimensions (``None``: all)
-    :param create_graph: keep the step differentiable (second-order MAML through autograd); without it the gradient
-        is the one ``MetaObjective`` adapts with (``linearize``), so that acting, the objective and the line search
-        see the same adapted parameters
-    :return: the adapted parameters
-    """
-    if create_graph:
-        with th.enable_grad():
-            loss = reinforce_loss(actor, params, samples, action_mask)
-            grads = th.autograd.grad(loss, tuple(params.values()), create_graph=True)
-    else:
-        params = {name: param.detach() for name, param in params.items()}
-        loss_function = ReinforceLoss(samples, action_mask)
-        grads = linearize(actor, params, samples.observations, loss_function, second_order=False).loss_gradient
-    return {name: param - fast_lr * grad for (name, param), grad in zip(params.items(), grads, strict=True)}
-
-
-def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
-    return th.cat([tensor.reshape(-1) for tensor in tensors])
-
-
-def conjugate_gradient(
-    matrix_vector_product: Callable[[th.Tensor], th.Tensor],
-    b: th.Tensor,
-    max_iter: int,
-    residual_tol: float = 1e-10,
-) -> tuple[th.Tensor, th.Tensor]:
-    """
-    Conjugate gradient for ``A x = b`` from ``x = 0`` (as pytorch-maml-rl and Schulman et al. 2015): one product with
-    ``A`` per iteration. sb3-contrib's solver starts from noise instead, which costs one product more and draws from
-    torch's global random generator.
-
-    :param matrix_vector_product: ``v -> A v``, ``A`` symmetric positive definite
-    :param b: the right-hand side (flat)
-    :param max_iter: iterations, hence products with ``A``
-    :param residual_tol: stop once the squared norm of the residual falls below this (also before the first product:
-        ``b = 0`` gives ``x = 0``)
-    :return: ``x`` and ``x^T A x``. The latter is ``x^T (b - r)`` with the residual ``r = b - A x`` that the iterations
-        update, so that TRPO's step size needs no further product with ``A``.
-    """
-    x = th.zeros_like(b)
-    residual = b.clone()
-    direction = b.clone()
-    residual_norm = residual @ residual
-    for _ in range(max_iter):
-        if residual_norm < residual_tol:
-            break
-        product = matrix_vector_product(direction)
-        step = residual_norm / (direction @ product)
-        x += step * direction
-        residual -= step * product
-        new_residual_norm = residual @ residual
-        direction = residual + (new_residual_norm / residual_norm) * direction
-        residual_norm = new_residual_norm
-    return x, x @ (b - residual)
-
-
-class _AdaptedTask(NamedTuple):
-    """What the meta-gradient and the Hessian-vector products of one task differentiate."""
-
-    inner_steps: list[ActorLinearization]  # per inner step: the inner loss around that step's parameters
-    kl: ActorLinearization  # the KL to the old post-adaptation policy, around theta'
-    old: tuple[th.Tensor, th.Tensor, th.Tensor]  # the old policy's mean, log_std and log-probabilities
-
-
-class MetaObjective:
-    """
-    The TRPO problem of one meta-iteration at the current parameters ``theta``: the post-adaptation surrogate loss, its
-    meta-gradient, the Hessian-vector product of the mean ``KL(pi_theta' || pi_old)`` and the line-search evaluation.
-
-    Per task, ``theta'(theta)`` runs the inner steps and ``J = d theta' / d theta`` is the product over the steps of
-    ``I - fast_lr * H_k``, ``H_k`` the Hessian of the inner loss at that step's parameters. The KL is a function of the
-    policy's outputs (mean, log_std) on the post-adaptation batch, and it and its gradient in those outputs are zero at
-    ``theta``, where the new policy is the old one. Its Hessian in ``theta`` is therefore exactly ``J^T G^T H_out G J``,
-    ``G`` the Jacobian of the outputs in ``theta'`` and ``H_out`` the KL's Hessian in the outputs: every term with a
-    second derivative of the network or of the adaptation is multiplied by a zero gradient. The product is computed as
-    such, task by task, from linearisations of the actor (``linearize``): ``J`` and ``J^T`` by Hessian-vector products
-    of the inner losses, the middle by a Gauss-Newton product at ``theta'``. That gives what double backpropagation
-    through the whole adaptation (pytorch-maml-rl) gives, for a fraction of the work, and keeps each task's tensors
-    small enough to stay in cache.
-
-    :param actor: the functional view of the policy; its current parameters are ``theta``
-    :param train_samples: for each inner step, the episodes of every task (``[step][task]``)
-    :param valid_samples: the post-adaptation episodes of every task
-    :param fast_lr: inner step size
-    :param first_order: treat ``J`` as the identity (first-order MAML)
-    :param action_mask: meaningful action dimensions (``None``: all)
-    """
-
-    def __init__(
-        self,
-        actor: FunctionalActor,
-        train_samples: Sequence[Sequence[TaskSamples]],
-        valid_samples: Sequence[TaskSamples],
-        fast_lr: float,
-        first_order: bool,
-        action_mask: th.Tensor | None,
-    ) -> None:
-        self.actor, self.train_samples, self.valid_samples = actor, train_samples, valid_samples
-        self.fast_lr, self.first_order, self.action_mask = fast_lr, first_order, action_mask
-        theta = {name: param.detach() for name, param in actor.parameter_dict().items()}
-        self._shapes = [param.shape for param in theta.values()]
-        self._names = list(theta)
-        self._tasks: list[_AdaptedTask] = []
-        losses, gradient = [], th.zeros_like(_flat(list(theta.values())))
-        for task, samples in enumerate(valid_samples):
-            params, inner_steps = theta, []
-            for step_samples in train_samples:
-                inner = linearize(
-                    actor,
-                    params,
-                    step_samples[task].observations,
-                    ReinforceLoss(step_samples[task], action_mask),
-                    second_order=not first_order,
-                )
-                inner_steps.append(inner)
-                params = {
-                    name: param - fast_lr * grad
-                    for (name, param), grad in zip(params.items(), inner.loss_gradient, strict=True)
-                }
-            kl = linearize(actor, params, samples.observations, KLToCurrentLoss(samples.weights, action_mask))
-            with th.enable_grad():
-                mean, log_std = (output.clone().requires_grad_() for output in kl.outputs)
-                log_prob = gaussian_log_prob(mean, log_std, samples.actions, action_mask)
-                # The ratio is 1 here; its gradient is that of the importance-sampled surrogate.
-                surrogate = -(th.exp(log_prob - log_prob.detach()) * samples.advantages * samples.weights).sum()
-                surrogate_output_grads = th.autograd.grad(surrogate, (mean, log_std))
-            self._tasks.append(
-                _AdaptedTask(inner_steps if not first_order else [], kl, (*kl.outputs, log_prob.detach()))
-            )
-            losses.append(surrogate.detach())
-            meta_gradient = self._transpose_jacobian_product(task, kl.vjp(surrogate_output_grads))
-            gradient += _flat(meta_gradient) / len(valid_samples)
-        #: the surrogate loss at ``theta``, averaged over tasks
-        self.loss = float(th.stack(losses).mean())
-        #: its gradient with respect to ``theta`` (flat), through the adaptation
-        self.gradient = gradient
-
-    def _unflatten(self, vector: th.Tensor) -> tuple[th.Tensor, ...]:
-        chunks = th.split(vector, [int(np.prod(shape)) for shape in self._shapes])
-        return tuple(chunk.view(shape) for chunk, shape in zip(chunks, self._shapes, strict=True))
-
-    def _jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
-        # J v, the steps in order: each multiplies by (I - fast_lr * H_k).
-        for inner in self._tasks[task].inner_steps:
-            hessian_vector = inner.hessian_vector_product(vector)
-            vector = tuple(th.add(v, hv, alpha=-self.fast_lr) for v, hv in zip(vector, hessian_vector, strict=True))
-        return vector
-
-    def _transpose_jacobian_product(self, task: int, vector: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
-        # J^T v, the steps in reverse order; each Hessian is symmetric.
-        for inner in reversed(self._tasks[task].inner_steps):
-            hessian_vector = inner.hessian_vector_product(vector)
-            vector = tuple(th.add(v, hv, alpha=-self.fast_lr) for v, hv in zip(vector, hessian_vector, strict=True))
-        return vector
-
-    def hessian_vector_product(self, vector: th.Tensor, damping: float = 0.0) -> th.Tensor:
-        """
-        :param vector: a flat vector of the size of ``theta``
-        :param damping: added multiple of ``vector`` (conjugate-gradient damping)
-        :return: ``(H + damping I) vector``, ``H`` the Hessian of the task-averaged KL with respect to ``theta``
-        """
-        product = th.zeros_like(vector)
-        tangent = self._unflatten(vector)
-        for task, graphs in enumerate(self._tasks):
-            kl_product = graphs.kl.gauss_newton_product(self._jacobian_product(task, tangent))
-            product += _flat(self._transpose_jacobian_product(task, kl_product))
-        return product / len(self._tasks) + damping * vector
-
-    def evaluate(self, theta: th.Tensor) -> tuple[float, float]:
-        """
-        :param theta: candidate parameters (flat)
-        :return: the task-averaged surrogate loss and KL to the old post-adaptation policies, adapting from ``theta``
-        """
-        start = dict(zip(self._names, self._unflatten(theta), strict=True))
-        losses, kls = [], []
-        for task, samples in enumerate(self.valid_samples):
-            params = start
-            for step_samples in self.train_samples:
-                params = inner_update(self.actor, params, step_samples[task], self.fast_lr, self.action_mask)
-            with th.no_grad():
-                mean, log_std = actor_forward(self.actor, params, samples.observations)
-                old_mean, old_log_std, old_log_prob = self._tasks[task].old
-                log_prob = gaussian_log_prob(mean, log_std, samples.actions, self.action_mask)
-                losses.append(-(th.exp(log_prob - old_log_prob) * samples.advantages * samples.weights).sum())
-                kl = gaussian_kl(mean, log_std, old_mean, old_log_std, self.action_mask)
-                kls.append((kl * samples.weights).sum())
-        return float(th.stack(losses).mean()), float(th.stack(kls).mean())
 
 
 class MAML(MetaAlgorithmMixin, BaseAlgorithm):
