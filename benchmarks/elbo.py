@@ -19,7 +19,9 @@ import torch as th
 from torch.nn import functional as F
 
 from sb3_meta.envs import TrialObsLayout
-from sb3_meta.varibad.vae import DEFAULT_CHUNK_PAIRS, TrialBatch, VariBADVAE, sample_elbo_indices
+from sb3_meta.varibad.buffers import TrialBatch
+from sb3_meta.varibad.decoders import DEFAULT_CHUNK_PAIRS
+from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
 
 LAYOUT = TrialObsLayout(obs_dim=2, action_dim=2)
 N_TRIALS, STEPS, EPISODE = 15, 300, 100

@@ -7,15 +7,9 @@ from torch.distributions import Normal, kl_divergence
 from torch.nn import functional as F
 
 from sb3_meta.envs import TrialObsLayout
-from sb3_meta.varibad.vae import (
-    PairwiseDecoder,
-    TrialBatch,
-    TrialBuffer,
-    VariBADVAE,
-    gaussian_kl,
-    sample_elbo_indices,
-    sequential_kl,
-)
+from sb3_meta.varibad.buffers import TrialBatch, TrialBuffer
+from sb3_meta.varibad.decoders import PairwiseDecoder
+from sb3_meta.varibad.vae import VariBADVAE, gaussian_kl, sample_elbo_indices, sequential_kl
 
 LAYOUT = TrialObsLayout(obs_dim=3, action_dim=2)
 

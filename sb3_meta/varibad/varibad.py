@@ -21,14 +21,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
+from sb3_meta.varibad.buffers import TrialBuffer, inner_end_steps
+from sb3_meta.varibad.decoders import DEFAULT_CHUNK_PAIRS
 from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
-from sb3_meta.varibad.vae import (
-    DEFAULT_CHUNK_PAIRS,
-    TrialBuffer,
-    VariBADVAE,
-    inner_end_steps,
-    sample_elbo_indices,
-)
+from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
 
 SelfVariBAD = TypeVar("SelfVariBAD", bound="VariBAD")
 

@@ -1,0 +1,247 @@
+"""
+VariBAD's decoders (Zintgraf et al. 2020, section 3): MLPs that reconstruct a trial's rewards (``RewardDecoder``) and
+optionally its transitions (``StateDecoder``) from latent samples, evaluated on every (latent, step) pair the ELBO asks
+for (``sb3_meta.varibad.vae``).
+
+``PairwiseDecoder.pair_loss`` computes the pairs' loss without materialising them: the first decoder layer is linear
+in (latent, step input), so its two halves are computed once per latent and once per step and added by broadcasting,
+and the rest of the network runs forward and backward chunk by chunk, each chunk small enough to stay in cache, with
+the gradients written in closed form (the loss is a sum of squares, so no graph is kept): the autograd function
+``_PairwiseSquaredError``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from itertools import pairwise
+
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_meta.varibad.buffers import TrialBatch
+from sb3_meta.varibad.layers import embedding
+
+#: Pairs per chunk of the decoder's (latents x decode steps) product: 4096 pairs of 64 floats are 1 MiB, which keeps
+#: a chunk's activations and their gradients within a 2 MiB L2 cache (measured in ``benchmarks/elbo.py``).
+DEFAULT_CHUNK_PAIRS = 4096
+
+
+class _PairwiseSquaredError(th.autograd.Function):
+    """
+    ``sum_{b,i,d} w[b,i,d] * mean_k (f(latent_part[b,i] + step_part[b,i|0,d])_k - target[b,i|0,d,k])^2`` where ``f`` is
+    ReLU followed by the decoder's remaining layers. Forward and backward run together chunk by chunk (the gradient of
+    a sum of squares needs nothing the forward pass does not have at hand), so no (pairs x hidden) tensor outlives its
+    chunk; ``backward`` only scales the stored gradients.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx,
+        latent_part: th.Tensor,  # (B, N, H)
+        step_part: th.Tensor,  # (B, M, D, H), M == 1 (shared by all latents of a trial) or M == N
+        targets: th.Tensor,  # (B, M, D, K)
+        weights: th.Tensor,  # (B, N, D)
+        chunk_pairs: int,
+        *layer_params: th.Tensor,  # weight, bias of each layer after the first
+    ) -> th.Tensor:
+        weights_and_biases = list(zip(layer_params[::2], layer_params[1::2], strict=True))
+        needs_grad = any(ctx.needs_input_grad[:2]) or any(ctx.needs_input_grad[5:])
+        n_trials, n_latents, n_steps = weights.shape
+        shared_steps = step_part.shape[1] == 1
+        scale = 1.0 / targets.shape[-1]
+        loss = latent_part.new_zeros(())
+        grad_latent = th.zeros_like(latent_part) if needs_grad else None
+        grad_step = th.zeros_like(step_part) if needs_grad else None
+        grad_params = [th.zeros_like(param) for param in layer_params] if needs_grad else None
+        block = max(1, chunk_pairs // n_steps)
+        for trial in range(n_trials):
+            for start in range(0, n_latents, block):
+                stop = min(start + block, n_latents)
+                steps = slice(0, 1) if shared_steps else slice(start, stop)
+                pre = latent_part[trial, start:stop, None, :] + step_part[trial, steps]  # (n, D, H)
+                hidden = [th.relu_(pre).view(-1, pre.shape[-1])]  # (n * D, H) each
+                for weight, bias in weights_and_biases[:-1]:
+                    hidden.append(th.relu_(th.addmm(bias, hidden[-1], weight.t())))
+                weight, bias = weights_and_biases[-1]
+                prediction = th.addmm(bias, hidden[-1], weight.t())  # (n * D, K)
+                target = targets[trial, steps].expand(stop - start, -1, -1).reshape(prediction.shape)
+                error = prediction - target
+                pair_weight = weights[trial, start:stop].reshape(-1, 1)
+                weighted_error = error * pair_weight
+                loss += (weighted_error * error).sum() * scale
+                if not needs_grad:
+                    continue
+                grad = weighted_error.mul_(2.0 * scale)  # d loss / d prediction
+                for layer in range(len(weights_and_biases) - 1, -1, -1):
+                    weight = weights_and_biases[layer][0]
+                    grad_params[2 * layer].addmm_(grad.t(), hidden[layer])
+                    grad_params[2 * layer + 1] += grad.sum(0)
+                    # ReLU's gradient from its output: hidden > 0 exactly where the pre-activation was.
+                    grad = th.ops.aten.threshold_backward(grad @ weight, hidden[layer], 0.0)
+                grad = grad.view(stop - start, n_steps, -1)  # (n, D, H)
+                grad_latent[trial, start:stop] = grad.sum(1)
+                if shared_steps:
+                    grad_step[trial, 0] += grad.sum(0)
+                else:
+                    grad_step[trial, start:stop] = grad
+        if needs_grad:
+            ctx.save_for_backward(grad_latent, grad_step, *grad_params)
+        return loss
+
+    @staticmethod
+    def backward(ctx, grad_output: th.Tensor):  # type: ignore[override]
+        grad_latent, grad_step, *grad_params = ctx.saved_tensors
+        return (
+            grad_latent * grad_output,
+            grad_step * grad_output,
+            None,
+            None,
+            None,
+            *(grad * grad_output for grad in grad_params),
+        )
+
+
+class PairwiseDecoder(nn.Module):
+    """
+    An MLP with ReLU on ``(latent, step input)``, evaluated on many (latent, step) pairs. The first layer is split
+    into a latent half (no bias) and a step half, so that ``pair_loss`` computes each half once per latent and once
+    per step.
+
+    :param latent_dim: size of the latent sample
+    :param step_dim: size of the per-step input (see ``step_input``)
+    :param hidden_sizes: hidden layer sizes
+    :param output_dim: size of the prediction
+    """
+
+    def __init__(self, latent_dim: int, step_dim: int, hidden_sizes: Sequence[int], output_dim: int) -> None:
+        super().__init__()
+        hidden_sizes = list(hidden_sizes)
+        if not hidden_sizes or min(hidden_sizes) < 1:
+            raise ValueError(f"Decoder hidden_sizes must be a non-empty list of positive sizes, got {hidden_sizes}")
+        self.latent_input = nn.Linear(latent_dim, hidden_sizes[0], bias=False)
+        self.step_input_layer = nn.Linear(step_dim, hidden_sizes[0])
+        sizes = [*hidden_sizes, output_dim]
+        self.layers = nn.ModuleList(nn.Linear(size_in, size_out) for size_in, size_out in pairwise(sizes))
+
+    def step_input(self, batch: TrialBatch) -> th.Tensor:
+        """:return: ``(T, n_trials, step_dim)`` the decoder's per-step input"""
+        raise NotImplementedError
+
+    def target(self, batch: TrialBatch) -> th.Tensor:
+        """:return: ``(T, n_trials, output_dim)`` what the decoder predicts at each step"""
+        raise NotImplementedError
+
+    def forward(self, latent: th.Tensor, step_input: th.Tensor) -> th.Tensor:
+        """Predictions for broadcastable latents ``(..., latent_dim)`` and step inputs ``(..., step_dim)``."""
+        hidden = self.latent_input(latent) + self.step_input_layer(step_input)
+        for layer in self.layers:
+            hidden = layer(F.relu(hidden))
+        return hidden
+
+    def pair_loss(
+        self,
+        latents: th.Tensor,
+        step_input: th.Tensor,
+        target: th.Tensor,
+        weights: th.Tensor,
+        decode_index: th.Tensor | None = None,
+        chunk_pairs: int = DEFAULT_CHUNK_PAIRS,
+    ) -> th.Tensor:
+        """
+        ``sum_{b,i,d} weights[b,i,d] * mean_k (decoder(latents[b,i], step_input[b,j]) - target[b,j])_k^2`` where ``j``
+        is ``d`` (all steps) or ``decode_index[b,i,d]``.
+
+        :param latents: ``(n_trials, n_latents, latent_dim)``
+        :param step_input: ``(n_trials, T, step_dim)``
+        :param target: ``(n_trials, T, output_dim)``
+        :param weights: ``(n_trials, n_latents, n_decode)`` weight of each pair (0 for padding)
+        :param decode_index: ``(n_trials, n_latents, n_decode)`` steps decoded from each latent; ``None``: all ``T``
+        :param chunk_pairs: pairs per chunk
+        """
+        latent_part = self.latent_input(latents)  # (B, N, H)
+        step_part = self.step_input_layer(step_input)  # (B, T, H)
+        if decode_index is None:
+            step_part, target = step_part[:, None], target[:, None]  # one set of steps shared by every latent
+        else:
+            trials = th.arange(len(decode_index), device=decode_index.device)[:, None, None]
+            step_part, target = step_part[trials, decode_index], target[trials, decode_index]  # (B, N, D, .)
+        params = [tensor for layer in self.layers for tensor in (layer.weight, layer.bias)]
+        return _PairwiseSquaredError.apply(latent_part, step_part, target, weights, chunk_pairs, *params)
+
+
+class RewardDecoder(PairwiseDecoder):
+    """
+    Deterministic reward decoder on (latent sample, embedded next observation [, embedded observation, embedded
+    action]), trained with squared error, as in the VariBAD reference code.
+
+    :param latent_dim: size of the latent sample
+    :param obs_dim: size of the observation
+    :param action_dim: size of the action
+    :param hidden_sizes: hidden layers (64, 32 in the reference code)
+    :param state_embed_dim: size of the observation embedding (32)
+    :param action_embed_dim: size of the action embedding (16)
+    :param input_prev_obs: also feed the observation the step started from
+    :param input_action: also feed the action
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        obs_dim: int,
+        action_dim: int,
+        hidden_sizes: Sequence[int] = (64, 32),
+        state_embed_dim: int = 32,
+        action_embed_dim: int = 16,
+        input_prev_obs: bool = False,
+        input_action: bool = False,
+    ) -> None:
+        step_dim = state_embed_dim * (2 if input_prev_obs else 1) + (action_embed_dim if input_action else 0)
+        super().__init__(latent_dim, step_dim, hidden_sizes, 1)
+        self.input_prev_obs, self.input_action = input_prev_obs, input_action
+        self.state_embedding = embedding(obs_dim, state_embed_dim)
+        self.action_embedding = embedding(action_dim, action_embed_dim) if input_action else None
+
+    def step_input(self, batch: TrialBatch) -> th.Tensor:
+        parts = [self.state_embedding(batch.next_obs)]
+        if self.input_prev_obs:
+            parts.append(self.state_embedding(batch.prev_obs))
+        if self.action_embedding is not None:
+            parts.append(self.action_embedding(batch.actions))
+        return th.cat(parts, dim=-1)
+
+    def target(self, batch: TrialBatch) -> th.Tensor:
+        return batch.rewards
+
+
+class StateDecoder(PairwiseDecoder):
+    """
+    Deterministic transition decoder: predicts the next observation from (latent sample, embedded observation,
+    embedded action), trained with squared error.
+
+    :param latent_dim: size of the latent sample
+    :param obs_dim: size of the observation
+    :param action_dim: size of the action
+    :param hidden_sizes: hidden layers
+    :param state_embed_dim: size of the observation embedding
+    :param action_embed_dim: size of the action embedding
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        obs_dim: int,
+        action_dim: int,
+        hidden_sizes: Sequence[int] = (64, 32),
+        state_embed_dim: int = 32,
+        action_embed_dim: int = 16,
+    ) -> None:
+        super().__init__(latent_dim, state_embed_dim + action_embed_dim, hidden_sizes, obs_dim)
+        self.state_embedding = embedding(obs_dim, state_embed_dim)
+        self.action_embedding = embedding(action_dim, action_embed_dim)
+
+    def step_input(self, batch: TrialBatch) -> th.Tensor:
+        return th.cat([self.state_embedding(batch.prev_obs), self.action_embedding(batch.actions)], dim=-1)
+
+    def target(self, batch: TrialBatch) -> th.Tensor:
+        return batch.next_obs
