@@ -444,7 +444,7 @@ class CountSteps(BaseCallback):
         return True
 
 
-def test_learn_counts_frames_logs_and_round_trips(tmp_path):
+def test_learn_counts_frames_and_continues():
     model = small_model(first_order=True)
     callback = CountSteps()
     model.learn(1600, callback=callback)
@@ -453,13 +453,6 @@ def test_learn_counts_frames_logs_and_round_trips(tmp_path):
     assert model._n_updates == 2
     model.learn(800, reset_num_timesteps=False)
     assert model.num_timesteps == 2400
-
-    obs = np.random.default_rng(0).normal(size=(6, 2)).astype(np.float32)
-    model.save(tmp_path / "maml")
-    loaded = MAML.load(tmp_path / "maml", env=make_meta_vec_env(NAV, n_envs=4, seed=1))
-    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
-    assert (loaded.meta_batch_size, loaded.fast_batch_size, loaded.first_order) == (2, 2, True)
-    loaded.learn(800)
 
 
 def test_logger_records_adaptation_returns(tmp_path):

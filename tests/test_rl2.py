@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_meta.common import evaluate_meta
 from sb3_meta.envs import make_meta_vec_env
-from sb3_meta.rl2 import RL2, RL2Policy
+from sb3_meta.rl2 import RL2
 
 NAV = "sb3_meta/PointNav-v0"
 TRIAL_STEPS = 200  # 2 episodes of 100 steps
@@ -95,32 +95,6 @@ def test_advantages_run_over_the_whole_trial():
     np.testing.assert_allclose(buffer.returns[:TRIAL_STEPS], np.cumsum(rewards[::-1], axis=0)[::-1], rtol=1e-4)
     assert buffer.returns[99, 0] < rewards[99, 0] - 1.0  # the inner episode end at step 99 is no terminal ...
     np.testing.assert_allclose(buffer.returns[199], rewards[199], rtol=1e-6)  # ... the trial end is
-
-
-def test_save_load_round_trip(tmp_path):
-    model = _model(n_steps=100)
-    model.learn(400)
-    model.save(tmp_path / "rl2")
-    loaded = RL2.load(tmp_path / "rl2", env=make_meta_vec_env(NAV, n_envs=2, seed=3, episodes_per_trial=2))
-    assert isinstance(loaded.policy, RL2Policy) and loaded.policy.rnn_type == "gru"
-    env = make_meta_vec_env(NAV, n_envs=2, seed=1, episodes_per_trial=2)
-    obs, states, starts = env.reset(), (None, None), np.ones(2, dtype=bool)
-    for _ in range(150):
-        action, new_state = model.predict(obs, state=states[0], episode_start=starts, deterministic=True)
-        loaded_action, loaded_state = loaded.predict(obs, state=states[1], episode_start=starts, deterministic=True)
-        np.testing.assert_array_equal(action, loaded_action)
-        states = (new_state, loaded_state)
-        obs, _, starts, _ = env.step(action)
-    assert (model.reward_scaler.count, model.reward_scaler.var) == (
-        loaded.reward_scaler.count,
-        loaded.reward_scaler.var,
-    )
-    params = model.get_parameters()
-    fresh = _model(seed=5, n_steps=100)
-    fresh.set_parameters(params)
-    for name, tensor in fresh.get_parameters()["policy"].items():
-        th.testing.assert_close(tensor, params["policy"][name])
-    loaded.learn(200, reset_num_timesteps=False)  # and it trains on after loading
 
 
 def test_predict_with_states():

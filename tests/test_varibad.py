@@ -1,4 +1,4 @@
-"""VariBAD: the posterior's resets, sequence processing, save/load, presets and learning."""
+"""VariBAD: the posterior's resets, sequence processing, presets and learning (save/load: ``test_save_load.py``)."""
 
 import functools
 import inspect
@@ -93,33 +93,6 @@ def test_trials_reach_the_vae_buffer_whole():
     np.testing.assert_array_equal(trial[100, layout.obs], [0.0, 0.0])
     batch = model.vae_buffer.sample(2, np.random.default_rng(0))
     assert batch.decode_mask[:200].all(), "with the inner terminal observations every step is decoded"
-
-
-def test_save_load_round_trip(tmp_path):
-    model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **SMALL)
-    model.learn(2 * model.n_steps * model.n_envs + 1000)
-    params = model.get_parameters()
-    assert {"policy", "vae", "policy.optimizer", "vae_optimizer"} <= set(params)
-    assert not any(key.startswith("vae.") for key in params["policy"])
-    assert params["vae_optimizer"]["state"], "the VAE optimiser has stepped"
-    model.save(tmp_path / "varibad")
-    loaded = VariBAD.load(tmp_path / "varibad", env=short_trials())
-    loaded_params = loaded.get_parameters()
-    for name in ("policy", "vae"):
-        assert params[name].keys() == loaded_params[name].keys()
-        for key, tensor in params[name].items():
-            th.testing.assert_close(loaded_params[name][key], tensor, rtol=0, atol=0, msg=f"{name}.{key}")
-    for name in ("policy.optimizer", "vae_optimizer"):
-        for index, state in params[name]["state"].items():
-            for key, tensor in state.items():
-                th.testing.assert_close(loaded_params[name]["state"][index][key], tensor, rtol=0, atol=0)
-    assert loaded.kl_weight == model.kl_weight and loaded.vae_batch_trials == 4
-    obs = short_trials().reset()
-    starts = np.ones(4, dtype=bool)
-    actions, state = model.predict(obs, episode_start=starts, deterministic=True)
-    loaded_actions, loaded_state = loaded.predict(obs, episode_start=starts, deterministic=True)
-    np.testing.assert_array_equal(actions, loaded_actions)
-    np.testing.assert_array_equal(state[0], loaded_state[0])
 
 
 def test_presets_and_errors():
