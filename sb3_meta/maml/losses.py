@@ -1,6 +1,6 @@
 """
 MAML's losses as functions of the actor's outputs (``OutputLoss``), with their derivatives in closed form, and the
-inner step (``inner_update``) that acting, ``MetaObjective`` and its line search share.
+inner step (``inner_update``) that acting, test-time adaptation and ``MetaObjective``'s line search take.
 
 ``ReinforceLoss`` is the inner loop's policy-gradient loss on one task's episodes (``TaskSamples``);
 ``KLToCurrentLoss`` is the KL to the policy the derivatives are taken at, whose Hessian is TRPO's metric.
