@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.adaptation.callbacks import AdaptationCallback
 from sb3_meta.adaptation.result import AdaptationResult
-from sb3_meta.consistency.metrics import LearningCurve
+from sb3_meta.common.curves import LearningCurve
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
 
 #: The adaptation modes, in the paper's order.

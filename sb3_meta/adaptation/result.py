@@ -1,34 +1,13 @@
-"""``AdaptationResult``: what an adaptation run measured, with a JSON round trip and atomic writes."""
+"""``AdaptationResult``: what an adaptation run measured, with a JSON round trip written atomically."""
 
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import tempfile
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from sb3_meta.consistency.metrics import LearningCurve
-
-
-def write_json_atomic(path: str | pathlib.Path, data: Any) -> None:
-    """
-    Write ``data`` as JSON so that a reader sees the old file or the whole new one, never a part: a temporary file in
-    the same folder, flushed to disk, then renamed over ``path``.
-    """
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "w") as file:
-            json.dump(data, file, indent=1)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        pathlib.Path(temporary).unlink(missing_ok=True)
-        raise
+from sb3_meta.common.curves import LearningCurve, write_json_atomic
 
 
 @dataclass

@@ -21,6 +21,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from sb3_meta.common.curves import write_json_atomic
 from sb3_meta.consistency.study import Job, JobFunction, ResultStore, StudySpec, execute_job, run_job
 
 BACKENDS = ("local", "ray")
@@ -174,8 +175,6 @@ def run_study(
     :param progress_bar: a progress bar across jobs; each job's training shows its own when one worker runs
     :return: the store of the results
     """
-    from sb3_meta.adaptation import write_json_atomic  # see run_job: sb3_meta.adaptation imports this package
-
     root = Path(root)
     store = ResultStore(root)
     write_json_atomic(root / "study.json", spec_summary(spec))

@@ -32,13 +32,13 @@ The last two are flags for the report (``sb3_meta.consistency.report``), not cha
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
+
+from sb3_meta.common.curves import LearningCurve
 
 #: Length of the trailing moving average (paper appendix A).
 SMOOTHING_WINDOW = 5
@@ -49,65 +49,6 @@ RATE_EPSILON = 0.01
 #: Relative tolerance of "learnt nothing" (``improvement_noise``): an improvement over ``R_init`` up to 0.1% of the
 #: returns' magnitude (taken as at least 1) is no learning, whatever standard error the curve carries.
 LEARNT_NOTHING_TOLERANCE = 1e-3
-
-
-@dataclass(frozen=True)
-class LearningCurve:
-    """
-    Evaluation returns along training: ``returns[i]`` was measured after ``frames[i]`` frames.
-
-    :param frames: frames of training before each evaluation, non-decreasing, starting at the first evaluation
-    :param returns: evaluation return at each of those frames
-    :param stderrs: standard error of each of those evaluations (``None``: not recorded); the first one is the noise
-        level of ``R_init`` when the curve is a baseline's
-    """
-
-    frames: tuple[float, ...]
-    returns: tuple[float, ...]
-    stderrs: tuple[float, ...] | None = None
-
-    def __init__(
-        self, frames: Iterable[float], returns: Iterable[float], stderrs: Iterable[float] | None = None
-    ) -> None:
-        frames_t, returns_t = tuple(float(f) for f in frames), tuple(float(r) for r in returns)
-        if len(frames_t) == 0 or len(frames_t) != len(returns_t):
-            raise ValueError(
-                f"A learning curve needs as many frames as returns, at least one; got {len(frames_t)} frames "
-                f"and {len(returns_t)} returns"
-            )
-        if any(later < earlier for earlier, later in itertools.pairwise(frames_t)):
-            raise ValueError(f"Learning-curve frames must be non-decreasing, got {list(frames_t)}")
-        if not all(math.isfinite(value) for value in frames_t + returns_t):
-            raise ValueError("Learning-curve frames and returns must be finite")
-        stderrs_t = None if stderrs is None else tuple(float(s) for s in stderrs)
-        if stderrs_t is not None and (
-            len(stderrs_t) != len(returns_t) or not all(math.isfinite(s) and s >= 0 for s in stderrs_t)
-        ):
-            raise ValueError(
-                f"Learning-curve stderrs must be one finite, non-negative value per return ({len(returns_t)}), "
-                f"got {list(stderrs_t)}"
-            )
-        object.__setattr__(self, "frames", frames_t)
-        object.__setattr__(self, "returns", returns_t)
-        object.__setattr__(self, "stderrs", stderrs_t)
-
-    @classmethod
-    def flat(cls, value: float, budget: float) -> LearningCurve:
-        """The curve of an agent that does not learn (in-context adaptation): ``value`` at frame 0 and at ``budget``."""
-        return cls([0.0, budget], [value, value])
-
-    def to_dict(self) -> dict[str, list[float]]:
-        data = {"frames": list(self.frames), "returns": list(self.returns)}
-        if self.stderrs is not None:
-            data["stderrs"] = list(self.stderrs)
-        return data
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> LearningCurve:
-        return cls(data["frames"], data["returns"], data.get("stderrs"))
-
-    def __len__(self) -> int:
-        return len(self.frames)
 
 
 def smooth(returns: Sequence[float], window: int = SMOOTHING_WINDOW) -> np.ndarray:

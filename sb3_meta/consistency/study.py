@@ -39,6 +39,8 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
+from sb3_meta.adaptation import BestModelCallback, adapt_ood
+from sb3_meta.common.curves import write_json_atomic
 from sb3_meta.envs import check_env_id, make_meta_vec_env, unwrapped_meta_env
 
 #: Registered algorithms: name -> (module, class), imported when first needed.
@@ -572,8 +574,6 @@ class ResultStore:
             return json.load(file)["result"]
 
     def save(self, job: Job, result: Mapping[str, Any]) -> None:
-        from sb3_meta.adaptation import write_json_atomic
-
         write_json_atomic(self.path(job), {"job": job.to_dict(), "result": result})
 
     def records(self) -> Iterable[tuple[Job, dict[str, Any]]]:
@@ -659,10 +659,6 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
     :param store: the study's result store (checkpoint paths)
     :param progress_bar: show the job's training progress bar
     """
-    # Imported here, not above: sb3_meta.adaptation imports this package's metrics, so a module-level import would be
-    # circular once sb3_meta.consistency exports the study.
-    from sb3_meta.adaptation import BestModelCallback, adapt_ood
-
     hyperparams = job.settings["hyperparams"]
     if job.kind == "meta_train":
         assert job.train is not None, f"meta-training job {job.name} has no train condition"

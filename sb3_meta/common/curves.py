@@ -1,0 +1,97 @@
+"""
+Learning curves and atomic JSON files: what adaptation records and the consistency metrics and studies read.
+
+They live below ``adaptation`` and ``consistency`` (DESIGN.md section 2) so that both import them downward: an
+adaptation result holds a ``LearningCurve``, a study stores results with ``write_json_atomic``, and the metrics are
+functions of curves (``sb3_meta.consistency.metrics``, which exports ``LearningCurve`` too).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import pathlib
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class LearningCurve:
+    """
+    Evaluation returns along training: ``returns[i]`` was measured after ``frames[i]`` frames.
+
+    :param frames: frames of training before each evaluation, non-decreasing, starting at the first evaluation
+    :param returns: evaluation return at each of those frames
+    :param stderrs: standard error of each of those evaluations (``None``: not recorded); the first one is the noise
+        level of ``R_init`` when the curve is a baseline's
+    """
+
+    frames: tuple[float, ...]
+    returns: tuple[float, ...]
+    stderrs: tuple[float, ...] | None = None
+
+    def __init__(
+        self, frames: Iterable[float], returns: Iterable[float], stderrs: Iterable[float] | None = None
+    ) -> None:
+        frames_t, returns_t = tuple(float(f) for f in frames), tuple(float(r) for r in returns)
+        if len(frames_t) == 0 or len(frames_t) != len(returns_t):
+            raise ValueError(
+                f"A learning curve needs as many frames as returns, at least one; got {len(frames_t)} frames "
+                f"and {len(returns_t)} returns"
+            )
+        if any(later < earlier for earlier, later in itertools.pairwise(frames_t)):
+            raise ValueError(f"Learning-curve frames must be non-decreasing, got {list(frames_t)}")
+        if not all(math.isfinite(value) for value in frames_t + returns_t):
+            raise ValueError("Learning-curve frames and returns must be finite")
+        stderrs_t = None if stderrs is None else tuple(float(s) for s in stderrs)
+        if stderrs_t is not None and (
+            len(stderrs_t) != len(returns_t) or not all(math.isfinite(s) and s >= 0 for s in stderrs_t)
+        ):
+            raise ValueError(
+                f"Learning-curve stderrs must be one finite, non-negative value per return ({len(returns_t)}), "
+                f"got {list(stderrs_t)}"
+            )
+        object.__setattr__(self, "frames", frames_t)
+        object.__setattr__(self, "returns", returns_t)
+        object.__setattr__(self, "stderrs", stderrs_t)
+
+    @classmethod
+    def flat(cls, value: float, budget: float) -> LearningCurve:
+        """The curve of an agent that does not learn (in-context adaptation): ``value`` at frame 0 and at ``budget``."""
+        return cls([0.0, budget], [value, value])
+
+    def to_dict(self) -> dict[str, list[float]]:
+        data = {"frames": list(self.frames), "returns": list(self.returns)}
+        if self.stderrs is not None:
+            data["stderrs"] = list(self.stderrs)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LearningCurve:
+        return cls(data["frames"], data["returns"], data.get("stderrs"))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def write_json_atomic(path: str | pathlib.Path, data: Any) -> None:
+    """
+    Write ``data`` as JSON so that a reader sees the old file or the whole new one, never a part: a temporary file in
+    the same folder, flushed to disk, then renamed over ``path``.
+    """
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(descriptor, "w") as file:
+            json.dump(data, file, indent=1)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        pathlib.Path(temporary).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,80 @@
+"""The one-way rule of DESIGN.md section 2, read from the code's imports: no module imports from a layer above it."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "sb3_meta"
+#: Layer of each part of the package, bottom first; a module may import its own layer and the ones below.
+#: ``version`` imports nothing from sb3_meta, so that every layer may read it; the package's
+#: ``__init__`` and ``__main__`` face the user and sit at the top with the CLI.
+LAYERS = {
+    "sb3_meta.version": 0,
+    "sb3_meta.envs": 1,
+    "sb3_meta.common": 2,
+    "sb3_meta.rl2": 3,
+    "sb3_meta.varibad": 3,
+    "sb3_meta.maml": 3,
+    "sb3_meta.adaptation": 4,
+    "sb3_meta.consistency": 5,
+    "sb3_meta.cli": 6,
+    "sb3_meta.__main__": 6,
+    "sb3_meta": 6,
+}
+#: The one allowed upward import (DESIGN.md section 2): the algorithms' ``adapt_ood`` delegates to adaptation.
+ALLOWED = {("sb3_meta.common.meta_algorithm", "sb3_meta.adaptation")}
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(path): path for path in sorted(PACKAGE.rglob("*.py"))}
+
+
+def layer(module: str) -> tuple[str, int]:
+    """:return: the part of the package that holds ``module``, and its layer"""
+    part = max((name for name in LAYERS if module == name or module.startswith(name + ".")), key=len)
+    return part, LAYERS[part]
+
+
+def imported_modules(module: str, path: Path) -> set[str]:
+    """:return: the sb3_meta modules that ``module`` imports, at any depth of its code (function-local included)"""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, *([base] if base else [])])
+            # ``from sb3_meta import envs`` imports the subpackage, not the package's __init__.
+            found.update(f"{base}.{alias.name}" if f"{base}.{alias.name}" in MODULES else base for alias in node.names)
+    return {name for name in found if name == "sb3_meta" or name.startswith("sb3_meta.")}
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_module_imports_from_a_layer_above_it(module):
+    part, level = layer(module)
+    upward = []
+    for target in sorted(imported_modules(module, MODULES[module])):
+        target_part, target_level = layer(target)
+        if target_level > level and (module, target_part) not in ALLOWED:
+            upward.append(f"{target} (layer {target_part}, {target_level} > {level})")
+    assert not upward, f"{module} (layer {part}) imports from above it: {', '.join(upward)}"
+
+
+def test_the_allowed_exception_is_still_needed():
+    # An exception nobody uses any more would let a new upward import in unnoticed.
+    for module, target in ALLOWED:
+        assert any(layer(name)[0] == target for name in imported_modules(module, MODULES[module])), (module, target)
+
+
+def test_every_module_has_a_layer():
+    assert all(layer(module) for module in MODULES)
