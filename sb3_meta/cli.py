@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS
+
 
 def _number(text: str) -> int:
     # Budgets are written as 2e6 as often as 2000000.
@@ -96,7 +98,7 @@ def _run_folder_config(model_path: Path) -> tuple[str, str, dict[str, Any]]:
     """:return: (algorithm, env id, hyper-parameters) of a model saved in the rl-zoo logs layout"""
     run = model_path.parent
     configs = list(run.glob("*/config.yml"))
-    if not configs or run.parent.name not in _algorithms():
+    if not configs or run.parent.name not in ALGORITHMS:
         raise SystemExit(
             f"error: {model_path} is not in an rl-zoo logs folder LOGS/ALGO/ENV_N/ (with ENV/config.yml) written by "
             "`sb3-meta train`; give --algo and --env"
@@ -104,12 +106,6 @@ def _run_folder_config(model_path: Path) -> tuple[str, str, dict[str, Any]]:
     hyperparams = yaml.safe_load(configs[0].read_text())
     env_id = configs[0].parent.name.replace("-", "/", 1)
     return run.parent.name, env_id, hyperparams
-
-
-def _algorithms() -> tuple[str, ...]:
-    from sb3_meta.consistency.study import ALGORITHMS
-
-    return tuple(ALGORITHMS)
 
 
 def _load(args: argparse.Namespace) -> tuple[Any, str, dict[str, Any], str]:
@@ -229,8 +225,7 @@ def make_parser() -> argparse.ArgumentParser:
     """:return: the ``sb3-meta`` argument parser"""
     from sb3_meta.consistency.backends import BACKENDS
 
-    algorithms = _algorithms()
-    modes = ("in_context", "gradient", "cmt")
+    algorithms = tuple(ALGORITHMS)
     parser = argparse.ArgumentParser(prog="sb3-meta", description="Meta-RL and out-of-distribution adaptation for SB3")
     commands = parser.add_subparsers(dest="command", required=True)
 
@@ -255,7 +250,7 @@ def make_parser() -> argparse.ArgumentParser:
     command = commands.add_parser("adapt", help="adapt a saved model out of distribution, write the curve as JSON")
     command.add_argument("model", help="a model zip, e.g. logs/rl2/sb3_meta-PointNav-v0_1/best_model.zip")
     command.add_argument("--split", required=True, help="the test split, e.g. right")
-    command.add_argument("--mode", required=True, choices=modes)
+    command.add_argument("--mode", required=True, choices=ADAPTATION_MODES)
     command.add_argument("--budget", required=True, type=_number, help="adaptation frames, e.g. 2e6")
     command.add_argument(
         "--task", default=None, help="the test task for --mode gradient, e.g. [1.0,0.0] (default: drawn from the split)"

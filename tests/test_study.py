@@ -11,11 +11,24 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 import yaml
 
+import sb3_meta
+from sb3_meta.common import make_trial_env
 from sb3_meta.consistency.backends import LocalBackend, StudyError, run_study
-from sb3_meta.consistency.study import Job, ResultStore, StudySpec
+from sb3_meta.consistency.study import Job, ResultStore, StudySpec, algorithm_class
+from sb3_meta.envs import (
+    META_ENVS,
+    Arc,
+    DiscreteChoice,
+    Interval,
+    PointNavVecEnv,
+    make_meta_vec_env,
+    unwrapped_meta_env,
+)
+from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS, ENVS
 
 REPO = Path(__file__).resolve().parents[1]
 ZOO = REPO / "zoo_configs"
@@ -268,3 +281,33 @@ def test_real_jobs_end_to_end(tmp_path):
             assert result["curve"]["frames"][0] == 0 and result["algorithm"] in ("RL2", "MAML")
     report = write_report(tmp_path)
     assert (report / "summary.csv").exists() and (report / "index.html").exists()
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_registered_algorithms(name):
+    entry = ALGORITHMS[name]
+    cls = algorithm_class(name)
+    # The registry's modes are what adapt_ood accepts of the class; the class is the package's export.
+    assert cls.adaptation_modes == entry.modes and set(entry.modes) <= set(ADAPTATION_MODES)
+    assert getattr(sb3_meta, cls.__name__) is cls and cls.__name__ in sb3_meta.__all__
+    assert (ZOO / entry.zoo_file).exists()
+    assert set(entry.method_names) | entry.non_paper_modes <= set(entry.modes)
+
+
+#: The task space of each task family's default split.
+FAMILY_SPACES = {"navigation": Arc, "velocity": Interval, "direction": DiscreteChoice}
+
+
+@pytest.mark.parametrize("env_id", sorted(ENVS))
+def test_registered_envs(env_id):
+    assert set(ENVS) == set(META_ENVS)
+    entry = ENVS[env_id]
+    assert isinstance(unwrapped_meta_env(gym.make(env_id)).task_space, FAMILY_SPACES[entry.task_family])
+    assert isinstance(make_meta_vec_env(env_id), PointNavVecEnv) == entry.native_vec_env
+    env = make_trial_env(env_id, n_envs=1)
+    assert env.get_attr("episodes_per_trial", indices=[0])[0] == entry.episodes_per_trial
+
+
+def test_unknown_env_id_has_no_default_trials():
+    with pytest.raises(ValueError, match=r"Unknown meta-env id 'sb3_meta/Nowhere-v0'; accepted: sb3_meta/PointNav-v0"):
+        make_trial_env("sb3_meta/Nowhere-v0")

@@ -1,10 +1,11 @@
 """Out-of-distribution adaptation of meta-trained models: ``adapt_ood``, its adapter callback and its result."""
 
-from sb3_meta.adaptation.adapt import ADAPTATION_MODES, adapt_ood, check_adaptation_spaces
+from sb3_meta.adaptation.adapt import adapt_ood, check_adaptation_spaces
 from sb3_meta.adaptation.baselines import expert_baseline, init_return, scratch_baseline, untrained_copy
 from sb3_meta.adaptation.callbacks import AdaptationCallback, BestModelCallback
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.registry import ADAPTATION_MODES
 
 __all__ = [
     "ADAPTATION_MODES",

@@ -31,9 +31,8 @@ from sb3_meta.adaptation.callbacks import AdaptationCallback
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import LearningCurve
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
+from sb3_meta.registry import ADAPTATION_MODES
 
-#: The adaptation modes, in the paper's order.
-ADAPTATION_MODES = ("in_context", "gradient", "cmt")
 #: Evaluations over the budget when ``eval_freq`` is not given.
 DEFAULT_EVALUATIONS = 20
 

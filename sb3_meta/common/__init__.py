@@ -2,7 +2,7 @@
 
 from sb3_meta.common.buffers import TrialRolloutBuffer, TrialSequenceSamples
 from sb3_meta.common.callbacks import TrialLoggerCallback
-from sb3_meta.common.env_util import DEFAULT_EPISODES_PER_TRIAL, episodes_per_trial_of, make_trial_env
+from sb3_meta.common.env_util import episodes_per_trial_of, make_trial_env
 from sb3_meta.common.evaluation import evaluate_meta
 from sb3_meta.common.gru import GRU
 from sb3_meta.common.normalization import ReturnScaler
@@ -18,7 +18,6 @@ from sb3_meta.common.recurrent import (
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 
 __all__ = [
-    "DEFAULT_EPISODES_PER_TRIAL",
     "GRU",
     "RecurrentState",
     "RecurrentTrialPolicy",

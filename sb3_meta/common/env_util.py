@@ -17,11 +17,8 @@ from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.envs import META_ENVS, TrialWrapper, make_meta_vec_env, unwrapped_meta_env
-
-#: Inner episodes per trial when building from an env id: 3 for navigation, 2 for MuJoCo, as in the VariBAD reference
-#: code (DESIGN.md section 4).
-DEFAULT_EPISODES_PER_TRIAL: dict[str, int] = {env_id: 3 if "PointNav" in env_id else 2 for env_id in META_ENVS}
+from sb3_meta.envs import TrialWrapper, make_meta_vec_env, unwrapped_meta_env
+from sb3_meta.registry import ENVS, env_entry
 
 
 def episodes_per_trial_of(env: VecEnv | gym.Env) -> int | None:
@@ -44,8 +41,8 @@ def make_trial_env(
     Get a trial env for a context-based algorithm.
 
     :param env: an env id of the suite, a gymnasium meta-env (with or without trials) or a VecEnv of trials
-    :param episodes_per_trial: inner episodes per trial; ``None``: the env's own, or ``DEFAULT_EPISODES_PER_TRIAL``
-        for an env id or an env without trials
+    :param episodes_per_trial: inner episodes per trial; ``None``: the env's own, or its registry entry's
+        (``sb3_meta.registry.ENVS``) for an env id or an env without trials
     :param n_envs: number of envs to build from an env id
     :param seed: seed of the envs built from an env id
     :param env_kwargs: keyword arguments of ``make_meta_vec_env`` for an env id (``split``, ``task``...)
@@ -53,7 +50,7 @@ def make_trial_env(
     """
     if isinstance(env, str):
         if episodes_per_trial is None:
-            episodes_per_trial = DEFAULT_EPISODES_PER_TRIAL.get(env)
+            episodes_per_trial = env_entry(env).episodes_per_trial
         return make_meta_vec_env(
             env, n_envs=n_envs, seed=seed, episodes_per_trial=episodes_per_trial, **(env_kwargs or {})
         )
@@ -75,7 +72,10 @@ def make_trial_env(
     unwrapped_meta_env(env)
     if episodes_per_trial is None:
         env_id = env.spec.id if env.spec is not None else None
-        episodes_per_trial = DEFAULT_EPISODES_PER_TRIAL.get(env_id) if env_id is not None else None
-        if episodes_per_trial is None:
-            raise ValueError(f"Pass episodes_per_trial for an env without trials and without a known id ({env_id!r})")
+        if env_id is None or env_id not in ENVS:
+            raise ValueError(
+                f"Pass episodes_per_trial for an env without trials and without a known id ({env_id!r}); the known "
+                f"ids have a default: {', '.join(ENVS)}"
+            )
+        episodes_per_trial = ENVS[env_id].episodes_per_trial
     return Monitor(TrialWrapper(env, episodes_per_trial))

@@ -18,6 +18,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import evaluate_meta
+from sb3_meta.registry import ADAPTATION_MODES
 
 if TYPE_CHECKING:
     from sb3_meta.adaptation import AdaptationResult
@@ -30,10 +31,11 @@ class MetaAlgorithmMixin:
     """
     Mixin for sb3-meta algorithms.
 
-    Subclasses may override ``adaptation_modes`` (the modes ``adapt_ood`` accepts).
+    ``adaptation_modes`` are the modes ``adapt_ood`` accepts: those of the algorithm's entry in ``sb3_meta.registry``
+    (every mode, for each algorithm so far; a test holds the two equal).
     """
 
-    adaptation_modes: ClassVar[tuple[str, ...]] = ("in_context", "gradient", "cmt")
+    adaptation_modes: ClassVar[tuple[str, ...]] = ADAPTATION_MODES
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

@@ -17,9 +17,10 @@ What the means leave out, and count in the tables:
   scores and stay in the score means. ``pairs.csv`` keeps every value with its flags.
 
 The tables, heatmaps and curves show the paper's rows; ``MAML-frozen`` (MAML's ``in_context`` mode: the meta-learned
-initialisation evaluated with its meta-test inner steps, no test-time training) is not one of them (``NOT_PAPER_ROWS``)
-and is shown only when asked for (``write_report(..., paper_rows_only=False)``); the paper's "MAML" of Table 1 adapts
-with its own inner-loop steps on the test task, our ``gradient`` mode (DESIGN.md section 6).
+initialisation evaluated with its meta-test inner steps, no test-time training) is not one of them (its registry
+entry's ``non_paper_modes``, ``sb3_meta.registry``) and is shown only when asked for (``write_report(...,
+paper_rows_only=False)``); the paper's "MAML" of Table 1 adapts with its own inner-loop steps on the test task, our
+``gradient`` mode (DESIGN.md section 6).
 
 Files written under the study folder (``report/`` by default)::
 
@@ -55,25 +56,22 @@ from sb3_meta.consistency.metrics import (
     peak_return,
     summarize,
 )
-from sb3_meta.consistency.study import MULTI_TASK_MODES, Condition, Job, ResultStore
+from sb3_meta.consistency.study import Condition, Job, ResultStore
+from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
 
 METRICS = ("score", "rate")
 #: Flags of a pair (``metrics.never_above_init``, ``metrics.fast_without_gain``): columns of ``pairs.csv``.
 FLAGS = ("never_above_init", "fast_without_gain")
-ALGORITHM_NAMES = {"maml": "MAML", "rl2": "RL²", "varibad": "VariBAD"}
-MODE_NAMES = {"in_context": "default", "gradient": "GA", "cmt": "CMT"}
-#: Names that differ from ALGORITHM-MODE: the paper's "MAML" (Table 1) adapts with its own inner-loop steps (our
-#: ``gradient``); MAML's ``in_context`` keeps the meta-learned initialisation frozen across the budget.
-METHOD_NAMES = {("maml", "gradient"): "MAML", ("maml", "in_context"): "MAML-frozen"}
-#: (algorithm, mode) that are no row of the paper's tables, shown only when asked for.
-NOT_PAPER_ROWS = frozenset({("maml", "in_context")})
 
 
 def method_name(algorithm: str, mode: str) -> str:
-    """The paper's name of an algorithm in a mode: ``RL²-GA``, ``VariBAD-default``, ``MAML``, ``MAML-CMT``..."""
-    return METHOD_NAMES.get(
-        (algorithm, mode), f"{ALGORITHM_NAMES.get(algorithm, algorithm)}-{MODE_NAMES.get(mode, mode)}"
-    )
+    """The paper's name of an algorithm in a mode (``sb3_meta.registry.AlgorithmEntry.method_name``): ``RL²-GA``..."""
+    return algorithm_entry(algorithm).method_name(mode)
+
+
+def paper_row(algorithm: str, mode: str) -> bool:
+    """Whether an algorithm in a mode is a row of the paper's tables (the registry's ``non_paper_modes`` are not)."""
+    return mode not in algorithm_entry(algorithm).non_paper_modes
 
 
 def setting_of(mode: str) -> str:
@@ -337,8 +335,8 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
 
     :param root: the study's output folder (``results/``, ``study.json``)
     :param out: where to write (``None``: ``ROOT/report``)
-    :param paper_rows_only: tables, heatmaps and curves show only the paper's rows, leaving out ``NOT_PAPER_ROWS``
-        (MAML-frozen); ``pairs.csv`` has every pair either way
+    :param paper_rows_only: tables, heatmaps and curves show only the paper's rows, leaving out the registry's
+        ``non_paper_modes`` (MAML-frozen); ``pairs.csv`` has every pair either way
     :return: the report folder (its ``index.html`` links the rest)
     """
     root = Path(root)
@@ -360,7 +358,7 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
     layout = {"train": train, "test": test, "with_env": with_env}
     order = [(algorithm, mode) for algorithm, modes in study["algorithms"].items() for mode in modes]
     if paper_rows_only:
-        order = [method for method in order if method not in NOT_PAPER_ROWS]
+        order = [(algorithm, mode) for algorithm, mode in order if paper_row(algorithm, mode)]
     rows = summary_rows(values, order)
 
     markdown = summary_markdown(study["name"], rows)

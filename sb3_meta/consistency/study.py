@@ -42,25 +42,8 @@ import yaml
 from sb3_meta.adaptation import BestModelCallback, adapt_ood
 from sb3_meta.common.curves import write_json_atomic
 from sb3_meta.envs import check_env_id, make_meta_vec_env, unwrapped_meta_env
+from sb3_meta.registry import MULTI_TASK_MODES, SINGLE_TASK_MODES, algorithm_entry
 
-#: Registered algorithms: name -> (module, class), imported when first needed.
-ALGORITHMS: dict[str, tuple[str, str]] = {
-    "rl2": ("sb3_meta.rl2", "RL2"),
-    "varibad": ("sb3_meta.varibad", "VariBAD"),
-    "maml": ("sb3_meta.maml", "MAML"),
-}
-#: Adaptation modes of each algorithm (DESIGN.md section 5). MAML's ``in_context`` evaluates the frozen meta-learned
-#: initialisation with its meta-test inner steps ("MAML-frozen", no row of the paper's tables); the paper's "MAML"
-#: keeps taking inner-loop steps on the test task: ``gradient``.
-ALGORITHM_MODES: dict[str, tuple[str, ...]] = {
-    "rl2": ("in_context", "gradient", "cmt"),
-    "varibad": ("in_context", "gradient", "cmt"),
-    "maml": ("in_context", "gradient", "cmt"),
-}
-#: Modes of the single-task setting, compared with the expert baseline on single test tasks.
-SINGLE_TASK_MODES = ("in_context", "gradient")
-#: Modes of the multi-task setting, compared with meta-learning from scratch on the test split.
-MULTI_TASK_MODES = ("cmt",)
 JOB_KINDS = ("meta_train", "expert", "scratch", "adapt")
 #: Keys of an rl-zoo hyper-parameter entry that describe the envs rather than the algorithm.
 ENV_KEYS = ("n_envs", "env_kwargs", "episodes_per_trial")
@@ -69,10 +52,11 @@ ZOO_KEYS = ("n_timesteps", "policy")
 
 
 def algorithm_class(name: str) -> type[Any]:
-    """:return: the class of a registered algorithm (``ALGORITHMS``); ``ValueError`` naming the accepted ones"""
-    if name not in ALGORITHMS:
-        raise ValueError(f"Unknown algorithm {name!r}; accepted: {', '.join(ALGORITHMS)}")
-    module, class_name = ALGORITHMS[name]
+    """
+    :param name: a registered algorithm (``sb3_meta.registry.ALGORITHMS``)
+    :return: its class, imported from its entry's ``class_path``; ``ValueError`` naming the accepted names
+    """
+    module, class_name = algorithm_entry(name).class_path.split(":")
     return getattr(importlib.import_module(module), class_name)
 
 
@@ -184,7 +168,7 @@ class AlgorithmSpec:
     """
     One algorithm of a study.
 
-    :param name: a registered algorithm (``ALGORITHMS``)
+    :param name: a registered algorithm (``sb3_meta.registry.ALGORITHMS``)
     :param modes: its adaptation modes in this study
     :param meta_train_budget: frames of meta-training
     :param adaptation_budget: frames of single-task adaptation (``gradient`` mode and the expert baseline)
@@ -429,18 +413,17 @@ def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir:
     overrides = data.get("hyperparams") or {}
     parsed = []
     for name, options in algorithms.items():
-        if name not in ALGORITHMS:
-            raise ValueError(f"Unknown algorithm {name!r}; accepted: {', '.join(ALGORITHMS)}")
+        entry = algorithm_entry(name)
         options = options or {}
         unknown = set(options) - {"modes", "budgets"}
         if unknown:
             raise ValueError(f"Unknown keys {sorted(unknown)} for algorithm {name!r}; accepted: modes, budgets")
-        modes = options.get("modes", list(ALGORITHM_MODES[name]))
+        modes = options.get("modes", list(entry.modes))
         if isinstance(modes, str) or not modes:
             raise ValueError(f"modes of {name!r} must be a non-empty list, got {modes!r}")
         for mode in modes:
-            if mode not in ALGORITHM_MODES[name]:
-                raise ValueError(f"Unknown mode {mode!r} for {name!r}; accepted: {', '.join(ALGORITHM_MODES[name])}")
+            if mode not in entry.modes:
+                raise ValueError(f"Unknown mode {mode!r} for {name!r}; accepted: {', '.join(entry.modes)}")
         resolved = {}
         for key, attribute in _BUDGET_KEYS.items():
             value = (options.get("budgets") or {}).get(key, budgets.get(key))
@@ -452,9 +435,9 @@ def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir:
             raise ValueError(f"Unknown budgets {sorted(unknown_budgets)}; accepted: {', '.join(_BUDGET_KEYS)}")
         hyperparams = {}
         for env_id in env_ids:
-            entry = load_zoo_hyperparams(zoo_dir / f"{name}.yml", env_id)
-            entry.update(copy.deepcopy((overrides.get(name) or {}).get(env_id, {})))
-            hyperparams[env_id] = entry
+            zoo_entry = load_zoo_hyperparams(zoo_dir / entry.zoo_file, env_id)
+            zoo_entry.update(copy.deepcopy((overrides.get(name) or {}).get(env_id, {})))
+            hyperparams[env_id] = zoo_entry
         parsed.append(AlgorithmSpec(name, tuple(modes), hyperparams=hyperparams, **resolved))
     return tuple(parsed)
 
@@ -634,7 +617,7 @@ def make_model(algorithm: str, hyperparams: Mapping[str, Any], env: Any, seed: i
     """
     A freshly initialised model from an rl-zoo entry: ``policy`` and the algorithm's arguments (env keys left out).
 
-    :param algorithm: a registered algorithm
+    :param algorithm: a registered algorithm (``sb3_meta.registry.ALGORITHMS``)
     :param hyperparams: the rl-zoo entry
     :param env: the env to train on
     :param seed: the model's seed

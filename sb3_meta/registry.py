@@ -1,0 +1,111 @@
+"""
+The registry: which algorithms, adaptation modes and meta-envs exist, and what the rest of the package needs to know
+about each. Adding an algorithm or an env is one entry here (``docs/contributing.md`` says what else it needs).
+
+- ``ALGORITHMS``: per algorithm name (the CLI's ``--algo``, a study's ``algorithms`` key), its class as an import
+  path, its adaptation modes, its display name and the paper's names of its modes, and its rl-zoo file.
+- ``ENVS``: per meta-env id, its task family, its default inner episodes per trial and whether ``make_meta_vec_env``
+  builds it natively vectorised.
+
+Where it sits: below everything (it imports nothing from sb3_meta), so that every layer reads it downward, from
+``common`` (the default episodes per trial) to the CLI. The algorithms are named by import path rather than imported,
+as gymnasium's registry names entry points: importing their classes would put the registry above the algorithms, out
+of ``common``'s reach. The layers above the algorithms resolve the path
+(``sb3_meta.consistency.study.algorithm_class``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+#: The adaptation modes, in the paper's order (DESIGN.md section 5).
+ADAPTATION_MODES = ("in_context", "gradient", "cmt")
+#: Modes of the single-task setting, compared with the expert baseline on single test tasks.
+SINGLE_TASK_MODES = ("in_context", "gradient")
+#: Modes of the multi-task setting, compared with meta-learning from scratch on the test split.
+MULTI_TASK_MODES = ("cmt",)
+#: The paper's names of the modes: an algorithm's row is ``NAME-MODE`` (``RL²-GA``) unless its entry names it.
+MODE_NAMES = {"in_context": "default", "gradient": "GA", "cmt": "CMT"}
+
+
+@dataclass(frozen=True)
+class AlgorithmEntry:
+    """
+    What the package knows of one algorithm.
+
+    :param class_path: ``"module:Class"`` of the algorithm (a ``MetaAlgorithmMixin`` subclass)
+    :param display_name: its name in reports, as the paper writes it
+    :param zoo_file: its rl-zoo hyper-parameter file, in ``zoo_configs/`` (or a study's ``zoo_config`` folder)
+    :param modes: the adaptation modes it supports, in ``ADAPTATION_MODES`` order; the class's ``adaptation_modes``
+    :param method_names: per mode, the paper's name where it is not ``display_name-MODE_NAMES[mode]``
+    :param non_paper_modes: modes that are no row of the paper's tables, shown in reports only when asked for
+    """
+
+    class_path: str
+    display_name: str
+    zoo_file: str
+    modes: tuple[str, ...] = ADAPTATION_MODES
+    method_names: Mapping[str, str] = field(default_factory=dict)
+    non_paper_modes: frozenset[str] = frozenset()
+
+    def method_name(self, mode: str) -> str:
+        """The paper's name of this algorithm in ``mode``: ``RL²-GA``, ``VariBAD-default``, ``MAML``, ``MAML-CMT``..."""
+        return self.method_names.get(mode, f"{self.display_name}-{MODE_NAMES.get(mode, mode)}")
+
+
+@dataclass(frozen=True)
+class EnvEntry:
+    """
+    What the package knows of one meta-env id, besides its gymnasium registration (``sb3_meta.envs.META_ENVS``).
+
+    :param task_family: what a task is: ``"navigation"`` (a goal on the unit circle), ``"velocity"`` (a target
+        speed) or ``"direction"`` (forward or backward)
+    :param episodes_per_trial: inner episodes per trial of the context-based algorithms when the env is built from its
+        id (``sb3_meta.common.make_trial_env``)
+    :param native_vec_env: ``make_meta_vec_env`` builds it as one numpy VecEnv (``PointNavVecEnv``) when unpadded
+    """
+
+    task_family: str
+    episodes_per_trial: int
+    native_vec_env: bool = False
+
+
+#: Algorithm name -> entry. MAML's ``in_context`` evaluates the frozen meta-learned initialisation with its meta-test
+#: inner steps ("MAML-frozen", no row of the paper's tables); the paper's "MAML" keeps taking inner-loop steps on the
+#: test task: our ``gradient`` (DESIGN.md section 6).
+ALGORITHMS: dict[str, AlgorithmEntry] = {
+    "rl2": AlgorithmEntry("sb3_meta.rl2:RL2", "RL²", "rl2.yml"),
+    "varibad": AlgorithmEntry("sb3_meta.varibad:VariBAD", "VariBAD", "varibad.yml"),
+    "maml": AlgorithmEntry(
+        "sb3_meta.maml:MAML",
+        "MAML",
+        "maml.yml",
+        method_names={"gradient": "MAML", "in_context": "MAML-frozen"},
+        non_paper_modes=frozenset({"in_context"}),
+    ),
+}
+
+#: Meta-env id -> entry. Trials of 3 episodes for navigation and 2 for MuJoCo, as in the VariBAD reference code
+#: (DESIGN.md section 4).
+ENVS: dict[str, EnvEntry] = {
+    "sb3_meta/PointNav-v0": EnvEntry("navigation", episodes_per_trial=3, native_vec_env=True),
+    "sb3_meta/SparsePointNav-v0": EnvEntry("navigation", episodes_per_trial=3, native_vec_env=True),
+    "sb3_meta/HalfCheetahVel-v0": EnvEntry("velocity", episodes_per_trial=2),
+    "sb3_meta/HalfCheetahDir-v0": EnvEntry("direction", episodes_per_trial=2),
+    "sb3_meta/AntDir-v0": EnvEntry("direction", episodes_per_trial=2),
+}
+
+
+def algorithm_entry(name: str) -> AlgorithmEntry:
+    """:return: the entry of a registered algorithm; ``ValueError`` naming the accepted ones"""
+    if name not in ALGORITHMS:
+        raise ValueError(f"Unknown algorithm {name!r}; accepted: {', '.join(ALGORITHMS)}")
+    return ALGORITHMS[name]
+
+
+def env_entry(env_id: str) -> EnvEntry:
+    """:return: the entry of a registered meta-env id; ``ValueError`` naming the accepted ones"""
+    if env_id not in ENVS:
+        raise ValueError(f"Unknown meta-env id {env_id!r}; accepted: {', '.join(ENVS)}")
+    return ENVS[env_id]
