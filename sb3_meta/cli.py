@@ -21,7 +21,17 @@ from typing import Any
 
 import numpy as np
 import yaml
+from stable_baselines3.common.evaluation import evaluate_policy
 
+from sb3_meta.adaptation import BestModelCallback, adapt_ood
+from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.evaluation import evaluate_meta
+from sb3_meta.consistency.backends import BACKENDS, run_study
+from sb3_meta.consistency.jobs import Condition
+from sb3_meta.consistency.report import write_report
+from sb3_meta.consistency.spec import StudySpec
+from sb3_meta.consistency.zoo import algorithm_class, load_zoo_hyperparams, make_env, make_model
+from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS
 
 
@@ -58,9 +68,6 @@ def _next_run_folder(log_root: Path, env_name: str) -> Path:
 
 def train(args: argparse.Namespace) -> Path:
     """Train one model from a zoo config into the rl-zoo logs layout; :return: its run folder"""
-    from sb3_meta.adaptation import BestModelCallback
-    from sb3_meta.consistency.study import Condition, Job, load_zoo_hyperparams, make_env, make_model
-
     hyperparams = load_zoo_hyperparams(args.conf, args.env)
     env_kwargs = {**(hyperparams.get("env_kwargs") or {}), **_key_values(args.env_kwargs)}
     split = env_kwargs.pop("split", None)
@@ -70,11 +77,9 @@ def train(args: argparse.Namespace) -> Path:
         hyperparams[item] = value
     budget = args.n_timesteps or int(float(hyperparams["n_timesteps"]))
     hyperparams["n_timesteps"] = budget
-    # A Job describes the env building exactly as the study does; split None is the env's default split.
-    job = Job("meta_train", args.algo, args.seed, budget, {"hyperparams": hyperparams, "pad_to": args.pad_to})
-    condition = Condition(args.env, split)
-    env = make_env(job, condition, args.seed, task=task)
-    eval_env = make_env(job, condition, args.seed + 10_000, task=task)
+    # The envs are built as the study builds them; split None is the env's default split.
+    env = make_env(hyperparams, args.env, split, args.seed, task, args.pad_to)
+    eval_env = make_env(hyperparams, args.env, split, args.seed + 10_000, task, args.pad_to)
     model = make_model(args.algo, hyperparams, env, args.seed, verbose=args.verbose)
     env_name = env_folder_name(args.env)
     run = _next_run_folder(Path(args.log_folder) / args.algo, env_name)
@@ -109,8 +114,6 @@ def _run_folder_config(model_path: Path) -> tuple[str, str, dict[str, Any]]:
 
 
 def _load(args: argparse.Namespace) -> tuple[Any, str, dict[str, Any], str]:
-    from sb3_meta.consistency.study import algorithm_class
-
     path = Path(args.model)
     if not path.exists():
         raise SystemExit(f"error: no model file {path}")
@@ -125,15 +128,10 @@ def _load(args: argparse.Namespace) -> tuple[Any, str, dict[str, Any], str]:
 
 def adapt(args: argparse.Namespace) -> dict[str, Any]:
     """Adapt a saved model out of distribution and write the ``AdaptationResult`` as JSON."""
-    from sb3_meta.adaptation import adapt_ood, write_json_atomic
-    from sb3_meta.envs import make_meta_vec_env
-
     cls, env_id, hyperparams, _ = _load(args)
     task = yaml.safe_load(args.task) if args.task else None
     if task is None and args.mode == "gradient":
         # Gradient adaptation needs one task: draw it from the test split, as a study does.
-        from sb3_meta.consistency.study import Condition
-
         space = Condition(env_id, args.split).task_space()
         task = [float(x) for x in space.sample(np.random.default_rng(args.seed))]
         print(f"Test task drawn from split {args.split!r} with seed {args.seed}: {task}")
@@ -169,10 +167,6 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
 
 def study(args: argparse.Namespace) -> Path:
     """Run a study spec (resuming a previous run in the same folder), then write and print its report."""
-    from sb3_meta.consistency.backends import run_study
-    from sb3_meta.consistency.report import write_report
-    from sb3_meta.consistency.study import StudySpec
-
     spec = StudySpec.from_yaml(args.spec)
     out = Path(args.output or Path("runs") / spec.name)
     print(f"Study {spec.name}: {len(spec.jobs())} jobs, results under {out}")
@@ -187,8 +181,6 @@ def study(args: argparse.Namespace) -> Path:
 
 def report(args: argparse.Namespace) -> Path:
     """Write the report of a study folder and print its summary."""
-    from sb3_meta.consistency.report import write_report
-
     folder = write_report(args.folder, args.output, paper_rows_only=not args.all_rows)
     print((folder / "summary.md").read_text())
     print(f"Report: {folder / 'index.html'}")
@@ -197,11 +189,6 @@ def report(args: argparse.Namespace) -> Path:
 
 def enjoy(args: argparse.Namespace) -> Any:
     """Run a saved model on a split and print the mean return of each episode index within a trial."""
-    from stable_baselines3.common.evaluation import evaluate_policy
-
-    from sb3_meta.common.evaluation import evaluate_meta
-    from sb3_meta.envs import make_meta_vec_env
-
     cls, env_id, hyperparams, _ = _load(args)
     episodes_per_trial = hyperparams.get("episodes_per_trial")
     env = make_meta_vec_env(
@@ -223,8 +210,6 @@ def enjoy(args: argparse.Namespace) -> Any:
 
 def make_parser() -> argparse.ArgumentParser:
     """:return: the ``sb3-meta`` argument parser"""
-    from sb3_meta.consistency.backends import BACKENDS
-
     algorithms = tuple(ALGORITHMS)
     parser = argparse.ArgumentParser(prog="sb3-meta", description="Meta-RL and out-of-distribution adaptation for SB3")
     commands = parser.add_subparsers(dest="command", required=True)

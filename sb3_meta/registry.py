@@ -10,8 +10,7 @@ about each. Adding an algorithm or an env is one entry here (``docs/contributing
 Where it sits: below everything (it imports nothing from sb3_meta), so that every layer reads it downward, from
 ``common`` (the default episodes per trial) to the CLI. The algorithms are named by import path rather than imported,
 as gymnasium's registry names entry points: importing their classes would put the registry above the algorithms, out
-of ``common``'s reach. The layers above the algorithms resolve the path
-(``sb3_meta.consistency.study.algorithm_class``).
+of ``common``'s reach. The layers above the algorithms resolve the path (``sb3_meta.consistency.zoo.algorithm_class``).
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Practical consistency: the metrics, studies over train x test grids, their backends and reports."""
 
 from sb3_meta.consistency.backends import LocalBackend, RayBackend, StudyError, run_study
+from sb3_meta.consistency.jobs import Condition, Job, ResultStore
 from sb3_meta.consistency.metrics import (
     LearningCurve,
     Summary,
@@ -12,7 +13,7 @@ from sb3_meta.consistency.metrics import (
     time_to_peak,
 )
 from sb3_meta.consistency.report import write_report
-from sb3_meta.consistency.study import Condition, Job, ResultStore, StudySpec
+from sb3_meta.consistency.spec import StudySpec
 
 __all__ = [
     "Condition",

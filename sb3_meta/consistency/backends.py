@@ -19,10 +19,12 @@ from concurrent.futures import wait as wait_futures
 from pathlib import Path
 from typing import Any
 
+import torch
 from tqdm.auto import tqdm
 
 from sb3_meta.common.curves import write_json_atomic
-from sb3_meta.consistency.study import Job, JobFunction, ResultStore, StudySpec, execute_job, run_job
+from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, execute_job, run_job
+from sb3_meta.consistency.spec import StudySpec
 
 BACKENDS = ("local", "ray")
 
@@ -61,8 +63,6 @@ class Backend(ABC):
 
 
 def _init_worker() -> None:
-    import torch
-
     torch.set_num_threads(1)
 
 

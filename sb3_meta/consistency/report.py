@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_meta.consistency.jobs import Condition, Job, ResultStore
 from sb3_meta.consistency.metrics import (
     LearningCurve,
     consistency_rate,
@@ -56,7 +57,6 @@ from sb3_meta.consistency.metrics import (
     peak_return,
     summarize,
 )
-from sb3_meta.consistency.study import Condition, Job, ResultStore
 from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
 
 METRICS = ("score", "rate")

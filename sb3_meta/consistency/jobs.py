@@ -1,0 +1,284 @@
+"""
+The jobs of a study (``sb3_meta.consistency.study`` describes the protocol): the conditions they run on, the jobs
+themselves, the store of their results, and ``run_job``, which runs one.
+
+- ``Condition``: a task distribution, an env id and a split.
+- ``Job``: one unit of work, identified by a hash of its whole configuration.
+- ``ResultStore``: ``ROOT/results/KIND/NAME.json``, written atomically, and the meta-trained checkpoints.
+- ``run_job``: meta-trains, or runs ``adapt_ood`` for a baseline or an adaptation; ``execute_job`` runs it in a
+  worker and stores the result.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import tempfile
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_meta.adaptation import BestModelCallback, adapt_ood
+from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
+from sb3_meta.envs import unwrapped_meta_env
+
+JOB_KINDS = ("meta_train", "expert", "scratch", "adapt")
+
+
+@dataclass(frozen=True)
+class Condition:
+    """
+    A task distribution: a split of a meta-env.
+
+    :param env_id: a meta-env id of the suite
+    :param split: a split of that env (a name such as ``"left"`` or an explicit range ``"[0.5,1.5]"``)
+    """
+
+    env_id: str
+    split: str
+
+    def label(self, with_env: bool) -> str:
+        """:return: the split, prefixed by the env's short name when a grid spans several envs"""
+        if not with_env:
+            return self.split
+        return f"{self.env_id.split('/')[-1].removesuffix('-v0')}:{self.split}"
+
+    def task_space(self) -> Any:
+        """:return: the task space of the split (raises for an unknown split)"""
+        env = gym.make(self.env_id, split=self.split)
+        space = unwrapped_meta_env(env).task_space
+        env.close()
+        return space
+
+    def to_dict(self) -> dict[str, str]:
+        return {"env_id": self.env_id, "split": self.split}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Condition:
+        return cls(data["env_id"], data["split"])
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.]+", "_", text).strip("_")
+
+
+@dataclass(frozen=True, eq=False)
+class Job:
+    """
+    One unit of work of a study; its ``key`` (a hash of ``to_dict()``) identifies its result.
+
+    :param kind: one of ``JOB_KINDS``
+    :param algorithm: the algorithm's name
+    :param seed: the seed of the model and its envs
+    :param budget: frames of training or adaptation
+    :param settings: hyper-parameters (rl-zoo entry of the env trained on), evaluation settings, padding
+    :param train: the meta-training condition (``meta_train`` and ``adapt`` jobs)
+    :param test: the test condition (``expert``, ``scratch`` and ``adapt`` jobs)
+    :param mode: the adaptation mode (``adapt`` jobs)
+    :param task: the single test task (``expert`` jobs and single-task ``adapt`` jobs)
+    :param parent: name of the ``meta_train`` job whose checkpoint an ``adapt`` job starts from
+    """
+
+    kind: str
+    algorithm: str
+    seed: int
+    budget: int
+    settings: Mapping[str, Any]
+    train: Condition | None = None
+    test: Condition | None = None
+    mode: str | None = None
+    task: Sequence[float] | None = None
+    parent: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "algorithm": self.algorithm,
+            "seed": self.seed,
+            "budget": self.budget,
+            "settings": self.settings,
+            "train": None if self.train is None else self.train.to_dict(),
+            "test": None if self.test is None else self.test.to_dict(),
+            "mode": self.mode,
+            "task": None if self.task is None else list(self.task),
+            "parent": self.parent,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Job:
+        return cls(
+            kind=data["kind"],
+            algorithm=data["algorithm"],
+            seed=data["seed"],
+            budget=data["budget"],
+            settings=data["settings"],
+            train=None if data["train"] is None else Condition.from_dict(data["train"]),
+            test=None if data["test"] is None else Condition.from_dict(data["test"]),
+            mode=data["mode"],
+            task=data["task"],
+            parent=data["parent"],
+        )
+
+    @property
+    def key(self) -> str:
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+    @property
+    def name(self) -> str:
+        """A readable file name: what the job is, then its key."""
+        parts = [self.algorithm]
+        if self.mode is not None:
+            parts.append(self.mode)
+        if self.train is not None:
+            parts.append(f"{self.train.env_id.split('/')[-1]}-{self.train.split}")
+        if self.test is not None:
+            parts.append(f"to-{self.test.env_id.split('/')[-1]}-{self.test.split}")
+        parts.append(f"s{self.seed}")
+        return f"{_slug('-'.join(parts))}-{self.key}"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Job) and self.key == other.key
+
+    def __hash__(self) -> int:
+        return hash(self.key)
+
+    def __repr__(self) -> str:
+        return f"Job({self.kind}: {self.name})"
+
+
+class ResultStore:
+    """
+    The results of a study's jobs: ``ROOT/results/KIND/NAME.json`` with ``{"job": ..., "result": ...}``, and the
+    meta-trained checkpoints ``ROOT/checkpoints/NAME.zip``.
+
+    :param root: the study's output folder
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+
+    def path(self, job: Job) -> Path:
+        return self.root / "results" / job.kind / f"{job.name}.json"
+
+    def checkpoint(self, name: str) -> Path:
+        """:return: where the checkpoint of the ``meta_train`` job of this name lives"""
+        return self.root / "checkpoints" / f"{name}.zip"
+
+    def has(self, job: Job) -> bool:
+        return self.path(job).exists()
+
+    def load(self, job: Job) -> dict[str, Any]:
+        with open(self.path(job)) as file:
+            return json.load(file)["result"]
+
+    def save(self, job: Job, result: Mapping[str, Any]) -> None:
+        write_json_atomic(self.path(job), {"job": job.to_dict(), "result": result})
+
+    def records(self) -> Iterable[tuple[Job, dict[str, Any]]]:
+        """:return: every stored (job, result), in file-name order"""
+        for path in sorted((self.root / "results").glob("*/*.json")):
+            with open(path) as file:
+                record = json.load(file)
+            yield Job.from_dict(record["job"]), record["result"]
+
+
+#: A job function: runs one job and returns its JSON-safe result; the store gives it the checkpoint paths.
+JobFunction = Callable[[Job, ResultStore, bool], dict[str, Any]]
+
+
+def job_env(job: Job, condition: Condition, seed: int, task: Sequence[float] | None = None) -> VecEnv:
+    """
+    The vectorised env of a job, from its rl-zoo settings and padding (``sb3_meta.consistency.zoo.make_env``).
+
+    :param job: the job (its settings give the env options and the padding)
+    :param condition: the env id and split
+    :param seed: seed of the envs
+    :param task: pin every env to this task (a single-task env)
+    """
+    return make_env(job.settings["hyperparams"], condition.env_id, condition.split, seed, task, job.settings["pad_to"])
+
+
+def _eval_freq(job: Job) -> int:
+    return max(1, job.budget // job.settings["n_evaluations"])
+
+
+def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[str, Any]:
+    """
+    The study's job function: meta-trains, or runs ``adapt_ood`` (``sb3_meta.adaptation``) for a baseline or an
+    adaptation, and returns the JSON-safe result.
+
+    :param job: the job
+    :param store: the study's result store (checkpoint paths)
+    :param progress_bar: show the job's training progress bar
+    """
+    hyperparams = job.settings["hyperparams"]
+    if job.kind == "meta_train":
+        assert job.train is not None, f"meta-training job {job.name} has no train condition"
+        env = job_env(job, job.train, job.seed)
+        eval_env = job_env(job, job.train, job.seed + 10_000)
+        model = make_model(job.algorithm, hyperparams, env, job.seed)
+        checkpoint = store.checkpoint(job.name)
+        store.root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=store.root, prefix=".train-") as folder:
+            callback = BestModelCallback(
+                eval_env, eval_freq=_eval_freq(job), save_path=folder, n_eval_trials=job.settings["n_eval_trials"]
+            )
+            model.learn(job.budget, callback=callback, progress_bar=progress_bar)
+            # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
+            curve = {"frames": list(callback.frames), "returns": list(callback.returns)}
+            checkpoint.parent.mkdir(parents=True, exist_ok=True)
+            # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
+            os.replace(Path(folder) / "best_model.zip", checkpoint)
+        return {"checkpoint": checkpoint.name, "num_timesteps": int(model.num_timesteps), "curve": curve}
+    assert job.test is not None, f"job {job.name} has no test condition"
+    if job.kind == "adapt":
+        assert job.parent is not None and job.mode is not None, (
+            f"adaptation job {job.name} lacks its checkpoint or mode"
+        )
+        env = job_env(job, job.test, job.seed, task=job.task)
+        model = algorithm_class(job.algorithm).load(store.checkpoint(job.parent), env=env)
+        mode = job.mode
+    else:
+        task = job.task if job.kind == "expert" else None
+        env = job_env(job, job.test, job.seed, task=task)
+        model = make_model(job.algorithm, hyperparams, env, job.seed)
+        mode = "gradient" if job.kind == "expert" else "cmt"
+    result = adapt_ood(
+        model,
+        env,
+        mode,
+        job.budget,
+        eval_freq=_eval_freq(job),
+        n_eval_trials=job.settings["n_eval_trials"],
+        progress_bar=progress_bar,
+        seed=job.seed,
+    )
+    return result.to_dict()
+
+
+def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job, progress_bar: bool = False) -> str:
+    """
+    Run one job in a study worker and store its result; a job whose result exists is not run again (a retried task
+    whose first attempt had finished).
+
+    :param job: the job
+    :param root: the study's output folder
+    :param job_fn: the job function (``run_job``; tests inject their own)
+    :param progress_bar: show the job's training progress bar
+    :return: the job's name
+    """
+    # One torch thread per worker: the workers already use every core (DESIGN.md section 7).
+    torch.set_num_threads(1)
+    store = ResultStore(root)
+    if not store.has(job):
+        store.save(job, job_fn(job, store, progress_bar))
+    return job.name

@@ -1,0 +1,358 @@
+"""
+Study specs: the YAML that names a study's train and test conditions, algorithms and modes, seeds, budgets and
+hyper-parameters, parsed and validated into a ``StudySpec``, whose ``jobs()`` is the study's job graph
+(``sb3_meta.consistency.study`` describes the protocol).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sb3_meta.consistency.jobs import Condition, Job
+from sb3_meta.consistency.zoo import load_zoo_hyperparams
+from sb3_meta.envs import check_env_id
+from sb3_meta.registry import MULTI_TASK_MODES, SINGLE_TASK_MODES, algorithm_entry
+
+
+def _parse_number(value: Any, what: str) -> float:
+    # YAML reads "5e6" as a string, and users write budgets that way.
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {value!r}") from None
+    return number
+
+
+def _budget(value: Any, what: str) -> int:
+    number = _parse_number(value, what)
+    if not math.isfinite(number) or number <= 0 or number != int(number):
+        raise ValueError(f"{what} must be a positive whole number of frames, got {value!r}")
+    return int(number)
+
+
+def _positive_int(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{what} must be a positive integer, got {value!r}")
+    return value
+
+
+def _parse_conditions(value: Any, what: str, default_env: str | None) -> tuple[Condition, ...]:
+    # Accepted forms: {env: ID, splits: [...]}, a list of such groups, or a plain list of splits of ``default_env``.
+    if isinstance(value, Mapping):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{what} must be a non-empty list of splits or of {{env, splits}} groups, got {value!r}")
+    conditions: list[Condition] = []
+    for group in value:
+        if isinstance(group, str):
+            if default_env is None:
+                raise ValueError(f"{what}: split {group!r} needs an env: write {{env: ID, splits: [...]}}")
+            env_id, splits = default_env, [group]
+        elif isinstance(group, Mapping):
+            unknown = set(group) - {"env", "splits"}
+            if unknown or "splits" not in group:
+                raise ValueError(f"{what}: a group has keys env (optional) and splits, got {sorted(group)}")
+            env_id, splits = group.get("env", default_env), group["splits"]
+            if env_id is None:
+                raise ValueError(f"{what}: group {dict(group)!r} names no env")
+        else:
+            raise ValueError(f"{what}: expected a split or an {{env, splits}} group, got {group!r}")
+        check_env_id(env_id)
+        if isinstance(splits, str) or not isinstance(splits, list) or not splits:
+            raise ValueError(f"{what}: splits of {env_id} must be a non-empty list, got {splits!r}")
+        for split in splits:
+            condition = Condition(env_id, str(split))
+            condition.task_space()
+            if condition in conditions:
+                raise ValueError(f"{what}: {env_id} split {split!r} is listed twice")
+            conditions.append(condition)
+    return tuple(conditions)
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """
+    One algorithm of a study.
+
+    :param name: a registered algorithm (``sb3_meta.registry.ALGORITHMS``)
+    :param modes: its adaptation modes in this study
+    :param meta_train_budget: frames of meta-training
+    :param adaptation_budget: frames of single-task adaptation (``gradient`` mode and the expert baseline)
+    :param multi_task_budget: frames of multi-task adaptation (``cmt`` mode and the scratch baseline)
+    :param hyperparams: rl-zoo hyper-parameters per env id (the zoo file's entry with the spec's overrides)
+    """
+
+    name: str
+    modes: tuple[str, ...]
+    meta_train_budget: int
+    adaptation_budget: int
+    multi_task_budget: int
+    hyperparams: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+    @property
+    def single_task_modes(self) -> tuple[str, ...]:
+        return tuple(mode for mode in self.modes if mode in SINGLE_TASK_MODES)
+
+    @property
+    def multi_task_modes(self) -> tuple[str, ...]:
+        return tuple(mode for mode in self.modes if mode in MULTI_TASK_MODES)
+
+
+_BUDGET_KEYS = {"meta_train": "meta_train_budget", "adaptation": "adaptation_budget", "multi_task": "multi_task_budget"}
+_SPEC_KEYS = {
+    "name",
+    "description",
+    "train",
+    "test",
+    "pad_to",
+    "algorithms",
+    "seeds",
+    "budgets",
+    "n_evaluations",
+    "n_eval_trials",
+    "n_test_tasks",
+    "task_seed",
+    "zoo_config",
+    "hyperparams",
+}
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """
+    A consistency study: a train x test grid of conditions, algorithms and their modes, seeds and budgets.
+
+    :param name: the study's name (default output folder ``runs/NAME``)
+    :param train: meta-training conditions (the grid's rows)
+    :param test: test conditions (the grid's columns)
+    :param algorithms: the algorithms and their modes, budgets and hyper-parameters
+    :param seeds: seeds; every job runs once per seed
+    :param n_evaluations: evaluations along each adaptation curve after the one at frame 0
+        (evaluation frequency = budget / n_evaluations)
+    :param n_eval_trials: trials (episodes for MAML) per evaluation
+    :param n_test_tasks: single test tasks drawn from each test split for the single-task setting
+    :param task_seed: seed of the draw of the test tasks (the same tasks for every algorithm and seed)
+    :param pad_to: pad observations and actions to those of this env id (cheetah <-> ant transfer)
+    :param description: free text shown in the report
+    """
+
+    name: str
+    train: tuple[Condition, ...]
+    test: tuple[Condition, ...]
+    algorithms: tuple[AlgorithmSpec, ...]
+    seeds: tuple[int, ...]
+    n_evaluations: int = 20
+    n_eval_trials: int = 10
+    n_test_tasks: int = 1
+    task_seed: int = 0
+    pad_to: str | None = None
+    description: str = ""
+
+    @classmethod
+    def from_yaml(cls, path: str | os.PathLike) -> StudySpec:
+        """Read a spec file; relative ``zoo_config`` paths are relative to the spec file's folder."""
+        with open(path) as file:
+            data = yaml.safe_load(file)
+        return cls.from_dict(data, base_dir=Path(path).parent)
+
+    @classmethod
+    def from_dict(cls, data: Any, base_dir: str | os.PathLike = ".") -> StudySpec:
+        """
+        Build and validate a spec from its YAML mapping (see ``studies/navigation.yml`` for every key).
+
+        :param data: the mapping
+        :param base_dir: folder that a relative ``zoo_config`` is relative to
+        """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"A study spec is a mapping, got {type(data).__name__}")
+        unknown = set(data) - _SPEC_KEYS
+        if unknown:
+            raise ValueError(f"Unknown study spec keys {sorted(unknown)}; accepted: {', '.join(sorted(_SPEC_KEYS))}")
+        for key in ("name", "train", "algorithms", "seeds", "budgets"):
+            if key not in data:
+                raise ValueError(f"A study spec needs the key {key!r}")
+        name = str(data["name"])
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
+            raise ValueError(f"Study name {name!r} must use letters, digits, '.', '_' and '-' only")
+        train = _parse_conditions(data["train"], "train", None)
+        test = _parse_conditions(data.get("test", data["train"]), "test", None)
+        pad_to = data.get("pad_to")
+        if pad_to is not None:
+            check_env_id(pad_to)
+        seeds = data["seeds"]
+        if isinstance(seeds, int) and not isinstance(seeds, bool):
+            seeds = list(range(seeds))
+        if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
+            raise ValueError(f"seeds must be a count or a non-empty list of non-negative integers, got {seeds!r}")
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"seeds must be distinct, got {seeds!r}")
+        env_ids = sorted({c.env_id for c in train + test})
+        algorithms = _parse_algorithms(data, env_ids, Path(base_dir))
+        return cls(
+            name=name,
+            train=train,
+            test=test,
+            algorithms=algorithms,
+            seeds=tuple(seeds),
+            n_evaluations=_positive_int(data.get("n_evaluations", 20), "n_evaluations"),
+            n_eval_trials=_positive_int(data.get("n_eval_trials", 10), "n_eval_trials"),
+            n_test_tasks=_positive_int(data.get("n_test_tasks", 1), "n_test_tasks"),
+            task_seed=int(data.get("task_seed", 0)),
+            pad_to=pad_to,
+            description=str(data.get("description", "")),
+        )
+
+    @property
+    def multi_env(self) -> bool:
+        """Whether the grid spans several envs (labels then name the env)."""
+        return len({c.env_id for c in self.train + self.test}) > 1
+
+    def algorithm(self, name: str) -> AlgorithmSpec:
+        for algorithm in self.algorithms:
+            if algorithm.name == name:
+                return algorithm
+        raise KeyError(f"Algorithm {name!r} is not in study {self.name!r}")
+
+    def test_tasks(self, condition: Condition) -> list[list[float]]:
+        """
+        :return: ``n_test_tasks`` distinct single tasks of a test condition, drawn with ``task_seed`` (the same for
+            every algorithm and seed, so that per-seed results compare the same tasks)
+        """
+        rng = np.random.default_rng([self.task_seed, self.test.index(condition)])
+        space = condition.task_space()
+        tasks: list[list[float]] = []
+        # Bounded redraws: a finite split (the directions) may hold fewer distinct tasks than asked for.
+        for _ in range(100 * self.n_test_tasks):
+            task = [float(x) for x in space.sample(rng)]
+            if task not in tasks:
+                tasks.append(task)
+            if len(tasks) == self.n_test_tasks:
+                return tasks
+        raise ValueError(
+            f"n_test_tasks={self.n_test_tasks} but {condition.env_id} split {condition.split!r} gave only "
+            f"{len(tasks)} distinct tasks ({tasks})"
+        )
+
+    def jobs(self) -> list[Job]:
+        """:return: every job of the study, each ``meta_train`` before the ``adapt`` jobs that need it"""
+        jobs: list[Job] = []
+        for algorithm in self.algorithms:
+            for seed in self.seeds:
+                jobs.extend(self._algorithm_jobs(algorithm, seed))
+        return jobs
+
+    def _settings(self, algorithm: AlgorithmSpec, env_id: str) -> dict[str, Any]:
+        return {
+            "hyperparams": copy.deepcopy(dict(algorithm.hyperparams[env_id])),
+            "n_evaluations": self.n_evaluations,
+            "n_eval_trials": self.n_eval_trials,
+            "pad_to": self.pad_to,
+        }
+
+    def _algorithm_jobs(self, algorithm: AlgorithmSpec, seed: int) -> list[Job]:
+        name = algorithm.name
+        jobs: list[Job] = []
+        trained: dict[Condition, Job] = {}
+        for train in self.train:
+            job = Job(
+                "meta_train",
+                name,
+                seed,
+                algorithm.meta_train_budget,
+                self._settings(algorithm, train.env_id),
+                train=train,
+            )
+            trained[train] = job
+            jobs.append(job)
+        for test in self.test:
+            settings = self._settings(algorithm, test.env_id)
+            tasks = self.test_tasks(test) if algorithm.single_task_modes else []
+            for task in tasks:
+                jobs.append(Job("expert", name, seed, algorithm.adaptation_budget, settings, test=test, task=task))
+            if algorithm.multi_task_modes:
+                jobs.append(Job("scratch", name, seed, algorithm.multi_task_budget, settings, test=test))
+            for train in self.train:
+                parent = trained[train].name
+                for mode in algorithm.single_task_modes:
+                    for task in tasks:
+                        jobs.append(
+                            Job(
+                                "adapt",
+                                name,
+                                seed,
+                                algorithm.adaptation_budget,
+                                settings,
+                                train=train,
+                                test=test,
+                                mode=mode,
+                                task=task,
+                                parent=parent,
+                            )
+                        )
+                for mode in algorithm.multi_task_modes:
+                    jobs.append(
+                        Job(
+                            "adapt",
+                            name,
+                            seed,
+                            algorithm.multi_task_budget,
+                            settings,
+                            train=train,
+                            test=test,
+                            mode=mode,
+                            parent=parent,
+                        )
+                    )
+        return jobs
+
+
+def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir: Path) -> tuple[AlgorithmSpec, ...]:
+    algorithms = data["algorithms"]
+    if isinstance(algorithms, list):
+        algorithms = {name: {} for name in algorithms}
+    if not isinstance(algorithms, Mapping) or not algorithms:
+        raise ValueError(f"algorithms must be a non-empty list or mapping of algorithm names, got {algorithms!r}")
+    budgets = data["budgets"]
+    if not isinstance(budgets, Mapping):
+        raise ValueError(f"budgets must be a mapping with keys {', '.join(_BUDGET_KEYS)}, got {budgets!r}")
+    zoo_dir = base_dir / data.get("zoo_config", "../zoo_configs")
+    overrides = data.get("hyperparams") or {}
+    parsed = []
+    for name, options in algorithms.items():
+        entry = algorithm_entry(name)
+        options = options or {}
+        unknown = set(options) - {"modes", "budgets"}
+        if unknown:
+            raise ValueError(f"Unknown keys {sorted(unknown)} for algorithm {name!r}; accepted: modes, budgets")
+        modes = options.get("modes", list(entry.modes))
+        if isinstance(modes, str) or not modes:
+            raise ValueError(f"modes of {name!r} must be a non-empty list, got {modes!r}")
+        for mode in modes:
+            if mode not in entry.modes:
+                raise ValueError(f"Unknown mode {mode!r} for {name!r}; accepted: {', '.join(entry.modes)}")
+        resolved = {}
+        for key, attribute in _BUDGET_KEYS.items():
+            value = (options.get("budgets") or {}).get(key, budgets.get(key))
+            if value is None:
+                raise ValueError(f"No {key!r} budget for {name!r}: set budgets.{key} or algorithms.{name}.budgets")
+            resolved[attribute] = _budget(value, f"{key} budget of {name!r}")
+        unknown_budgets = (set(budgets) | set(options.get("budgets") or {})) - set(_BUDGET_KEYS)
+        if unknown_budgets:
+            raise ValueError(f"Unknown budgets {sorted(unknown_budgets)}; accepted: {', '.join(_BUDGET_KEYS)}")
+        hyperparams = {}
+        for env_id in env_ids:
+            zoo_entry = load_zoo_hyperparams(zoo_dir / entry.zoo_file, env_id)
+            zoo_entry.update(copy.deepcopy((overrides.get(name) or {}).get(env_id, {})))
+            hyperparams[env_id] = zoo_entry
+        parsed.append(AlgorithmSpec(name, tuple(modes), hyperparams=hyperparams, **resolved))
+    return tuple(parsed)
