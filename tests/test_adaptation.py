@@ -239,6 +239,13 @@ def test_varibad_gradient_adaptation_beats_in_context_out_of_distribution(tmp_pa
     assert gradient.curve.returns[-1] > frozen.curve.returns[-1] + 25
 
 
+def test_unknown_baseline_names_the_accepted_ones():
+    from sb3_meta.adaptation import train_baseline
+
+    with pytest.raises(ValueError, match="Unknown baseline 'oracle'; accepted: expert, scratch"):
+        train_baseline("oracle", small_model("rl2"), nav_env("rl2", split="right"), 800)
+
+
 @pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
 def test_baselines_start_from_an_untrained_copy(algorithm):
     from sb3_meta.adaptation import expert_baseline, init_return, scratch_baseline, untrained_copy

@@ -20,7 +20,6 @@ The model is adapted in place, as ``learn()`` trains in place: load the checkpoi
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -30,8 +29,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.adaptation.callbacks import AdaptationCallback
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import LearningCurve
+from sb3_meta.common.meta_algorithm import Adaptable
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
-from sb3_meta.registry import ADAPTATION_MODES
 
 #: Evaluations over the budget when ``eval_freq`` is not given.
 DEFAULT_EVALUATIONS = 20
@@ -44,7 +43,7 @@ def _short(space: spaces.Space) -> str:
     return repr(space)
 
 
-def check_adaptation_spaces(model: Any, env: VecEnv) -> None:
+def check_adaptation_spaces(model: Adaptable, env: VecEnv) -> None:
     """Raise ``ValueError`` naming both spaces if ``env`` does not have the model's observation and action spaces."""
     for kind, model_space, env_space in [
         ("observation", model.observation_space, env.observation_space),
@@ -63,7 +62,7 @@ def check_adaptation_spaces(model: Any, env: VecEnv) -> None:
 
 
 def adapt_ood(
-    model: Any,
+    model: Adaptable,
     env: VecEnv,
     mode: str,
     total_timesteps: int,
@@ -77,7 +76,8 @@ def adapt_ood(
     """
     Adapt ``model`` on ``env`` and return the learning curve.
 
-    :param model: an sb3-meta algorithm (RL2, VariBAD, MAML), usually loaded from a meta-trained checkpoint
+    :param model: an sb3-meta algorithm (RL2, VariBAD, MAML: ``Adaptable``), usually loaded from a meta-trained
+        checkpoint
     :param env: the test env, with the model's spaces: pinned to one test task (``make_meta_vec_env(..., task=...)``)
         for ``"gradient"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``
     :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
@@ -90,7 +90,7 @@ def adapt_ood(
     :param seed: seed of the adaptation (the model's random generators and the evaluation env)
     :return: the curve and what it was run on
     """
-    modes = getattr(model, "adaptation_modes", ADAPTATION_MODES)
+    modes = model.adaptation_modes
     if mode not in modes:
         raise ValueError(f"Unknown adaptation mode {mode!r} for {type(model).__name__}; accepted: {', '.join(modes)}")
     if not isinstance(total_timesteps, int | np.integer) or total_timesteps < 1:

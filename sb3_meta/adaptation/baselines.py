@@ -1,7 +1,9 @@
 """
 The baselines of the consistency metrics (paper section 3.2), with the same components and budget as the adapted
-model: an untrained copy of it, trained from scratch.
+model: a freshly initialised model of its algorithm and hyper-parameters, trained from scratch.
 
+- ``train_baseline``: the one way to train a baseline, from a freshly initialised model: the study passes one built
+  from its rl-zoo entry, the two functions below an untrained copy of the adapted model;
 - ``expert_baseline``: the single-task setting's baseline, trained on the single test task (mode ``"gradient"``);
 - ``scratch_baseline``: the multi-task setting's baseline, meta-learning on the test split (mode ``"cmt"``);
 - ``init_return``: ``R_init``, the untrained policy's evaluation return: the first point of either curve.
@@ -17,6 +19,10 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.adaptation.adapt import adapt_ood
 from sb3_meta.adaptation.result import AdaptationResult
+from sb3_meta.common.meta_algorithm import Adaptable
+
+#: The adaptation mode that trains each baseline: on the single test task, or meta-learning on the test split.
+BASELINE_MODES = {"expert": "gradient", "scratch": "cmt"}
 
 
 def untrained_copy(model: Any, seed: int | None = None) -> Any:
@@ -40,6 +46,23 @@ def untrained_copy(model: Any, seed: int | None = None) -> Any:
     return fresh
 
 
+def train_baseline(
+    kind: str, untrained: Adaptable, test_env: VecEnv, total_timesteps: int, **kwargs: Any
+) -> AdaptationResult:
+    """
+    Train a baseline: ``adapt_ood`` of a freshly initialised model in the baseline's mode (``BASELINE_MODES``).
+
+    :param kind: ``"expert"`` (single-task) or ``"scratch"`` (multi-task)
+    :param untrained: the freshly initialised model, trained in place
+    :param test_env: envs pinned to the test task (``"expert"``), or drawing tasks from the test split (``"scratch"``)
+    :param total_timesteps: the same budget as the adaptation's
+    :param kwargs: ``adapt_ood``'s other arguments (``eval_freq``, ``n_eval_trials``, ``seed``...)
+    """
+    if kind not in BASELINE_MODES:
+        raise ValueError(f"Unknown baseline {kind!r}; accepted: {', '.join(BASELINE_MODES)}")
+    return adapt_ood(untrained, test_env, BASELINE_MODES[kind], total_timesteps, **kwargs)
+
+
 def expert_baseline(model: Any, test_env: VecEnv, total_timesteps: int, **kwargs: Any) -> AdaptationResult:
     """
     The single-task baseline: an untrained copy of ``model`` trained from scratch on the single test task.
@@ -49,7 +72,7 @@ def expert_baseline(model: Any, test_env: VecEnv, total_timesteps: int, **kwargs
     :param total_timesteps: the same budget as the adaptation's
     :param kwargs: ``adapt_ood``'s other arguments (``eval_freq``, ``n_eval_trials``, ``seed``...)
     """
-    return adapt_ood(untrained_copy(model, kwargs.get("seed")), test_env, "gradient", total_timesteps, **kwargs)
+    return train_baseline("expert", untrained_copy(model, kwargs.get("seed")), test_env, total_timesteps, **kwargs)
 
 
 def scratch_baseline(model: Any, test_env: VecEnv, total_timesteps: int, **kwargs: Any) -> AdaptationResult:
@@ -61,7 +84,7 @@ def scratch_baseline(model: Any, test_env: VecEnv, total_timesteps: int, **kwarg
     :param total_timesteps: the same budget as the continued meta-training's
     :param kwargs: ``adapt_ood``'s other arguments (``eval_freq``, ``n_eval_trials``, ``seed``...)
     """
-    return adapt_ood(untrained_copy(model, kwargs.get("seed")), test_env, "cmt", total_timesteps, **kwargs)
+    return train_baseline("scratch", untrained_copy(model, kwargs.get("seed")), test_env, total_timesteps, **kwargs)
 
 
 def init_return(baseline: AdaptationResult) -> float:

@@ -1,6 +1,6 @@
 """
 What every sb3-meta algorithm adds to its SB3 base class: ``adapt_ood`` with the hooks it runs through, and loading
-that refuses a checkpoint of another algorithm.
+that refuses a checkpoint of another algorithm; ``Adaptable``, the contract that ``adapt_ood`` relies on.
 
 ``class RL2(MetaAlgorithmMixin, TrialRecurrentPPO)``: the mixin comes first so that its methods run before SB3's.
 The hooks' defaults fit the algorithms trained on trials by SB3's ``learn`` (RL², VariBAD); MAML overrides them.
@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import io
 import pathlib
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
@@ -25,6 +26,27 @@ if TYPE_CHECKING:
 
 #: Key of the algorithm's class name in a saved checkpoint's data.
 ALGORITHM_KEY = "meta_algorithm"
+
+
+class Adaptable(Protocol):
+    """
+    What ``adapt_ood`` and its callbacks need of a model: an SB3 algorithm (its spaces and seeding) with the hooks of
+    ``MetaAlgorithmMixin``, whose docstrings say what each must do.
+    """
+
+    adaptation_modes: ClassVar[tuple[str, ...]]
+    observation_space: spaces.Space
+    action_space: spaces.Space
+
+    def set_random_seed(self, seed: int | None = None) -> None: ...
+
+    def prepare_adaptation(self, env: VecEnv, mode: str) -> None: ...
+
+    def adaptation_learn(
+        self, total_timesteps: int, callback: list[BaseCallback], progress_bar: bool, mode: str
+    ) -> None: ...
+
+    def evaluate_return(self, env: VecEnv, n_eval_trials: int, meta_test: bool = True) -> tuple[float, np.ndarray]: ...
 
 
 class MetaAlgorithmMixin:
@@ -71,7 +93,7 @@ class MetaAlgorithmMixin:
         from sb3_meta.adaptation import adapt_ood
 
         return adapt_ood(
-            self,
+            self,  # type: ignore[arg-type]  # mixed into SB3 algorithms only, which have the spaces and seeding
             env,
             mode,
             total_timesteps,

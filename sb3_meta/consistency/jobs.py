@@ -5,8 +5,8 @@ themselves, the store of their results, and ``run_job``, which runs one.
 - ``Condition``: a task distribution, an env id and a split.
 - ``Job``: one unit of work, identified by a hash of its whole configuration.
 - ``ResultStore``: ``ROOT/results/KIND/NAME.json``, written atomically, and the meta-trained checkpoints.
-- ``run_job``: meta-trains, or runs ``adapt_ood`` for a baseline or an adaptation; ``execute_job`` runs it in a
-  worker and stores the result.
+- ``run_job``: meta-trains, trains a baseline (``train_baseline``) or adapts (``adapt_ood``); ``execute_job`` runs it
+  in a worker and stores the result.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import gymnasium as gym
 import torch
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.adaptation import BestModelCallback, adapt_ood
+from sb3_meta.adaptation import BestModelCallback, adapt_ood, train_baseline
 from sb3_meta.common.curves import write_json_atomic
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
@@ -213,8 +213,8 @@ def _eval_freq(job: Job) -> int:
 
 def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[str, Any]:
     """
-    The study's job function: meta-trains, or runs ``adapt_ood`` (``sb3_meta.adaptation``) for a baseline or an
-    adaptation, and returns the JSON-safe result.
+    The study's job function: meta-trains, trains a baseline (``train_baseline``) or adapts (``adapt_ood``), and
+    returns the JSON-safe result.
 
     :param job: the job
     :param store: the study's result store (checkpoint paths)
@@ -240,29 +240,23 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
             os.replace(Path(folder) / "best_model.zip", checkpoint)
         return {"checkpoint": checkpoint.name, "num_timesteps": int(model.num_timesteps), "curve": curve}
     assert job.test is not None, f"job {job.name} has no test condition"
+    options = {
+        "eval_freq": _eval_freq(job),
+        "n_eval_trials": job.settings["n_eval_trials"],
+        "progress_bar": progress_bar,
+        "seed": job.seed,
+    }
     if job.kind == "adapt":
         assert job.parent is not None and job.mode is not None, (
             f"adaptation job {job.name} lacks its checkpoint or mode"
         )
         env = job_env(job, job.test, job.seed, task=job.task)
         model = algorithm_class(job.algorithm).load(store.checkpoint(job.parent), env=env)
-        mode = job.mode
-    else:
-        task = job.task if job.kind == "expert" else None
-        env = job_env(job, job.test, job.seed, task=task)
-        model = make_model(job.algorithm, hyperparams, env, job.seed)
-        mode = "gradient" if job.kind == "expert" else "cmt"
-    result = adapt_ood(
-        model,
-        env,
-        mode,
-        job.budget,
-        eval_freq=_eval_freq(job),
-        n_eval_trials=job.settings["n_eval_trials"],
-        progress_bar=progress_bar,
-        seed=job.seed,
-    )
-    return result.to_dict()
+        return adapt_ood(model, env, job.mode, job.budget, **options).to_dict()
+    task = job.task if job.kind == "expert" else None
+    env = job_env(job, job.test, job.seed, task=task)
+    untrained = make_model(job.algorithm, hyperparams, env, job.seed)
+    return train_baseline(job.kind, untrained, env, job.budget, **options).to_dict()
 
 
 def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job, progress_bar: bool = False) -> str:
