@@ -4,7 +4,7 @@ previous version, with a profile of where the time goes.
 
 PointNav "all", 20 tasks x 20 episodes x 100 steps, 1 inner step, TRPO with 10 CG iterations and line search:
 80,000 frames per meta-iteration (pre- and post-adaptation). The reference, pytorch-maml-rl, takes 11.5 s per
-meta-batch on this kind of machine (DESIGN.md section 7).
+meta-batch on this kind of machine.
 
 Rows: "previous" is the TRPO step of commit 999a660 (sb3-contrib's solver, which starts from noise, and one more
 product for the step size: 12 KL products; each by double backpropagation through the retained graphs of the inner-loss
@@ -284,7 +284,7 @@ def main() -> None:
         cells += [f"{base_cpu / cpu_seconds:.2f}", str(profiles[name][2])]
         print(f"| {name} | " + " | ".join(cells) + " |")
     current = median(wall["current"])
-    print(f"| reference (pytorch-maml-rl, DESIGN.md) | {REFERENCE_SECONDS} | 6,700 | | | | 11 |")
+    print(f"| reference (pytorch-maml-rl) | {REFERENCE_SECONDS} | 6,700 | | | | 11 |")
     print(f"\nCurrent: {REFERENCE_SECONDS / current:.1f}x the reference figure's speed.\n")
 
     parts, total, _ = profiles["current"]

@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-#: The adaptation modes, in the paper's order (DESIGN.md section 5).
+#: The adaptation modes, in the paper's order (paper section 3).
 ADAPTATION_MODES = ("in_context", "gradient", "cmt")
 #: Modes of the single-task setting, compared with the expert baseline on single test tasks.
 SINGLE_TASK_MODES = ("in_context", "gradient")
@@ -72,7 +72,7 @@ class EnvEntry:
 
 #: Algorithm name -> entry. MAML's ``in_context`` evaluates the frozen meta-learned initialisation with its meta-test
 #: inner steps ("MAML-frozen", no row of the paper's tables); the paper's "MAML" keeps taking inner-loop steps on the
-#: test task: our ``gradient`` (DESIGN.md section 6).
+#: test task: our ``gradient`` (the paper's Table 1).
 ALGORITHMS: dict[str, AlgorithmEntry] = {
     "rl2": AlgorithmEntry("sb3_meta.rl2:RL2", "RL²", "rl2.yml"),
     "varibad": AlgorithmEntry("sb3_meta.varibad:VariBAD", "VariBAD", "varibad.yml"),
@@ -86,7 +86,7 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
 }
 
 #: Meta-env id -> entry. Trials of 3 episodes for navigation and 2 for MuJoCo, as in the VariBAD reference code
-#: (DESIGN.md section 4).
+#: (``docs/reference.md``).
 ENVS: dict[str, EnvEntry] = {
     "sb3_meta/PointNav-v0": EnvEntry("navigation", episodes_per_trial=3, native_vec_env=True),
     "sb3_meta/SparsePointNav-v0": EnvEntry("navigation", episodes_per_trial=3, native_vec_env=True),

@@ -1,4 +1,4 @@
-"""The one-way rule of DESIGN.md section 2, read from the code's imports: no module imports from a layer above it."""
+"""The one-way rule of docs/contributing.md, read from the code's imports: no module imports from a layer above it."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ LAYERS = {
     "sb3_meta.__main__": 6,
     "sb3_meta": 6,
 }
-#: The one allowed upward import (DESIGN.md section 2): the algorithms' ``adapt_ood`` delegates to adaptation.
+#: The one allowed upward import (docs/contributing.md): the algorithms' ``adapt_ood`` delegates to adaptation.
 ALLOWED = {("sb3_meta.common.meta_algorithm", "sb3_meta.adaptation")}
 
 

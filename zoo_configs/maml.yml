@@ -1,6 +1,6 @@
 # MAML hyper-parameters in rl-baselines3-zoo format: one entry per env id of the suite.
 # Reference: pytorch-maml-rl's defaults with the paper's batch sizes (meta_batch_size = fast_batch_size = 10,
-# DESIGN.md section 4); n_timesteps are the paper's meta-training budgets (its Table 3). n_envs = meta_batch_size *
+# docs/reference.md); n_timesteps are the paper's meta-training budgets (its Table 3). n_envs = meta_batch_size *
 # fast_batch_size: every episode of a meta-batch steps in one vectorised call. Test-time adaptation (mode "gradient",
 # and the expert baseline) repeats the inner step on fast_batch_size episodes, on as many envs of the test task,
 # whatever n_envs says. fast_lr is tuned per domain in {0.1, 0.05, 0.02, 0.01} by the paper; 0.1 is

@@ -1,6 +1,6 @@
 """
 ``adapt_ood``: adapt a meta-trained model to an out-of-distribution task or split and record its learning curve
-(paper section 3, DESIGN.md section 5).
+(paper section 3).
 
 - ``"in_context"``: weights frozen; the recurrent state adapts within each trial (RL², VariBAD "default"); for MAML its
   meta-test procedure (the inner steps it was meta-trained with). Nothing is learnt, so the curve is flat: one

@@ -1,7 +1,7 @@
 """
 Learning curves and atomic JSON files: what adaptation records and the consistency metrics and studies read.
 
-They live below ``adaptation`` and ``consistency`` (DESIGN.md section 2) so that both import them downward: an
+They live below ``adaptation`` and ``consistency`` (``docs/contributing.md``) so that both import them downward: an
 adaptation result holds a ``LearningCurve``, a study stores results with ``write_json_atomic``, and the metrics are
 functions of curves (``sb3_meta.consistency.metrics``, which exports ``LearningCurve`` too).
 """

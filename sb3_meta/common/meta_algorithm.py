@@ -89,7 +89,7 @@ class MetaAlgorithmMixin:
         :param eval_env: the env to evaluate on (``None``: a copy of ``env``'s tasks)
         :param seed: seed of the adaptation (the model's random generators and the evaluation env)
         """
-        # Imported here: adaptation builds on the algorithms (DESIGN.md section 2), not the other way round.
+        # Imported here: adaptation builds on the algorithms (``docs/contributing.md``), not the other way round.
         from sb3_meta.adaptation import adapt_ood
 
         return adapt_ood(

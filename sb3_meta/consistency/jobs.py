@@ -270,7 +270,8 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
     :param progress_bar: show the job's training progress bar
     :return: the job's name
     """
-    # One torch thread per worker: the workers already use every core (DESIGN.md section 7).
+    # One torch thread per worker: the workers already use every core, and two torch threads per process made
+    # reference implementations several times slower on a machine of two cores.
     torch.set_num_threads(1)
     store = ResultStore(root)
     if not store.has(job):

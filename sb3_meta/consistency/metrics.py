@@ -1,4 +1,4 @@
-"""Practical-consistency metrics: consistency score and rate (paper section 3.1 and appendix A, DESIGN.md section 6).
+"""Practical-consistency metrics: consistency score and rate (paper section 3.1 and appendix A).
 
 A learning curve is evaluated from frame 0 to the budget ``F``. Every metric first smooths it with a trailing moving
 average over the last ``SMOOTHING_WINDOW`` evaluations (fewer at the start)::

@@ -20,7 +20,7 @@ The tables, heatmaps and curves show the paper's rows; ``MAML-frozen`` (MAML's `
 initialisation evaluated with its meta-test inner steps, no test-time training) is not one of them (its registry
 entry's ``non_paper_modes``, ``sb3_meta.registry``) and is shown only when asked for (``write_report(...,
 paper_rows_only=False)``); the paper's "MAML" of Table 1 adapts with its own inner-loop steps on the test task, our
-``gradient`` mode (DESIGN.md section 6).
+``gradient`` mode (its Table 1).
 
 Files written under the study folder (``report/`` by default)::
 

@@ -1,6 +1,7 @@
-"""MuJoCo meta-envs on gymnasium's v5 bodies: cheetah velocity, cheetah direction, ant direction (DESIGN.md section 3).
+"""MuJoCo meta-envs on gymnasium's v5 bodies: cheetah velocity, cheetah direction, ant direction.
 
-The reference implementations used old gym bodies; these keep the v5 observations and the formulas of DESIGN.md.
+The reference implementations used old gym bodies; these keep the v5 observations, with the reward formulas given in
+each class's docstring (``docs/reference.md`` lists the differences).
 """
 
 from __future__ import annotations

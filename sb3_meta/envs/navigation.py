@@ -1,4 +1,4 @@
-"""2D point navigation to a goal on the unit circle, dense and sparse (paper section 4.1, DESIGN.md section 3)."""
+"""2D point navigation to a goal on the unit circle, dense and sparse (paper section 4.1)."""
 
 from __future__ import annotations
 

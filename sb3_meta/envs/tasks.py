@@ -1,4 +1,4 @@
-"""Task spaces and the named train/test splits of the paper's task suites (DESIGN.md section 3)."""
+"""Task spaces and the named train/test splits of the paper's task suites (paper section 4.1)."""
 
 from __future__ import annotations
 
@@ -137,7 +137,7 @@ class DiscreteChoice(TaskSpace):
 
 
 _PI = math.pi
-#: Goal-angle splits of 2D navigation (DESIGN.md section 3).
+#: Goal-angle splits of 2D navigation (paper section 4.1).
 NAVIGATION_SPLITS: dict[str, TaskSpace] = {
     "right": Arc(-_PI / 4, _PI / 4),
     "up": Arc(_PI / 4, 3 * _PI / 4),
