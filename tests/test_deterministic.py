@@ -45,7 +45,8 @@ def _meta_train(name: str, seed: int) -> tuple[Any, list[int], list[float]]:
     algorithm, policy, _, _, kwargs = SETTINGS[name]
     model = algorithm(policy, _env(name, seed), seed=seed, **kwargs)
     callback = AdaptationCallback(_env(name, seed + 1), eval_freq=400, n_eval_trials=2)
-    model.learn(800, callback=callback)
+    # MAML's meta-iteration is 800 frames (2 tasks x 2 episodes, before and after the inner step): two of them.
+    model.learn(1600 if name == "maml" else 800, callback=callback)
     return model, callback.frames, callback.returns
 
 
