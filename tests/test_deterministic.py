@@ -10,26 +10,14 @@ import torch as th
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import AdaptationCallback, adapt_ood
 from sb3_meta.envs import make_meta_vec_env
+from tests.test_varibad import SMALL as VARIBAD_SMALL
 
 NAV = "sb3_meta/PointNav-v0"
 
 #: Small settings of each algorithm: (class, policy, episodes per trial, n_envs, keyword arguments).
 SETTINGS: dict[str, tuple[type, str, int | None, int, dict[str, Any]]] = {
     "rl2": (RL2, "MlpRL2Policy", 2, 2, dict(n_steps=100, batch_size=100, policy_kwargs=dict(hidden_size=16))),
-    "varibad": (
-        VariBAD,
-        "MlpVariBADPolicy",
-        2,
-        2,
-        dict(
-            n_steps=100,
-            batch_size=100,
-            vae_batch_trials=2,
-            vae_updates=1,
-            vae_precollect_frames=0,
-            policy_kwargs=dict(net_arch=[16], vae_kwargs=dict(encoder_hidden_size=16)),
-        ),
-    ),
+    "varibad": (VariBAD, "MlpVariBADPolicy", 2, 2, {**VARIBAD_SMALL, "n_steps": 100, "vae_batch_trials": 2}),
     "maml": (MAML, "MlpPolicy", None, 4, dict(meta_batch_size=2, fast_batch_size=2)),
 }
 
