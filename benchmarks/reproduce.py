@@ -24,7 +24,6 @@ import json
 import multiprocessing
 import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -132,7 +131,7 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     import torch as th
 
     th.set_num_threads(1)
-    from sb3_meta.consistency.study import load_zoo_hyperparams, make_model
+    from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_model
     from sb3_meta.envs import make_meta_vec_env
 
     hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{run.algorithm}.yml", run.env_id)
@@ -168,20 +167,15 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     }
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as handle:
-        json.dump(data, handle, indent=1)
-    os.replace(handle.name, path)
-
-
 def _run_and_save(args: tuple[Run, Path, int, int, bool]) -> dict[str, Any]:
     run, out, n_eval_trials, n_curve_points, progress_bar = args
     path = out / f"{run.name}.json"
     if path.exists():
         return json.loads(path.read_text())
+    from sb3_meta.common.curves import write_json_atomic
+
     result = run_one(run, n_eval_trials, n_curve_points, progress_bar)
-    _write_json(path, result)
+    write_json_atomic(path, result)
     return result
 
 

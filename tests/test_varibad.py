@@ -9,7 +9,7 @@ import pytest
 import torch as th
 
 from sb3_meta.common.evaluation import evaluate_meta
-from sb3_meta.consistency.study import load_zoo_hyperparams, parse_policy_kwargs
+from sb3_meta.consistency.zoo import load_zoo_hyperparams, parse_policy_kwargs
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad.vae import VariBADVAE
 from sb3_meta.varibad.varibad import VARIBAD_PRESETS, VariBAD
