@@ -34,7 +34,7 @@ import numpy as np
 ZOO_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
 
 #: (algorithm, env id, split, frames): the paper's meta-training budgets (its Table 3) on dense navigation; sparse
-#: navigation at the largest budget that fits in about an hour of one core here (the paper's is 2e7).
+#: navigation at budgets that fit in one to two hours of a core here (the paper's is 2e7 for all three).
 DEFAULT_RUNS = [
     ("rl2", "sb3_meta/PointNav-v0", "all", 5_000_000),
     ("rl2", "sb3_meta/PointNav-v0", "left", 5_000_000),
