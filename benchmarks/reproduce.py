@@ -15,6 +15,7 @@ finished ones are read back. One torch thread per process; ``--workers`` runs th
     python benchmarks/reproduce.py                                   # every run at the paper's budgets
     python benchmarks/reproduce.py --runs rl2:PointNav-v0:all --frames 1e6
     python benchmarks/reproduce.py --workers 2 --plots docs/reproduction
+    python benchmarks/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 ZOO_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
 
@@ -57,10 +59,13 @@ class Run:
     split: str
     frames: int
     seed: int
+    #: hyper-parameters that replace the preset's, as ``(key, YAML value)`` pairs (rl-zoo's ``--hyperparams``)
+    hyperparams: tuple[tuple[str, str], ...] = ()
 
     @property
     def name(self) -> str:
-        return f"{self.algorithm}-{self.env_id.split('/')[-1]}-{self.split}-{self.frames:.0e}-seed{self.seed}"
+        name = f"{self.algorithm}-{self.env_id.split('/')[-1]}-{self.split}-{self.frames:.0e}-seed{self.seed}"
+        return name + "".join(f"-{key}={value}" for key, value in self.hyperparams)
 
 
 def oracle_return(env_id: str, split: str, n_goals: int, seed: int) -> float:
@@ -90,19 +95,22 @@ def oracle_return(env_id: str, split: str, n_goals: int, seed: int) -> float:
     return float(np.mean(returns))
 
 
-def _evaluate(model: Any, eval_env: Any, algorithm: str, n_trials: int) -> dict[str, list[float]]:
-    """Per-episode-index returns (RL², VariBAD) or the returns before and after the inner steps (MAML)."""
+def _evaluate(model: Any, eval_env: Any, algorithm: str, n_trials: int, seed: int) -> dict[str, list[float]]:
+    """
+    Per-episode-index returns (RL², VariBAD) or the returns before and after the inner steps (MAML), with their
+    standard errors, on the common random numbers of ``seed`` (the same tasks at every call).
+    """
     if algorithm == "maml":
-        before, _ = model.evaluate_return(eval_env, n_trials, meta_test=False)
-        after, _ = model.evaluate_return(eval_env, n_trials, meta_test=True)
-        return {"returns": [before, after]}
+        before = model.evaluate_return(eval_env, n_trials, meta_test=False, seed=seed)
+        after = model.evaluate_return(eval_env, n_trials, meta_test=True, seed=seed)
+        return {"returns": [before.value, after.value], "stderr": [before.stderr, after.stderr]}
     from sb3_meta.common import evaluate_meta
 
-    returns = evaluate_meta(model, eval_env, n_trials=n_trials, return_trial_returns=True)
+    returns = evaluate_meta(model, eval_env, n_trials=n_trials, return_trial_returns=True, seed=seed)
     return {"returns": returns.mean(axis=0).tolist(), "stderr": (returns.std(axis=0) / np.sqrt(len(returns))).tolist()}
 
 
-def _curve_callback(eval_env: Any, algorithm: str, every: int, n_trials: int) -> Any:
+def _curve_callback(eval_env: Any, algorithm: str, every: int, n_trials: int, seed: int) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     class CurveCallback(BaseCallback):
@@ -117,7 +125,7 @@ def _curve_callback(eval_env: Any, algorithm: str, every: int, n_trials: int) ->
         def _on_rollout_start(self) -> None:
             if self.num_timesteps >= self.next_frame:
                 self.frames.append(int(self.num_timesteps))
-                self.returns.append(_evaluate(self.model, eval_env, algorithm, n_trials)["returns"])
+                self.returns.append(_evaluate(self.model, eval_env, algorithm, n_trials, seed)["returns"])
                 self.next_frame = self.num_timesteps + every
 
         def _on_step(self) -> bool:
@@ -135,6 +143,7 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     from sb3_meta.envs import make_meta_vec_env
 
     hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{run.algorithm}.yml", run.env_id)
+    hyperparams.update({key: yaml.safe_load(value) for key, value in run.hyperparams})
 
     def env(seed: int, n_envs: int | None = None) -> Any:
         return make_meta_vec_env(
@@ -146,15 +155,16 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
         )
 
     model = make_model(run.algorithm, hyperparams, env(run.seed), run.seed)
-    # Evaluation envs of their own seeds: the curve's and the final evaluation's tasks are not training's.
+    # Evaluation envs of their own seeds: the curve's and the final evaluation's tasks are not training's, and each
+    # evaluation of one env runs on the same tasks (common random numbers).
     curve_env, final_env = env(run.seed + 10_000, 16), env(run.seed + 20_000, 16)
-    untrained = _evaluate(model, final_env, run.algorithm, n_eval_trials)
+    untrained = _evaluate(model, final_env, run.algorithm, n_eval_trials, run.seed + 20_000)
     every, curve_trials = max(1, run.frames // n_curve_points), max(10, n_eval_trials // 5)
-    callback = _curve_callback(curve_env, run.algorithm, every, curve_trials)
+    callback = _curve_callback(curve_env, run.algorithm, every, curve_trials, run.seed + 10_000)
     start = time.perf_counter()
     model.learn(run.frames, callback=callback, progress_bar=progress_bar)
     seconds = time.perf_counter() - start
-    trained = _evaluate(model, final_env, run.algorithm, n_eval_trials)
+    trained = _evaluate(model, final_env, run.algorithm, n_eval_trials, run.seed + 20_000)
     return {
         "run": run.__dict__,
         "untrained": untrained,
@@ -204,6 +214,11 @@ def print_table(results: list[dict[str, Any]]) -> None:
     print("MAML's two columns: before and after its inner steps. RL² and VariBAD: episodes 1..k of a trial.")
 
 
+def _run_of(record: dict[str, Any]) -> Run:
+    """The ``Run`` of a result's ``run`` record (JSON turns its pairs into lists)."""
+    return Run(**{**record, "hyperparams": tuple(tuple(pair) for pair in record.get("hyperparams", ()))})
+
+
 def plot_curves(results: list[dict[str, Any]], folder: Path) -> None:
     """One PNG per run: the evaluation return along meta-training, with the untrained and oracle returns."""
     import matplotlib
@@ -231,18 +246,28 @@ def plot_curves(results: list[dict[str, Any]], folder: Path) -> None:
         axes.set_title(f"{run['algorithm']} on {run['env_id'].split('/')[-1]} ({run['split']})")
         axes.legend(fontsize=8)
         figure.tight_layout()
-        figure.savefig(folder / f"{Run(**run).name}.png", dpi=120)
+        figure.savefig(folder / f"{_run_of(run).name}.png", dpi=120)
         plt.close(figure)
 
 
-def _parse_run(text: str, frames: int | None, seed: int) -> Run:
+def _parse_hyperparams(pairs: list[str]) -> tuple[tuple[str, str], ...]:
+    parsed = []
+    for pair in pairs:
+        key, separator, value = pair.partition("=")
+        if not separator or not key:
+            raise SystemExit(f"--hyperparams {pair!r}: expected KEY=VALUE, e.g. meta_batch_size=20")
+        parsed.append((key, value))
+    return tuple(parsed)
+
+
+def _parse_run(text: str, frames: int | None, seed: int, hyperparams: tuple[tuple[str, str], ...] = ()) -> Run:
     parts = text.split(":")
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"run {text!r} must be ALGORITHM:ENV:SPLIT, e.g. rl2:PointNav-v0:all")
     algorithm, env, split = parts
     env_id = env if "/" in env else f"sb3_meta/{env}"
     default = {(a, e, s): f for a, e, s, f in DEFAULT_RUNS}.get((algorithm, env_id, split), 5_000_000)
-    return Run(algorithm, env_id, split, frames or default, seed)
+    return Run(algorithm, env_id, split, frames or default, seed, hyperparams)
 
 
 def main() -> None:
@@ -250,6 +275,9 @@ def main() -> None:
     parser.add_argument("--runs", nargs="+", help="ALGORITHM:ENV:SPLIT, e.g. rl2:PointNav-v0:all (default: all)")
     parser.add_argument("--frames", type=float, help="meta-training frames of every run (default: each run's own)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument(
+        "--hyperparams", nargs="+", default=[], metavar="KEY=VALUE", help="replace preset hyper-parameters (YAML)"
+    )
     parser.add_argument("--eval-trials", type=int, default=100, help="trials (tasks for MAML) per final evaluation")
     parser.add_argument("--curve-points", type=int, default=25, help="evaluations along each meta-training")
     parser.add_argument("--workers", type=int, default=1, help="runs in parallel, one process each")
@@ -258,10 +286,11 @@ def main() -> None:
     parser.add_argument("--progress", action="store_true", help="progress bars (one worker)")
     args = parser.parse_args()
     frames = None if args.frames is None else int(args.frames)
+    overrides = _parse_hyperparams(args.hyperparams)
     if args.runs:
-        runs = [_parse_run(text, frames, seed) for seed in args.seeds for text in args.runs]
+        runs = [_parse_run(text, frames, seed, overrides) for seed in args.seeds for text in args.runs]
     else:
-        runs = [Run(a, e, s, frames or f, seed) for seed in args.seeds for a, e, s, f in DEFAULT_RUNS]
+        runs = [Run(a, e, s, frames or f, seed, overrides) for seed in args.seeds for a, e, s, f in DEFAULT_RUNS]
     jobs = [(run, args.out, args.eval_trials, args.curve_points, args.progress) for run in runs]
     if args.workers > 1:
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:

@@ -92,10 +92,18 @@ def train(args: argparse.Namespace) -> Path:
         yaml.safe_dump({key: value for key, value in sorted(vars(args).items()) if key != "func"})
     )
     eval_freq = args.eval_freq or max(1, budget // 20)
-    callback = BestModelCallback(eval_env, eval_freq=eval_freq, save_path=run, n_eval_trials=args.eval_trials)
+    callback = BestModelCallback(
+        eval_env, eval_freq=eval_freq, save_path=run, n_eval_trials=args.eval_trials, eval_seed=args.seed + 10_000
+    )
     model.learn(budget, callback=callback, progress_bar=args.progress)
     model.save(run / env_name)
     print(f"Saved to {run}")
+    if callback.learnt_nothing:
+        print(
+            f"Warning: meta-training learnt nothing: its best evaluation ({callback.best_return:.2f} at "
+            f"{callback.best_frame} frames) is within the evaluation noise of the untrained model's "
+            f"({callback.returns[0]:.2f}); best_model.zip is an untrained model"
+        )
     return run
 
 

@@ -184,7 +184,7 @@ def test_best_model_callback_keeps_the_best_checkpoint(tmp_path):
     evaluations = np.load(tmp_path / "evaluations.npz")
     assert evaluations["timesteps"].tolist() == callback.frames and evaluations["results"].shape == (3, 1)
     best = RL2.load(tmp_path / "best_model.zip")
-    value, _ = best.evaluate_return(nav_env("rl2", task=[-1.0, 0.0]), 2)
+    value = best.evaluate_return(nav_env("rl2", task=[-1.0, 0.0]), 2).value
     assert callback.best_return == max(callback.returns)
     assert value == pytest.approx(callback.best_return)
     assert not list(tmp_path.glob(".*tmp*"))  # nothing half-written left behind

@@ -577,3 +577,11 @@ def test_maml_learns_pointnav():
     pre = evaluate_on_goals(model, goals, adapt=False)
     post = evaluate_on_goals(model, goals, adapt=True)
     assert post > pre > untrained, (untrained, pre, post)
+
+
+def test_learn_gives_the_env_back_drawing_from_its_split():
+    model = small_model()
+    model.learn(1)
+    assert all(task is None for task in model.env.get_attr("fixed_task"))
+    # So that it evaluates and adapts as it came: in context on the split it was made for.
+    assert model.adapt_ood(model.env, "in_context", 100, n_eval_trials=2).split == "all"

@@ -155,7 +155,41 @@ def test_flagged_pairs_are_marked_and_their_rates_left_out(tmp_path):
     assert float(summary["score"]["mean"]) == pytest.approx((0.0 - 0.95 / 5.6 + 4 * 5.2 / 5.6) / 6)
     assert float(summary["rate"]["mean"]) == pytest.approx(1 / 1.01)
     assert all(int(row["n_flagged"]) == 2 and int(row["n_undefined"]) == 0 for row in summary.values())
-    assert "| RL²-GA | 0.59 [0.59, 0.59] | 0.99 [0.99, 0.99] | 1 | 6 | 0 | 2 |" in (report / "summary.md").read_text()
+    assert (
+        "| RL²-GA | 0.59 [0.59, 0.59] | 0.99 [0.99, 0.99] | 1 | 6 | 0 | 2 | 0 |" in (report / "summary.md").read_text()
+    )
+
+
+def right_meta_training_learns_nothing(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``hand_made_curves``, and the meta-training on "right" learnt nothing (its best checkpoint is frame 0)."""
+    result = hand_made_curves(job, store, progress_bar)
+    if job.kind == "meta_train":
+        result["learnt_nothing"] = job.train.split == "right"
+    return result
+
+
+def test_adaptations_of_a_meta_training_that_learnt_nothing_are_counted_apart(tmp_path):
+    spec = small_spec(train={"env": "sb3_meta/PointNav-v0", "splits": ["right", "left", "up"]}, seeds=[0])
+    spec["algorithms"] = {"rl2": {"modes": ["gradient"]}}
+    run_study(
+        StudySpec.from_dict(spec),
+        tmp_path,
+        backend=LocalBackend(1),
+        job_fn=right_meta_training_learns_nothing,
+        progress_bar=False,
+    )
+    report = write_report(tmp_path)
+    pairs = read_csv(report / "pairs.csv")
+    assert {r["train_split"] for r in pairs if r["meta_learnt_nothing"] == "True"} == {"right"}
+    # Of the six OOD pairs, right -> left (flat, flagged) and right -> up are left out of both means; left -> right
+    # (peaks then falls, flagged) stays in the score mean only, as do the three that rise.
+    summary = {row["metric"]: row for row in read_csv(report / "summary.csv")}
+    assert float(summary["score"]["mean"]) == pytest.approx((-0.95 / 5.6 + 3 * 5.2 / 5.6) / 4)
+    assert float(summary["rate"]["mean"]) == pytest.approx(1 / 1.01)
+    assert all(int(row["n_meta_learnt_nothing"]) == 2 and int(row["n_flagged"]) == 1 for row in summary.values())
+    markdown = (report / "summary.md").read_text()
+    assert "| 1 | 6 | 0 | 1 | 2 |" in markdown
+    assert "## Meta-trainings that learnt nothing" in markdown and "`right`, seed 0" in markdown
 
 
 def test_maml_rows_are_the_papers(tmp_path):

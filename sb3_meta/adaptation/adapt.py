@@ -26,7 +26,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.adaptation.callbacks import AdaptationCallback
+from sb3_meta.adaptation.callbacks import AdaptationCallback, default_eval_seed
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import LearningCurve
 from sb3_meta.common.meta_algorithm import Adaptable
@@ -87,7 +87,9 @@ def adapt_ood(
     :param callback: extra callbacks for the adaptation's training
     :param progress_bar: show a progress bar over the budget
     :param eval_env: env to evaluate on (``None``: one of ``env``'s tasks, seeded apart from it)
-    :param seed: seed of the adaptation (the model's random generators and the evaluation env)
+    :param seed: seed of the adaptation: the model's random generators and the evaluation seed (``seed +
+        EVAL_SEED_OFFSET``, ``sb3_meta.adaptation.callbacks``), from which every evaluation of the curve draws the
+        same tasks, start states and noise (common random numbers; ``None``: an evaluation seed drawn once)
     :return: the curve and what it was run on
     """
     modes = model.adaptation_modes
@@ -110,8 +112,10 @@ def adapt_ood(
             "use mode='gradient' for a single task"
         )
     description = describe_meta_vec_env(env)
+    # One evaluation seed for the whole curve (common random numbers): every point sees the same tasks; a baseline of
+    # the same test condition and seed sees them too.
+    eval_seed = default_eval_seed(seed)
     if eval_env is None:
-        eval_seed = None if seed is None else seed + 10_000
         eval_env = make_meta_vec_env(**description, n_envs=min(env.num_envs, n_eval_trials), seed=eval_seed)
     check_adaptation_spaces(model, eval_env)
     eval_freq = eval_freq or max(1, total_timesteps // DEFAULT_EVALUATIONS)
@@ -122,15 +126,15 @@ def adapt_ood(
     if seed is not None:
         model.set_random_seed(seed)
     if mode == "in_context":
-        value, per_episode = model.evaluate_return(eval_env, n_eval_trials, meta_test=True)
-        curve = LearningCurve.flat(float(value), float(total_timesteps))
+        value, per_episode, stderr = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
+        curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
         episode_returns = [[float(item) for item in per_episode]] * 2
         frames_used = 0
     else:
-        adapter = AdaptationCallback(eval_env, eval_freq, n_eval_trials, meta_test=mode == "cmt")
+        adapter = AdaptationCallback(eval_env, eval_freq, n_eval_trials, meta_test=mode == "cmt", eval_seed=eval_seed)
         callbacks = [adapter, *(callback if isinstance(callback, list) else [callback] if callback else [])]
         model.adaptation_learn(total_timesteps, callbacks, progress_bar, mode)
-        curve = LearningCurve(adapter.frames, adapter.returns)
+        curve = adapter.curve
         episode_returns = adapter.episode_returns
         frames_used = int(adapter.frames[-1])
     split = env.get_attr("split", indices=[0])[0]
@@ -144,5 +148,10 @@ def adapt_ood(
         split=split,
         task=None if task is None else [float(item) for item in task],
         seed=seed,
-        info={"wall_time_s": time.perf_counter() - started, "frames": frames_used, "eval_freq": eval_freq},
+        info={
+            "wall_time_s": time.perf_counter() - started,
+            "frames": frames_used,
+            "eval_freq": eval_freq,
+            "eval_seed": eval_seed,
+        },
     )

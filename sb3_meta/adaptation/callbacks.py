@@ -3,7 +3,10 @@ Callbacks that evaluate a meta-RL model while it trains: the adapter that record
 and the meta-training callback that keeps the best checkpoint (the paper adapts the best model, appendix A).
 
 Both evaluate through the algorithm's ``evaluate_return`` (``MetaAlgorithmMixin``) on an env of their own, with the
-weights frozen for the evaluation: no update runs inside it, and training resumes where it was.
+weights frozen for the evaluation: no update runs inside it, and training resumes where it was. Every evaluation of a
+callback runs on common random numbers (``sb3_meta.common.evaluation``): the same evaluation tasks, start states and
+noise from its ``eval_seed``, so that the points of a curve differ by what training changed, not by the tasks they
+happened to draw, and the best checkpoint is not the luckiest draw.
 """
 
 from __future__ import annotations
@@ -15,6 +18,21 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.common.curves import LearningCurve, within_noise
+
+#: The default evaluation seed of a model of seed ``s`` is ``s + EVAL_SEED_OFFSET``: its tasks are not training's.
+EVAL_SEED_OFFSET = 10_000
+
+
+def default_eval_seed(model_seed: int | None) -> int:
+    """
+    :return: the evaluation seed of a curve given none: ``model_seed + EVAL_SEED_OFFSET``, so that a seeded run is
+        repeatable, or a fresh one for an unseeded model (its curve still evaluates on one set of tasks)
+    """
+    if model_seed is not None:
+        return int(model_seed) + EVAL_SEED_OFFSET
+    return int(np.random.default_rng().integers(2**31))
+
 
 class _EvaluationCallback(BaseCallback):
     """
@@ -25,7 +43,15 @@ class _EvaluationCallback(BaseCallback):
     the previous point.
     """
 
-    def __init__(self, eval_env: VecEnv, eval_freq: int, n_eval_trials: int, meta_test: bool, verbose: int) -> None:
+    def __init__(
+        self,
+        eval_env: VecEnv,
+        eval_freq: int,
+        n_eval_trials: int,
+        meta_test: bool,
+        verbose: int,
+        eval_seed: int | None = None,
+    ) -> None:
         super().__init__(verbose)
         if eval_freq < 1:
             raise ValueError(f"eval_freq must be a positive number of frames, got {eval_freq!r}")
@@ -37,13 +63,22 @@ class _EvaluationCallback(BaseCallback):
             n_eval_trials,
             meta_test,
         )
+        self.eval_seed = None if eval_seed is None else int(eval_seed)
         self.frames: list[int] = []
         self.returns: list[float] = []
+        self.stderrs: list[float] = []
         self.episode_returns: list[list[float]] = []
         self._start = 0
 
+    @property
+    def curve(self) -> LearningCurve:
+        """The evaluations so far as a learning curve, with their standard errors."""
+        return LearningCurve(self.frames, self.returns, self.stderrs)
+
     def _on_training_start(self) -> None:
         self._start = self.num_timesteps
+        if self.eval_seed is None:
+            self.eval_seed = default_eval_seed(self.model.seed)
         self._evaluate()
 
     def _on_rollout_start(self) -> None:
@@ -63,15 +98,20 @@ class _EvaluationCallback(BaseCallback):
     def _evaluate(self) -> None:
         # Every sb3-meta algorithm has evaluate_return (MetaAlgorithmMixin).
         evaluate = self.model.evaluate_return  # type: ignore[attr-defined]
-        value, per_episode = evaluate(self.eval_env, self.n_eval_trials, meta_test=self.meta_test)
+        assert self.eval_seed is not None, "set at training start"
+        value, per_episode, stderr = evaluate(
+            self.eval_env, self.n_eval_trials, meta_test=self.meta_test, seed=self.eval_seed
+        )
         self.frames.append(self.num_timesteps - self._start)
         self.returns.append(float(value))
+        self.stderrs.append(float(stderr))
         self.episode_returns.append([float(item) for item in per_episode])
         self.logger.record("eval/mean_return", float(value))
+        self.logger.record("eval/return_stderr", float(stderr))
         for index, item in enumerate(per_episode):
             self.logger.record(f"eval/episode_{index}_return", float(item))
         if self.verbose >= 1:
-            print(f"Eval at {self.frames[-1]} frames: return {value:.2f}")
+            print(f"Eval at {self.frames[-1]} frames: return {value:.2f} +/- {stderr:.2f}")
         self._on_evaluation(float(value))
 
     def _on_evaluation(self, value: float) -> None:
@@ -89,42 +129,75 @@ class AdaptationCallback(_EvaluationCallback):
     :param meta_test: evaluate with the algorithm's meta-test procedure on each evaluation task (MAML's inner steps;
         context-based methods adapt in context either way); ``False`` evaluates the current policy as it is
     :param verbose: 1 prints each evaluation
+    :param eval_seed: seed of the evaluation tasks, start states and noise, the same at every evaluation (``None``:
+        ``default_eval_seed`` of the model's seed); it reseeds ``eval_env`` at each evaluation
     """
 
     def __init__(
-        self, eval_env: VecEnv, eval_freq: int, n_eval_trials: int = 10, meta_test: bool = True, verbose: int = 0
+        self,
+        eval_env: VecEnv,
+        eval_freq: int,
+        n_eval_trials: int = 10,
+        meta_test: bool = True,
+        verbose: int = 0,
+        eval_seed: int | None = None,
     ) -> None:
-        super().__init__(eval_env, eval_freq, n_eval_trials, meta_test, verbose)
+        super().__init__(eval_env, eval_freq, n_eval_trials, meta_test, verbose, eval_seed)
 
 
 class BestModelCallback(_EvaluationCallback):
     """
     During meta-training, evaluate every ``eval_freq`` frames and keep the checkpoint with the highest return as
     ``best_model.zip`` in ``save_path``, and the evaluations in ``evaluations.npz`` (rl-zoo's layout: ``timesteps``,
-    ``results``). Both are written atomically, so an interrupted run never leaves a broken file.
+    ``results``, and sb3-meta's ``stderrs``). Both are written atomically, so an interrupted run never leaves a broken
+    file.
+
+    A meta-training whose best evaluation is its untrained start, or within the evaluation noise of it
+    (``learnt_nothing``), meta-learnt nothing: what adapts from its checkpoint adapts an untrained model.
 
     :param eval_env: env of the meta-training tasks to evaluate on, apart from the training env
     :param eval_freq: frames between evaluations
     :param save_path: folder of ``best_model.zip`` and ``evaluations.npz``
     :param n_eval_trials: trials (episodes for MAML) per evaluation
     :param verbose: 1 prints each evaluation and each new best model
+    :param eval_seed: seed of the evaluation tasks, start states and noise, the same at every evaluation (``None``:
+        ``default_eval_seed`` of the model's seed); it reseeds ``eval_env`` at each evaluation
     """
 
     def __init__(
-        self, eval_env: VecEnv, eval_freq: int, save_path: str | pathlib.Path, n_eval_trials: int = 10, verbose: int = 0
+        self,
+        eval_env: VecEnv,
+        eval_freq: int,
+        save_path: str | pathlib.Path,
+        n_eval_trials: int = 10,
+        verbose: int = 0,
+        eval_seed: int | None = None,
     ) -> None:
-        super().__init__(eval_env, eval_freq, n_eval_trials, True, verbose)
+        super().__init__(eval_env, eval_freq, n_eval_trials, True, verbose, eval_seed)
         self.save_path = pathlib.Path(save_path)
         self.best_return = -np.inf
+        self.best_frame = 0
+
+    @property
+    def learnt_nothing(self) -> bool:
+        """
+        Whether the best evaluation is no better than the first (frame 0) beyond the evaluation noise
+        (``sb3_meta.common.curves.within_noise``: the first evaluation's standard error, or a relative tolerance).
+        """
+        if not self.returns:
+            raise RuntimeError("BestModelCallback has not evaluated yet")
+        return within_noise(self.best_return - self.returns[0], self.returns[0], self.best_return, self.stderrs[0])
 
     def _on_evaluation(self, value: float) -> None:
         self.save_path.mkdir(parents=True, exist_ok=True)
         timesteps = np.array(self.frames) + self._start
         temporary = self.save_path / ".evaluations.tmp.npz"
-        np.savez(temporary, timesteps=timesteps, results=np.array(self.returns)[:, None])
+        np.savez(
+            temporary, timesteps=timesteps, results=np.array(self.returns)[:, None], stderrs=np.array(self.stderrs)
+        )
         os.replace(temporary, self.save_path / "evaluations.npz")
         if value > self.best_return:
-            self.best_return = value
+            self.best_return, self.best_frame = value, self.frames[-1]
             temporary = self.save_path / ".best_model.tmp.zip"
             self.model.save(temporary)
             os.replace(temporary, self.save_path / "best_model.zip")

@@ -18,6 +18,27 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
+#: Relative tolerance of "within the evaluation noise" (``within_noise``): an improvement up to 0.1% of the returns'
+#: magnitude (taken as at least 1) is no learning, whatever standard error the evaluation carries.
+LEARNT_NOTHING_TOLERANCE = 1e-3
+
+
+def within_noise(improvement: float, first: float, best: float, first_stderr: float | None = None) -> bool:
+    """
+    Whether an improvement ``best - first`` of a curve is within the evaluation noise: at most the first evaluation's
+    standard error (when recorded) and at most ``LEARNT_NOTHING_TOLERANCE * max(1, |first|, |best|)``, whichever is
+    larger. The relative tolerance stands in for the noise when no standard error was recorded and keeps an exactly
+    repeatable evaluation (standard error 0) from turning a rounding-sized improvement into learning; the 1 keeps it
+    from vanishing for returns near 0 (sparse rewards).
+
+    :param improvement: ``best - first``
+    :param first: the first (untrained) evaluation return
+    :param best: the best return
+    :param first_stderr: the standard error of the first evaluation (``None``: not recorded)
+    """
+    tolerance = LEARNT_NOTHING_TOLERANCE * max(1.0, abs(first), abs(best))
+    return improvement <= (tolerance if first_stderr is None else max(first_stderr, tolerance))
+
 
 @dataclass(frozen=True)
 class LearningCurve:

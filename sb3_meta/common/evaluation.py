@@ -1,19 +1,71 @@
 """
-``evaluate_meta``: the return of each episode index within a trial, the measure of in-context adaptation.
+Evaluation of meta-RL models: ``evaluate_meta`` (the return of each episode index within a trial, the measure of
+in-context adaptation), the ``Evaluation`` the algorithms' ``evaluate_return`` gives, and ``common_random_numbers``.
 
-It works with any model whose ``predict(obs, state, episode_start, deterministic)`` follows SB3's recurrent
-convention (RL², VariBAD; a feed-forward SB3 model ignores the state) and any trial VecEnv, and reads the
+``evaluate_meta`` works with any model whose ``predict(obs, state, episode_start, deterministic)`` follows SB3's
+recurrent convention (RL², VariBAD; a feed-forward SB3 model ignores the state) and any trial VecEnv, and reads the
 per-episode returns from ``info["trial_episode_returns"]``.
+
+Common random numbers: an evaluation given a ``seed`` reseeds its env before its first reset and runs with torch's
+random generator seeded apart (restored afterwards), so that every evaluation of a curve sees the same tasks, start
+states and action noise, and evaluating one model twice gives one value. The differences along a curve are then the
+model's, not the draw's.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import contextlib
+from collections.abc import Iterator
+from typing import Any, NamedTuple
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.env_util import episodes_per_trial_of
+
+
+class Evaluation(NamedTuple):
+    """
+    One evaluation of a model, as ``evaluate_return`` gives it.
+
+    :param value: the evaluation return (mean return of an episode)
+    :param per_episode: the mean return of each episode index within a trial (one value for MAML)
+    :param stderr: the standard error of ``value`` over the evaluation's independent units (trials; tasks for MAML's
+        meta-test on a split, episodes otherwise); 0 with a single unit
+    """
+
+    value: float
+    per_episode: np.ndarray
+    stderr: float
+
+
+def standard_error(samples: np.ndarray) -> float:
+    """:return: the standard error of the mean of ``samples`` (sample standard deviation / sqrt(n)); 0 for one"""
+    samples = np.asarray(samples, dtype=np.float64).reshape(-1)
+    if samples.size < 2:
+        return 0.0
+    return float(samples.std(ddof=1) / np.sqrt(samples.size))
+
+
+@contextlib.contextmanager
+def common_random_numbers(env: VecEnv | None, seed: int | None) -> Iterator[None]:
+    """
+    Run an evaluation on fixed random numbers: ``env`` reseeded with ``seed`` (its tasks and start states are drawn
+    again from the same seeds at its next reset) and torch's generator seeded with ``seed`` for the block, then
+    restored, so that training's random stream is untouched. With ``seed=None`` it does nothing.
+
+    :param env: the evaluation env (``None``: only torch's generator)
+    :param seed: the evaluation seed
+    """
+    if seed is None:
+        yield
+        return
+    if env is not None:
+        env.seed(int(seed))
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(int(seed))
+        yield
 
 
 def evaluate_meta(
@@ -22,19 +74,21 @@ def evaluate_meta(
     n_trials: int = 10,
     deterministic: bool = True,
     return_trial_returns: bool = False,
+    seed: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray] | np.ndarray:
     """
     Run ``n_trials`` trials and measure the return of each episode index within a trial.
 
-    The env is reset first; the recurrent state starts at zero and is reset at every trial start. As SB3's
-    ``evaluate_policy``, env ``i`` of ``n`` runs ``(n_trials + i) // n`` trials, so that no env's trials are
-    over-represented.
+    The env is reset first (reseeded with ``seed`` when given); the recurrent state starts at zero and is reset at
+    every trial start. As SB3's ``evaluate_policy``, env ``i`` of ``n`` runs ``(n_trials + i) // n`` trials, so that no
+    env's trials are over-represented; with a ``seed``, env ``i``'s trials are therefore the same at every call.
 
     :param model: an object with ``predict(observation, state, episode_start, deterministic)``
     :param env: a VecEnv of trials (see ``sb3_meta.envs.make_meta_vec_env``)
     :param n_trials: number of trials
     :param deterministic: use deterministic actions
     :param return_trial_returns: return the ``(n_trials, episodes_per_trial)`` array of returns instead
+    :param seed: evaluate on common random numbers (``common_random_numbers``): the same trials at every call
     :return: mean and standard deviation over trials of the return of each episode index, each
         ``(episodes_per_trial,)``
     """
@@ -47,21 +101,23 @@ def evaluate_meta(
     n_envs = env.num_envs
     targets = np.array([(n_trials + index) // n_envs for index in range(n_envs)])
     counts = np.zeros(n_envs, dtype=int)
-    returns: list[list[float]] = []
-    observations = env.reset()
-    states = None
-    episode_starts = np.ones(n_envs, dtype=bool)
-    while (counts < targets).any():
-        actions, states = model.predict(
-            observations, state=states, episode_start=episode_starts, deterministic=deterministic
-        )
-        observations, _, dones, infos = env.step(actions)
-        for index in np.flatnonzero(dones):
-            if counts[index] < targets[index]:
-                returns.append(list(infos[index]["trial_episode_returns"]))
-                counts[index] += 1
-        episode_starts = dones
-    trial_returns = np.array(returns)
+    # Per env, in order: trial returns do not depend on which env finishes first, so a seeded call repeats exactly.
+    returns: list[list[list[float]]] = [[] for _ in range(n_envs)]
+    with common_random_numbers(env, seed):
+        observations = env.reset()
+        states = None
+        episode_starts = np.ones(n_envs, dtype=bool)
+        while (counts < targets).any():
+            actions, states = model.predict(
+                observations, state=states, episode_start=episode_starts, deterministic=deterministic
+            )
+            observations, _, dones, infos = env.step(actions)
+            for index in np.flatnonzero(dones):
+                if counts[index] < targets[index]:
+                    returns[index].append(list(infos[index]["trial_episode_returns"]))
+                    counts[index] += 1
+            episode_starts = dones
+    trial_returns = np.array([trial for env_trials in returns for trial in env_trials])
     if return_trial_returns:
         return trial_returns
     return trial_returns.mean(axis=0), trial_returns.std(axis=0)

@@ -18,7 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.common.evaluation import evaluate_meta
+from sb3_meta.common.evaluation import Evaluation, evaluate_meta, standard_error
 from sb3_meta.registry import ADAPTATION_MODES
 
 if TYPE_CHECKING:
@@ -46,7 +46,9 @@ class Adaptable(Protocol):
         self, total_timesteps: int, callback: list[BaseCallback], progress_bar: bool, mode: str
     ) -> None: ...
 
-    def evaluate_return(self, env: VecEnv, n_eval_trials: int, meta_test: bool = True) -> tuple[float, np.ndarray]: ...
+    def evaluate_return(
+        self, env: VecEnv, n_eval_trials: int, meta_test: bool = True, seed: int | None = None
+    ) -> Evaluation: ...
 
 
 class MetaAlgorithmMixin:
@@ -105,7 +107,9 @@ class MetaAlgorithmMixin:
             seed=seed,
         )
 
-    def evaluate_return(self, env: VecEnv, n_eval_trials: int, meta_test: bool = True) -> tuple[float, np.ndarray]:
+    def evaluate_return(
+        self, env: VecEnv, n_eval_trials: int, meta_test: bool = True, seed: int | None = None
+    ) -> Evaluation:
         """
         The evaluation return of adaptation curves and of best-model selection: the mean return of an episode of a
         trial (deterministic actions, recurrent state reset at each trial).
@@ -114,10 +118,17 @@ class MetaAlgorithmMixin:
         :param n_eval_trials: trials to run
         :param meta_test: run the algorithm's meta-test procedure on each task first (context-based methods adapt in
             context either way, so it changes nothing here)
-        :return: the return, and the mean return of each episode index within the trial
+        :param seed: evaluate on common random numbers (``sb3_meta.common.evaluation.common_random_numbers``): every
+            call with this seed and env runs the same trials, so one model gives one value
+        :return: the return, the mean return of each episode index within the trial, and the standard error over
+            trials
         """
-        per_episode, _ = evaluate_meta(self, env, n_eval_trials, deterministic=True)
-        return float(np.mean(per_episode)), per_episode
+        trial_returns = evaluate_meta(
+            self, env, n_eval_trials, deterministic=True, return_trial_returns=True, seed=seed
+        )
+        assert isinstance(trial_returns, np.ndarray)
+        per_trial = trial_returns.mean(axis=1)
+        return Evaluation(float(per_trial.mean()), trial_returns.mean(axis=0), standard_error(per_trial))
 
     def prepare_adaptation(self, env: VecEnv, mode: str) -> None:
         """

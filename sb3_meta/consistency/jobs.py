@@ -26,6 +26,7 @@ import torch
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.adaptation import BestModelCallback, adapt_ood, train_baseline
+from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.common.curves import write_json_atomic
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
@@ -224,21 +225,31 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
     if job.kind == "meta_train":
         assert job.train is not None, f"meta-training job {job.name} has no train condition"
         env = job_env(job, job.train, job.seed)
-        eval_env = job_env(job, job.train, job.seed + 10_000)
+        eval_env = job_env(job, job.train, job.seed + EVAL_SEED_OFFSET)
         model = make_model(job.algorithm, hyperparams, env, job.seed)
         checkpoint = store.checkpoint(job.name)
         store.root.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=store.root, prefix=".train-") as folder:
             callback = BestModelCallback(
-                eval_env, eval_freq=_eval_freq(job), save_path=folder, n_eval_trials=job.settings["n_eval_trials"]
+                eval_env,
+                eval_freq=_eval_freq(job),
+                save_path=folder,
+                n_eval_trials=job.settings["n_eval_trials"],
+                eval_seed=job.seed + EVAL_SEED_OFFSET,
             )
             model.learn(job.budget, callback=callback, progress_bar=progress_bar)
-            # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
-            curve = {"frames": list(callback.frames), "returns": list(callback.returns)}
             checkpoint.parent.mkdir(parents=True, exist_ok=True)
             # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
             os.replace(Path(folder) / "best_model.zip", checkpoint)
-        return {"checkpoint": checkpoint.name, "num_timesteps": int(model.num_timesteps), "curve": curve}
+        # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
+        return {
+            "checkpoint": checkpoint.name,
+            "num_timesteps": int(model.num_timesteps),
+            "curve": callback.curve.to_dict(),
+            "best_frame": int(callback.best_frame),
+            "best_return": float(callback.best_return),
+            "learnt_nothing": bool(callback.learnt_nothing),
+        }
     assert job.test is not None, f"job {job.name} has no test condition"
     options = {
         "eval_freq": _eval_freq(job),

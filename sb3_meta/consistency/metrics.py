@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sb3_meta.common.curves import LearningCurve
+from sb3_meta.common.curves import LEARNT_NOTHING_TOLERANCE, LearningCurve, within_noise
 
 #: Length of the trailing moving average (paper appendix A).
 SMOOTHING_WINDOW = 5
@@ -46,9 +46,6 @@ SMOOTHING_WINDOW = 5
 PEAK_FRACTION = 0.98
 #: Added to the adapted time so that the rate stays finite (paper figure 5: "the maximal rate is 100").
 RATE_EPSILON = 0.01
-#: Relative tolerance of "learnt nothing" (``improvement_noise``): an improvement over ``R_init`` up to 0.1% of the
-#: returns' magnitude (taken as at least 1) is no learning, whatever standard error the curve carries.
-LEARNT_NOTHING_TOLERANCE = 1e-3
 
 
 def smooth(returns: Sequence[float], window: int = SMOOTHING_WINDOW) -> np.ndarray:
@@ -117,7 +114,9 @@ def learnt_nothing(scratch: LearningCurve | float, init_return: float) -> bool:
     :param scratch: the baseline's curve, or its peak return
     :param init_return: ``R_init``
     """
-    return _peak(scratch) - init_return <= improvement_noise(scratch, init_return)
+    peak = _peak(scratch)
+    stderrs = scratch.stderrs if isinstance(scratch, LearningCurve) else None
+    return within_noise(peak - init_return, init_return, peak, None if stderrs is None else stderrs[0])
 
 
 def consistency_score(adapted: LearningCurve | float, scratch: LearningCurve | float, init_return: float) -> float:

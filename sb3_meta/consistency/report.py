@@ -14,7 +14,12 @@ What the means leave out, and count in the tables:
 - the rates of flagged pairs: a pair is flagged when one of its test tasks has an adapted curve that never rises above
   ``R_init`` (``metrics.never_above_init``) or a score <= 0 with a rate > 1 (``metrics.fast_without_gain``). Their
   rates time no adaptation, so they are not averaged as fast adaptation; their scores (no gain, or a loss) are true
-  scores and stay in the score means. ``pairs.csv`` keeps every value with its flags.
+  scores and stay in the score means. ``pairs.csv`` keeps every value with its flags;
+- adaptations from a meta-training that learnt nothing (its best checkpoint is its untrained start, or within the
+  evaluation noise of it: ``BestModelCallback.learnt_nothing``): they adapt an untrained model, so their scores of
+  about 1 (GA, like the expert) or 0 (in context) say nothing of meta-learning. Both their metrics are left out of the
+  means and counted in the tables' ``meta-learnt nothing`` column; the report lists those meta-trainings and the
+  heatmaps mark their cells with ``†``.
 
 The tables, heatmaps and curves show the paper's rows; ``MAML-frozen`` (MAML's ``in_context`` mode: the meta-learned
 initialisation evaluated with its meta-test inner steps, no test-time training) is not one of them (its registry
@@ -27,7 +32,8 @@ Files written under the study folder (``report/`` by default)::
     index.html            links everything, shows the tables and heatmaps
     summary.md            the summary tables, per setting (single-task, multi-task)
     summary.csv           the same numbers, one row per algorithm x mode x metric
-    pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init, flags
+    pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init, flags,
+                          meta_learnt_nothing
     heatmaps/METRIC-ALGORITHM-MODE.png
     curves/ALGORITHM-MODE.png   adaptation curves of every pair with their baselines
 """
@@ -95,6 +101,7 @@ class PairValue:
     n_tasks: int
     never_above_init: bool
     fast_without_gain: bool
+    meta_learnt_nothing: bool = False
 
     @property
     def ood(self) -> bool:
@@ -107,8 +114,13 @@ class PairValue:
         return self.never_above_init or self.fast_without_gain
 
     def averaged(self, metric: str) -> float:
-        """The metric as the means take it: NaN (left out) for the rate of a flagged pair."""
-        return math.nan if metric == "rate" and self.flagged else getattr(self, metric)
+        """
+        The metric as the means take it: NaN (left out) for the rate of a flagged pair, and for both metrics of a pair
+        whose meta-training learnt nothing.
+        """
+        if self.meta_learnt_nothing or (metric == "rate" and self.flagged):
+            return math.nan
+        return getattr(self, metric)
 
 
 def _nanmean(values: Sequence[float]) -> float:
@@ -131,6 +143,7 @@ def pair_values(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[PairValue
     """
     baselines: dict[tuple, LearningCurve] = {}
     adaptations: list[tuple[Job, LearningCurve]] = []
+    untrained_parents = {job.name for job in meta_trainings_that_learnt_nothing(records)}
     for job, result in records:
         if job.kind in ("expert", "scratch"):
             baselines[_baseline_key(job)] = LearningCurve.from_dict(result["curve"])
@@ -145,15 +158,23 @@ def pair_values(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[PairValue
         score = consistency_score(curve, baseline, init)
         rate = math.nan if job.mode == "in_context" else consistency_rate(curve, baseline, init, job.budget)
         flags = (never_above_init(curve, init), fast_without_gain(score, rate))
-        key = (job.algorithm, job.mode, job.train, job.test, job.seed)
+        key = (job.algorithm, job.mode, job.train, job.test, job.seed, job.parent in untrained_parents)
         per_task[key].append((score, rate, peak_return(curve), peak_return(baseline), init, *flags))
     values = []
-    for (algorithm, mode, train, test, seed), rows in per_task.items():
+    for (algorithm, mode, train, test, seed, untrained), rows in per_task.items():
         columns = list(zip(*rows, strict=True))
         means = [_nanmean(column) for column in columns[: -len(FLAGS)]]
         flags = [any(column) for column in columns[-len(FLAGS) :]]
-        values.append(PairValue(algorithm, mode, train, test, seed, *means, len(rows), *flags))
+        values.append(PairValue(algorithm, mode, train, test, seed, *means, len(rows), *flags, untrained))
     return values
+
+
+def meta_trainings_that_learnt_nothing(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[Job]:
+    """
+    :return: the meta-training jobs whose best checkpoint is their untrained start or within the evaluation noise of
+        it (their result's ``learnt_nothing``, from ``BestModelCallback.learnt_nothing``)
+    """
+    return [job for job, result in records if job.kind == "meta_train" and result.get("learnt_nothing", False)]
 
 
 @dataclass(frozen=True)
@@ -171,6 +192,7 @@ class SummaryRow:
     n_pairs: int
     n_undefined: int
     n_flagged: int
+    n_meta_learnt_nothing: int = 0
 
     @property
     def method(self) -> str:
@@ -180,8 +202,9 @@ class SummaryRow:
 def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) -> list[SummaryRow]:
     """
     The paper's summary (Tables 1 and 2): per seed, the mean over OOD pairs; then ``summarize`` over seeds. The means
-    leave out undefined values (counted in ``n_undefined``) and the rates of flagged pairs (all flagged pair values
-    are counted in ``n_flagged``, whose scores stay in).
+    leave out undefined values (counted in ``n_undefined``), the rates of flagged pairs (all flagged pair values
+    are counted in ``n_flagged``, whose scores stay in), and both metrics of pairs whose meta-training learnt nothing
+    (counted in ``n_meta_learnt_nothing``, apart from the other two counts).
 
     :param values: the pair values
     :param order: (algorithm, mode) in the order of the table's rows
@@ -189,7 +212,8 @@ def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
     rows = []
     for algorithm, mode in order:
         ood = [v for v in values if v.algorithm == algorithm and v.mode == mode and v.ood]
-        n_flagged = sum(v.flagged for v in ood)
+        n_untrained = sum(v.meta_learnt_nothing for v in ood)
+        n_flagged = sum(v.flagged and not v.meta_learnt_nothing for v in ood)
         n_pairs = len({(v.train, v.test) for v in ood})
         for metric in METRICS:
             if metric == "rate" and mode == "in_context":
@@ -197,11 +221,20 @@ def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
             per_seed: dict[int, list[float]] = defaultdict(list)
             for value in ood:
                 per_seed[value.seed].append(value.averaged(metric))
-            n_undefined = sum(math.isnan(getattr(v, metric)) for v in ood)
+            n_undefined = sum(math.isnan(getattr(v, metric)) and not v.meta_learnt_nothing for v in ood)
             summary = summarize([_nanmean(per_seed[seed]) for seed in sorted(per_seed)])
             rows.append(
                 SummaryRow(
-                    setting_of(mode), algorithm, mode, metric, *summary[:3], summary.n, n_pairs, n_undefined, n_flagged
+                    setting_of(mode),
+                    algorithm,
+                    mode,
+                    metric,
+                    *summary[:3],
+                    summary.n,
+                    n_pairs,
+                    n_undefined,
+                    n_flagged,
+                    n_untrained,
                 )
             )
     return rows
@@ -211,8 +244,13 @@ def _format(value: float) -> str:
     return "NaN" if math.isnan(value) else f"{value:.2f}"
 
 
-def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
-    """:return: the summary tables as Markdown, one per setting, as the paper's Tables 1 and 2"""
+def summary_markdown(name: str, rows: Sequence[SummaryRow], untrained: Sequence[Job] = ()) -> str:
+    """
+    :param name: the study's name
+    :param rows: the summary rows (``summary_rows``)
+    :param untrained: the meta-trainings that learnt nothing (``meta_trainings_that_learnt_nothing``), listed
+    :return: the summary tables as Markdown, one per setting, as the paper's Tables 1 and 2
+    """
     lines = [f"# Consistency study `{name}`", ""]
     for setting, title in (("single-task", "Table 1"), ("multi-task", "Table 2")):
         selected = [row for row in rows if row.setting == setting]
@@ -224,8 +262,8 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
             "Per seed the mean over out-of-distribution (train != test) pairs, then the mean over seeds "
             "[95% bootstrap interval over seeds].",
             "",
-            "| method | score | rate | seeds | OOD pairs | undefined | flagged |",
-            "|---|---|---|---|---|---|---|",
+            "| method | score | rate | seeds | OOD pairs | undefined | flagged | meta-learnt nothing |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         methods = dict.fromkeys((row.algorithm, row.mode) for row in selected)
         for algorithm, mode in methods:
@@ -237,7 +275,7 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
             score = cells["score"]
             lines.append(
                 f"| {method_name(algorithm, mode)} | {text[0]} | {text[1]} | {score.n_seeds} | "
-                f"{score.n_pairs} | {score.n_undefined} | {score.n_flagged} |"
+                f"{score.n_pairs} | {score.n_undefined} | {score.n_flagged} | {score.n_meta_learnt_nothing} |"
             )
         lines.append("")
     lines += [
@@ -246,33 +284,43 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow]) -> str:
         "rate are NaN, left out of the means. 'flagged' counts pair values whose adapted curve never rises above "
         "R_init or whose score <= 0 comes with a rate > 1 (it peaks early because it then falls): their scores stay "
         "in the score means, their rates are left out of the rate means (they time no adaptation); pairs.csv marks "
-        "them and the heatmaps mark their cells with '*'.",
+        "them and the heatmaps mark their cells with '*'. 'meta-learnt nothing' counts pair values adapted from a "
+        "meta-training whose best checkpoint is its untrained start or within the evaluation noise of it: they adapt "
+        "an untrained model, so both their metrics are left out of the means (and of the other counts); the heatmaps "
+        "mark their cells with '†'.",
         "",
     ]
+    if untrained:
+        lines += ["## Meta-trainings that learnt nothing", ""]
+        lines += [f"- {job.algorithm} on {job.train.env_id} `{job.train.split}`, seed {job.seed}" for job in untrained]
+        lines.append("")
     return "\n".join(lines)
 
 
 def _grid(
     values: Sequence[PairValue], metric: str, train: Sequence[Condition], test: Sequence[Condition]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:return: the mean over seeds of each cell, as the summary takes the values, and whether a cell is flagged"""
+    """
+    :return: the mean over seeds of each cell, as the summary takes the values, and each cell's marks: ``*`` when a
+        value is flagged, ``†`` when one was adapted from a meta-training that learnt nothing
+    """
     cells: dict[tuple, list[PairValue]] = defaultdict(list)
     for value in values:
         cells[(value.train, value.test)].append(value)
     grid = np.full((len(train), len(test)), math.nan)
-    flagged = np.zeros((len(train), len(test)), dtype=bool)
+    marks = np.full((len(train), len(test)), "", dtype=object)
     for i, row in enumerate(train):
         for j, column in enumerate(test):
             cell = cells.get((row, column), [])
             grid[i, j] = _nanmean([value.averaged(metric) for value in cell])
-            flagged[i, j] = any(value.flagged for value in cell)
-    return grid, flagged
+            marks[i, j] = "*" * any(value.flagged for value in cell) + "†" * any(v.meta_learnt_nothing for v in cell)
+    return grid, marks
 
 
 def _heatmap(
     path: Path,
     grid: np.ndarray,
-    flagged: np.ndarray,
+    marks: np.ndarray,
     metric: str,
     title: str,
     rows: list[str],
@@ -293,7 +341,7 @@ def _heatmap(
         # Green above 1 (positive transfer), red below, on a log scale: the rate lies in (0, 100].
         image = axes.imshow(grid, cmap="RdYlGn", norm=colors.LogNorm(vmin=1e-2, vmax=1e2))
     for (i, j), value in np.ndenumerate(grid):
-        axes.text(j, i, _format(value) + ("*" if flagged[i, j] else ""), ha="center", va="center", fontsize=8)
+        axes.text(j, i, _format(value) + marks[i, j], ha="center", va="center", fontsize=8)
     axes.set_xticks(range(len(columns)), columns, rotation=30, ha="right")
     axes.set_yticks(range(len(rows)), rows)
     axes.set_xlabel("test")
@@ -361,15 +409,16 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
         order = [(algorithm, mode) for algorithm, mode in order if paper_row(algorithm, mode)]
     rows = summary_rows(values, order)
 
-    markdown = summary_markdown(study["name"], rows)
+    markdown = summary_markdown(study["name"], rows, meta_trainings_that_learnt_nothing(records))
     (out / "summary.md").write_text(markdown)
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high"]
-    columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged"]
+    columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
     with open(out / "summary.csv", "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(columns)
         writer.writerows([getattr(row, column) for column in columns] for row in rows)
-    values_columns = ["seed", "ood", *METRICS, "adapted_return", "baseline_return", "init_return", "n_tasks", *FLAGS]
+    values_columns = ["seed", "ood", *METRICS, "adapted_return", "baseline_return", "init_return", "n_tasks"]
+    values_columns += [*FLAGS, "meta_learnt_nothing"]
     with open(out / "pairs.csv", "w", newline="") as file:
         writer = csv.writer(file)
         header = ["method", "algorithm", "mode", "train_env", "train_split", "test_env", "test_split"]
@@ -388,9 +437,9 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
             if metric == "rate" and mode == "in_context":
                 continue
             name = f"heatmaps/{metric}-{algorithm}-{mode}.png"
-            grid, flagged = _grid(selected, metric, train, test)
+            grid, marks = _grid(selected, metric, train, test)
             title = f"{method_name(algorithm, mode)}: consistency {metric}"
-            _heatmap(out / name, grid, flagged, metric, title, row_labels, column_labels)
+            _heatmap(out / name, grid, marks, metric, title, row_labels, column_labels)
             images[f"{setting_of(mode)} {metric}"].append((name, title))
         name = f"curves/{algorithm}-{mode}.png"
         _curves(out / name, records, algorithm, mode, layout)

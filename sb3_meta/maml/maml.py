@@ -27,6 +27,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.conjugate_gradient import conjugate_gradient
+from sb3_meta.common.evaluation import Evaluation, common_random_numbers, standard_error
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
 from sb3_meta.maml.baseline import LinearFeatureBaseline
@@ -339,6 +340,20 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         callback.on_training_start(locals(), globals())
+        # Meta-training pins each env to a task of its meta-batch; the env is given back as it came (usually drawing
+        # from its split), so that it can evaluate or adapt afterwards.
+        pinned = self.env.get_attr("fixed_task")
+        try:
+            self._meta_iterations(total_timesteps, callback, log_interval)
+        finally:
+            for index, task in enumerate(pinned):
+                self.env.env_method("fix_task", task, indices=[index])
+        callback.on_training_end()
+        return self
+
+    def _meta_iterations(self, total_timesteps: int, callback: BaseCallback, log_interval: int | None) -> None:
+        """Meta-iterations until ``total_timesteps`` frames or until a callback stops training."""
+        assert self.env is not None
         action_mask = self._action_mask(self.env)
         iteration = 0
         while self.num_timesteps < total_timesteps:
@@ -350,9 +365,8 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
                 batch = self._collect_episodes(
                     self.env, self.actor, self._stack(per_task_params), self.meta_batch_size, callback
                 )
-                if batch is None:
-                    callback.on_training_end()
-                    return self
+                if batch is None:  # a callback stopped training
+                    return
                 samples = self._task_samples(batch)
                 if step == 0:
                     pre_return = batch.mean_return()
@@ -369,8 +383,6 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
             self.train(train_samples, valid_samples, action_mask)
             if log_interval is not None and iteration % log_interval == 0:
                 self._dump_logs(iteration)
-        callback.on_training_end()
-        return self
 
     def train(
         self,
@@ -428,7 +440,9 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(step=self.num_timesteps)
 
-    def evaluate_return(self, env: VecEnv, n_eval_trials: int, meta_test: bool = True) -> tuple[float, np.ndarray]:
+    def evaluate_return(
+        self, env: VecEnv, n_eval_trials: int, meta_test: bool = True, seed: int | None = None
+    ) -> Evaluation:
         """
         The evaluation return of adaptation curves and best-model selection (deterministic actions).
 
@@ -438,34 +452,37 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         :param meta_test: MAML's meta-test procedure: on each task, the ``num_inner_steps`` inner steps of
             meta-training from the current weights (``fast_batch_size`` episodes each), then the adapted policy's
             return on ``fast_batch_size`` episodes of the task; ``False`` evaluates the current policy as it is
-        :return: the mean return, and the same as a 1-element array (MAML's episodes have no index in a trial)
+        :param seed: evaluate on common random numbers: the tasks, the envs' seeds and the inner steps' action noise
+            come from this seed, so every call with it gives the same value for the same weights (``None``: drawn
+            from the model's task generator)
+        :return: the mean return, the same as a 1-element array (MAML's episodes have no index in a trial), and its
+            standard error (over tasks on a split, over episodes on one task or without the meta-test)
         """
         if not meta_test:
-            returns, _ = evaluate_policy(
-                self.policy, env, n_eval_trials, deterministic=True, return_episode_rewards=True
-            )
+            with common_random_numbers(env, seed):
+                returns, _ = evaluate_policy(
+                    self.policy, env, n_eval_trials, deterministic=True, return_episode_rewards=True
+                )
             value = float(np.mean(returns))
-            return value, np.array([value])
+            return Evaluation(value, np.array([value]), standard_error(np.asarray(returns)))
+        rng = self._task_rng if seed is None else np.random.default_rng(seed)
         description = describe_meta_vec_env(env)
         pinned = description.pop("task", None)
-        task_env = make_meta_vec_env(
-            **description, n_envs=self.fast_batch_size, seed=int(self._task_rng.integers(2**31))
-        )
-        tasks = (
-            [pinned]
-            if pinned is not None
-            else [description["split"].sample(self._task_rng) for _ in range(n_eval_trials)]
-        )
-        returns = []
-        for task in tasks:
-            task_env.env_method("fix_task", task)
-            adapted = self.adapt(task_env, n_steps=self.num_inner_steps)
-            returns += evaluate_policy(
-                adapted, task_env, task_env.num_envs, deterministic=True, return_episode_rewards=True
-            )[0]
+        task_env = make_meta_vec_env(**description, n_envs=self.fast_batch_size, seed=int(rng.integers(2**31)))
+        tasks = [pinned] if pinned is not None else [description["split"].sample(rng) for _ in range(n_eval_trials)]
+        per_task = []
+        with common_random_numbers(None, seed):
+            for task in tasks:
+                task_env.env_method("fix_task", task)
+                adapted = self.adapt(task_env, n_steps=self.num_inner_steps)
+                returns = evaluate_policy(
+                    adapted, task_env, task_env.num_envs, deterministic=True, return_episode_rewards=True
+                )[0]
+                per_task.append(np.asarray(returns, dtype=np.float64))
         task_env.close()
-        value = float(np.mean(returns))
-        return value, np.array([value])
+        value = float(np.mean(np.concatenate(per_task)))
+        units = per_task[0] if len(per_task) == 1 else np.array([returns.mean() for returns in per_task])
+        return Evaluation(value, np.array([value]), standard_error(units))
 
     def _inner_step_env(self, env: VecEnv) -> VecEnv:
         """
