@@ -1,13 +1,20 @@
 """
 Do sb3-meta's RL², VariBAD and MAML learn as the implementations the paper ran? Meta-train each algorithm with its
-reference preset (``zoo_configs/``) on navigation and compare, on fresh tasks of the training split, the untrained
-policy, the trained one and the oracle (a policy that knows the goal and walks straight to it).
+reference preset (``zoo_configs/``) and compare, on fresh tasks of the training split, the untrained policy, the
+trained one and a reference:
+
+- navigation: the oracle, a policy that knows the goal and walks straight to it (exact);
+- MuJoCo (HalfCheetahVel, AntDir...): experts, single-task recurrent PPO (RL² on one pinned task, trained from
+  scratch with RL²'s preset for ``--expert-frames``) on ``--expert-tasks`` tasks of the split, their peak return as
+  a study's expert baseline measures it; and standing still (zero actions), the return of doing nothing.
 
 For RL² and VariBAD the table gives the return of each episode index of a trial (in-context adaptation); for MAML
 the return before and after its inner steps (its meta-test procedure). "Gap closed" is
-``(trained - untrained) / (oracle - untrained)`` on the last episode of a trial (RL², VariBAD) or after the inner
+``(trained - untrained) / (reference - untrained)`` on the last episode of a trial (RL², VariBAD) or after the inner
 steps (MAML). Each run's learning curve (evaluated along meta-training) is kept with its result; ``--plots`` draws
-them against the untrained and oracle returns.
+them against the untrained and reference returns. Every evaluation of a run evaluates on common random numbers (the
+same tasks each time), and the final ones record their standard errors: the table's ``SE@10`` is the standard error
+an evaluation of 10 trials (tasks for MAML, a study's default) would have, as a percentage of the gap.
 
 Runs are independent and their results are written atomically under ``--out``: an interrupted run starts again, the
 finished ones are read back. One torch thread per process; ``--workers`` runs that many in parallel processes.
@@ -16,6 +23,7 @@ finished ones are read back. One torch thread per process; ``--workers`` runs th
     python benchmarks/reproduce.py --runs rl2:PointNav-v0:all --frames 1e6
     python benchmarks/reproduce.py --workers 2 --plots docs/reproduction
     python benchmarks/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
+    python benchmarks/reproduce.py --runs rl2:HalfCheetahVel-v0:[1,2] --expert-frames 1e6
 """
 
 from __future__ import annotations
@@ -47,7 +55,13 @@ DEFAULT_RUNS = [
     ("rl2", "sb3_meta/SparsePointNav-v0", "left", 20_000_000),
     ("varibad", "sb3_meta/SparsePointNav-v0", "left", 5_000_000),
     ("maml", "sb3_meta/SparsePointNav-v0", "left", 10_000_000),
+    ("rl2", "sb3_meta/HalfCheetahVel-v0", "[1,2]", 10_000_000),
+    ("varibad", "sb3_meta/HalfCheetahVel-v0", "[1,2]", 10_000_000),
+    ("maml", "sb3_meta/HalfCheetahVel-v0", "[1,2]", 10_000_000),
+    ("rl2", "sb3_meta/AntDir-v0", "both", 3_000_000),
+    ("maml", "sb3_meta/AntDir-v0", "both", 3_000_000),
 ]
+NAVIGATION = ("sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0")
 
 
 @dataclass(frozen=True)
@@ -95,6 +109,53 @@ def oracle_return(env_id: str, split: str, n_goals: int, seed: int) -> float:
     return float(np.mean(returns))
 
 
+def still_return(env_id: str, split: str, n_tasks: int, seed: int) -> float:
+    """Mean episode return of standing still (zero actions) on ``n_tasks`` tasks of the split."""
+    from sb3_meta.envs import make_meta_vec_env
+
+    env = make_meta_vec_env(env_id, split=split, n_envs=n_tasks, seed=seed)
+    env.reset()
+    totals, done = np.zeros(n_tasks), np.zeros(n_tasks, dtype=bool)
+    while not done.all():
+        _, rewards, dones, _ = env.step(np.zeros((n_tasks, *env.action_space.shape), dtype=np.float32))
+        totals += np.where(done, 0.0, rewards)
+        done |= dones
+    env.close()
+    return float(totals.mean())
+
+
+def expert_return(env_id: str, split: str, frames: int, n_tasks: int, seed: int, out: Path) -> dict[str, Any]:
+    """
+    Single-task experts: RL² with its preset, trained from scratch on each of ``n_tasks`` tasks of the split (a study's
+    expert baseline), and the peak of each one's smoothed evaluation curve; cached in ``out``.
+    """
+    name = f"expert-{env_id.split('/')[-1]}-{split}-{frames:.0e}-{n_tasks}tasks-seed{seed}.json"
+    path = out / name
+    if path.exists():
+        return json.loads(path.read_text())
+    import gymnasium as gym
+
+    from sb3_meta.adaptation import train_baseline
+    from sb3_meta.common.curves import write_json_atomic
+    from sb3_meta.consistency.metrics import peak_return
+    from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
+
+    hyperparams = load_zoo_hyperparams(ZOO_DIR / "rl2.yml", env_id)
+    space = gym.make(env_id, split=split).unwrapped.task_space
+    rng = np.random.default_rng(seed + 40_000)
+    tasks, peaks, curves = [], [], []
+    for task in (np.asarray(space.sample(rng), dtype=np.float64) for _ in range(n_tasks)):
+        env = make_env(hyperparams, env_id, split, seed, task.tolist())
+        model = make_model("rl2", hyperparams, env, seed)
+        result = train_baseline("expert", model, env, frames, n_eval_trials=10, seed=seed)
+        tasks.append(task.tolist())
+        peaks.append(peak_return(result.curve))
+        curves.append(result.curve.to_dict())
+    expert = {"return": float(np.mean(peaks)), "peaks": peaks, "tasks": tasks, "frames": frames, "curves": curves}
+    write_json_atomic(path, expert)
+    return expert
+
+
 def _evaluate(model: Any, eval_env: Any, algorithm: str, n_trials: int, seed: int) -> dict[str, list[float]]:
     """
     Per-episode-index returns (RL², VariBAD) or the returns before and after the inner steps (MAML), with their
@@ -134,8 +195,22 @@ def _curve_callback(eval_env: Any, algorithm: str, every: int, n_trials: int, se
     return CurveCallback()
 
 
+def reference_of(run: Run, n_eval_trials: int, expert: tuple[int, int], out: Path) -> dict[str, Any]:
+    """
+    The reference of a run's env and split: the oracle on navigation; experts and standing still on MuJoCo.
+
+    :param expert: (frames, tasks) of the MuJoCo experts
+    """
+    if run.env_id in NAVIGATION:
+        return {"name": "oracle", "return": oracle_return(run.env_id, run.split, n_eval_trials, run.seed + 30_000)}
+    frames, n_tasks = expert
+    found = expert_return(run.env_id, run.split, frames, n_tasks, run.seed, out)
+    still = still_return(run.env_id, run.split, n_eval_trials, run.seed + 30_000)
+    return {"name": f"expert ({n_tasks} tasks, {frames:.0e} frames)", "return": found["return"], "still": still}
+
+
 def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: bool = False) -> dict[str, Any]:
-    """Meta-train one run and evaluate the untrained and trained policies and the oracle."""
+    """Meta-train one run and evaluate the untrained and trained policies."""
     import torch as th
 
     th.set_num_threads(1)
@@ -169,36 +244,55 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
         "run": run.__dict__,
         "untrained": untrained,
         "trained": trained,
-        "oracle": oracle_return(run.env_id, run.split, n_eval_trials, run.seed + 30_000),
         "curve": {"frames": callback.frames, "returns": callback.returns},
         "num_timesteps": int(model.num_timesteps),
         "seconds": seconds,
+        "eval_trials": n_eval_trials,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch 1 thread",
     }
 
 
-def _run_and_save(args: tuple[Run, Path, int, int, bool]) -> dict[str, Any]:
-    run, out, n_eval_trials, n_curve_points, progress_bar = args
+def _run_and_save(args: tuple[Run, Path, int, int, bool, tuple[int, int]]) -> dict[str, Any]:
+    run, out, n_eval_trials, n_curve_points, progress_bar, expert = args
     path = out / f"{run.name}.json"
     if path.exists():
         return json.loads(path.read_text())
     from sb3_meta.common.curves import write_json_atomic
 
     result = run_one(run, n_eval_trials, n_curve_points, progress_bar)
+    result["reference"] = reference_of(run, n_eval_trials, expert, out)
     write_json_atomic(path, result)
     return result
 
 
+def reference_return(result: dict[str, Any]) -> float:
+    """The reference return of a result (results of older versions name the oracle ``oracle``)."""
+    return result["reference"]["return"] if "reference" in result else result["oracle"]
+
+
 def gap_closed(result: dict[str, Any]) -> float:
-    """``(trained - untrained) / (oracle - untrained)`` on the last episode index (after the inner steps for MAML)."""
+    """``(trained - untrained) / (reference - untrained)`` on the last episode index (after the inner steps, MAML)."""
     untrained, trained = result["untrained"]["returns"][-1], result["trained"]["returns"][-1]
-    return (trained - untrained) / (result["oracle"] - untrained)
+    return (trained - untrained) / (reference_return(result) - untrained)
+
+
+def standard_error_share(result: dict[str, Any], n_units: int = 10) -> float:
+    """
+    The standard error of an evaluation of ``n_units`` trials (tasks for MAML's meta-test) of the trained model, as a
+    fraction of the gap from untrained to reference: from the final evaluation's standard error on its
+    ``eval_trials`` units, ``se * sqrt(eval_trials / n_units)``. NaN when the result has no standard errors.
+    """
+    stderr = result["trained"].get("stderr")
+    if stderr is None:
+        return float("nan")
+    scaled = stderr[-1] * np.sqrt(result.get("eval_trials", 100) / n_units)
+    return float(scaled / (reference_return(result) - result["untrained"]["returns"][-1]))
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
     header = (
         f"{'algorithm':9} {'env':18} {'split':6} {'frames':>7} {'untrained (per episode)':>26} "
-        f"{'trained (per episode)':>26} {'oracle':>7} {'gap closed':>10} {'minutes':>7}"
+        f"{'trained (per episode)':>26} {'reference':>9} {'gap closed':>10} {'SE@10':>6} {'minutes':>7}"
     )
     print(header)
     print("-" * len(header))
@@ -208,10 +302,11 @@ def print_table(results: list[dict[str, Any]]) -> None:
         trained = " ".join(f"{value:7.2f}" for value in result["trained"]["returns"])
         print(
             f"{run['algorithm']:9} {run['env_id'].split('/')[-1]:18} {run['split']:6} {run['frames']:7.0e} "
-            f"{untrained:>26} {trained:>26} {result['oracle']:7.2f} {gap_closed(result):10.0%} "
-            f"{result['seconds'] / 60:7.1f}"
+            f"{untrained:>26} {trained:>26} {reference_return(result):9.2f} {gap_closed(result):10.0%} "
+            f"{standard_error_share(result):6.1%} {result['seconds'] / 60:7.1f}"
         )
     print("MAML's two columns: before and after its inner steps. RL² and VariBAD: episodes 1..k of a trial.")
+    print("Reference: the oracle on navigation, single-task experts on MuJoCo (standing still in the results).")
 
 
 def _run_of(record: dict[str, Any]) -> Run:
@@ -239,7 +334,10 @@ def plot_curves(results: list[dict[str, Any]], folder: Path) -> None:
         )
         for index, label in enumerate(labels):
             axes.plot(frames, returns[:, index], label=label)
-        axes.axhline(result["oracle"], color="black", linestyle="--", label="oracle")
+        reference = result.get("reference", {"name": "oracle"})
+        axes.axhline(reference_return(result), color="black", linestyle="--", label=reference["name"])
+        if "still" in reference:
+            axes.axhline(reference["still"], color="tab:brown", linestyle="-.", label="standing still")
         axes.axhline(result["untrained"]["returns"][-1], color="grey", linestyle=":", label="untrained")
         axes.set_xlabel("meta-training frames")
         axes.set_ylabel("return per episode")
@@ -284,6 +382,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="folder of the runs' results")
     parser.add_argument("--plots", type=Path, help="write each run's learning curve as a PNG into this folder")
     parser.add_argument("--progress", action="store_true", help="progress bars (one worker)")
+    parser.add_argument("--expert-frames", type=float, default=1e6, help="frames of each MuJoCo expert")
+    parser.add_argument("--expert-tasks", type=int, default=3, help="tasks of the split given a MuJoCo expert")
     args = parser.parse_args()
     frames = None if args.frames is None else int(args.frames)
     overrides = _parse_hyperparams(args.hyperparams)
@@ -291,7 +391,8 @@ def main() -> None:
         runs = [_parse_run(text, frames, seed, overrides) for seed in args.seeds for text in args.runs]
     else:
         runs = [Run(a, e, s, frames or f, seed, overrides) for seed in args.seeds for a, e, s, f in DEFAULT_RUNS]
-    jobs = [(run, args.out, args.eval_trials, args.curve_points, args.progress) for run in runs]
+    expert = (int(args.expert_frames), args.expert_tasks)
+    jobs = [(run, args.out, args.eval_trials, args.curve_points, args.progress, expert) for run in runs]
     if args.workers > 1:
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
             results = pool.map(_run_and_save, jobs, chunksize=1)
