@@ -1,6 +1,6 @@
 """Out-of-distribution adaptation of meta-trained models: ``adapt_ood``, its adapter callback and its result."""
 
-from sb3_meta.adaptation.adapt import adapt_ood, check_adaptation_spaces
+from sb3_meta.adaptation.adapt import adapt_ood, adaptation_env, check_adaptation_spaces
 from sb3_meta.adaptation.baselines import (
     BASELINE_MODES,
     expert_baseline,
@@ -23,6 +23,7 @@ __all__ = [
     "AdaptationResult",
     "BestModelCallback",
     "adapt_ood",
+    "adaptation_env",
     "check_adaptation_spaces",
     "expert_baseline",
     "init_return",

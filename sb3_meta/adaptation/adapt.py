@@ -20,6 +20,7 @@ The model is adapted in place, as ``learn()`` trains in place: load the checkpoi
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -61,25 +62,71 @@ def check_adaptation_spaces(model: Adaptable, env: VecEnv) -> None:
             )
 
 
+def adaptation_env(
+    model: Adaptable,
+    mode: str,
+    split: str | None = None,
+    task: Any = None,
+    env_id: str | None = None,
+    seed: int | None = None,
+) -> VecEnv:
+    """
+    The test env of an adaptation, built from what the checkpoint remembers of its meta-training env
+    (``model.meta_env``: env id, split, trials, padding), with as many envs as the model trains on.
+
+    :param model: a meta-trained model
+    :param mode: the adaptation mode: ``"gradient"`` pins the env to one task
+    :param split: the test split (``None``: the meta-training split)
+    :param task: the test task of ``"gradient"`` (``None``: one drawn from ``split`` with ``seed``); with another mode,
+        pins the env to it
+    :param env_id: the test env id (``None``: the meta-training env's); another body needs the same padding
+    :param seed: seed of the envs and of the drawn task
+    """
+    record = model.meta_env
+    if record is None:
+        raise ValueError(
+            f"This {type(model).__name__} does not record the env it was meta-trained on (a checkpoint of an older "
+            "version, or a model trained on an env not made by make_meta_vec_env): pass env=make_meta_vec_env(...)"
+        )
+    env_id = env_id or record["env_id"]
+    split = split or record["split"]
+    options: dict[str, Any] = {"episodes_per_trial": record["episodes_per_trial"], "pad_to": record["pad_to"]}
+    env = make_meta_vec_env(env_id, split=split, n_envs=model.n_envs, seed=seed, **options)
+    if mode == "gradient" and task is None:
+        # One task of the split, the same for a given seed, as a study draws its test tasks.
+        task = env.get_attr("task_space", indices=[0])[0].sample(np.random.default_rng(seed))
+    if task is not None:
+        env.env_method("fix_task", task)
+    return env
+
+
 def adapt_ood(
     model: Adaptable,
-    env: VecEnv,
-    mode: str,
-    total_timesteps: int,
+    env: VecEnv | None = None,
+    mode: str | None = None,
+    total_timesteps: int | None = None,
     eval_freq: int | None = None,
     n_eval_trials: int = 10,
     callback: BaseCallback | list[BaseCallback] | None = None,
     progress_bar: bool = False,
     eval_env: VecEnv | None = None,
     seed: int | None = None,
+    split: str | None = None,
+    task: Any = None,
+    env_id: str | None = None,
 ) -> AdaptationResult:
     """
     Adapt ``model`` on ``env`` and return the learning curve.
 
+    ``adapt_ood(model, env, mode, total_timesteps)``, or without an env, from what the checkpoint remembers of its
+    meta-training env: ``adapt_ood(model, mode="gradient", total_timesteps=..., split="right")``
+    (``adaptation_env``).
+
     :param model: an sb3-meta algorithm (RL2, VariBAD, MAML: ``Adaptable``), usually loaded from a meta-trained
         checkpoint
     :param env: the test env, with the model's spaces: pinned to one test task (``make_meta_vec_env(..., task=...)``)
-        for ``"gradient"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``
+        for ``"gradient"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``; ``None``: built by
+        ``adaptation_env`` from ``split``, ``task`` and ``env_id``
     :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
     :param total_timesteps: the adaptation budget in frames
     :param eval_freq: frames between evaluations (``None``: ``DEFAULT_EVALUATIONS`` over the budget)
@@ -87,16 +134,25 @@ def adapt_ood(
     :param callback: extra callbacks for the adaptation's training
     :param progress_bar: show a progress bar over the budget
     :param eval_env: env to evaluate on (``None``: one of ``env``'s tasks, seeded apart from it)
+    :param split: without ``env``: the test split (``None``: the meta-training split)
+    :param task: without ``env``: the test task (``None``: for ``"gradient"`` one drawn from ``split`` with ``seed``)
+    :param env_id: without ``env``: the test env id (``None``: the meta-training env's)
     :param seed: seed of the adaptation: the model's random generators and the evaluation seed (``seed +
         EVAL_SEED_OFFSET``, ``sb3_meta.adaptation.callbacks``), from which every evaluation of the curve draws the
         same tasks, start states and noise (common random numbers; ``None``: an evaluation seed drawn once)
     :return: the curve and what it was run on
     """
     modes = model.adaptation_modes
+    if mode is None or total_timesteps is None:
+        raise TypeError("adapt_ood needs a mode and total_timesteps, e.g. adapt_ood(model, env, 'gradient', 100_000)")
     if mode not in modes:
         raise ValueError(f"Unknown adaptation mode {mode!r} for {type(model).__name__}; accepted: {', '.join(modes)}")
     if not isinstance(total_timesteps, int | np.integer) or total_timesteps < 1:
         raise ValueError(f"total_timesteps must be a positive integer, got {total_timesteps!r}")
+    if env is None:
+        env = adaptation_env(model, mode, split, task, env_id, seed)
+    elif any(option is not None for option in (split, task, env_id)):
+        raise ValueError("Pass either env or split/task/env_id (to build the env from the checkpoint), not both")
     if not isinstance(env, VecEnv):
         raise TypeError(f"adapt_ood needs a VecEnv (sb3_meta.envs.make_meta_vec_env), got {type(env).__name__}")
     check_adaptation_spaces(model, env)

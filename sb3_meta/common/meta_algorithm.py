@@ -19,6 +19,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import Evaluation, evaluate_meta, standard_error
+from sb3_meta.envs import describe_meta_vec_env
 from sb3_meta.registry import ADAPTATION_MODES
 
 if TYPE_CHECKING:
@@ -26,6 +27,30 @@ if TYPE_CHECKING:
 
 #: Key of the algorithm's class name in a saved checkpoint's data.
 ALGORITHM_KEY = "meta_algorithm"
+#: Key of the env a model was meta-trained on (``meta_env_record``) in a saved checkpoint's data.
+ENV_KEY = "meta_training_env"
+
+
+def meta_env_record(env: VecEnv) -> dict[str, Any] | None:
+    """
+    What a checkpoint remembers of the env it was meta-trained on, so that it can build its adaptation envs alone:
+    the env id, the split's name, the trials and the padding (JSON-safe).
+
+    :param env: a VecEnv made by ``sb3_meta.envs.make_meta_vec_env``
+    :return: ``{"env_id", "split", "episodes_per_trial", "pad_to"}``, or ``None`` for an env that is not of the suite
+    """
+    try:
+        description = describe_meta_vec_env(env)
+        split = env.get_attr("split", indices=[0])[0]
+    except (AttributeError, ValueError):
+        return None
+    pad_to = description.get("pad_to")
+    return {
+        "env_id": description["env_id"],
+        "split": split,
+        "episodes_per_trial": description["episodes_per_trial"],
+        "pad_to": None if pad_to is None else [int(size) for size in pad_to],
+    }
 
 
 class Adaptable(Protocol):
@@ -37,6 +62,10 @@ class Adaptable(Protocol):
     adaptation_modes: ClassVar[tuple[str, ...]]
     observation_space: spaces.Space
     action_space: spaces.Space
+    n_envs: int
+
+    @property
+    def meta_env(self) -> dict[str, Any] | None: ...
 
     def set_random_seed(self, seed: int | None = None) -> None: ...
 
@@ -63,25 +92,43 @@ class MetaAlgorithmMixin:
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        # An instance attribute, so that SB3's save() writes it with the rest of the data.
+        # Instance attributes, so that SB3's save() writes them with the rest of the data (load restores them over
+        # what the load env would give).
         setattr(self, ALGORITHM_KEY, type(self).__name__)
+        env = getattr(self, "env", None)
+        setattr(self, ENV_KEY, None if env is None else meta_env_record(env))
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        # A model made without an env records the first env it trains on.
+        if getattr(self, ENV_KEY, None) is None and getattr(self, "env", None) is not None:
+            setattr(self, ENV_KEY, meta_env_record(self.env))  # type: ignore[attr-defined]
+        return super()._setup_learn(*args, **kwargs)  # type: ignore[misc]
+
+    @property
+    def meta_env(self) -> dict[str, Any] | None:
+        """The env this model was meta-trained on (``meta_env_record``), saved with its checkpoint."""
+        return getattr(self, ENV_KEY, None)
 
     def adapt_ood(
         self,
-        env: VecEnv,
-        mode: str,
-        total_timesteps: int,
+        env: VecEnv | None = None,
+        mode: str | None = None,
+        total_timesteps: int | None = None,
         eval_freq: int | None = None,
         n_eval_trials: int = 10,
         callback: BaseCallback | list[BaseCallback] | None = None,
         progress_bar: bool = False,
         eval_env: VecEnv | None = None,
         seed: int | None = None,
+        split: str | None = None,
+        task: Any = None,
+        env_id: str | None = None,
     ) -> AdaptationResult:
         """
         Adapt this meta-trained model to an out-of-distribution task or split; see ``sb3_meta.adaptation.adapt_ood``.
 
         :param env: the env to adapt on: a single test task for ``"gradient"``, the test split for ``"cmt"``
+            (``None``: built from the checkpoint's env and ``split``, ``task``, ``env_id``)
         :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
         :param total_timesteps: the adaptation budget in frames
         :param eval_freq: frames between evaluations (``None``: 20 evaluations over the budget)
@@ -90,6 +137,9 @@ class MetaAlgorithmMixin:
         :param progress_bar: show a progress bar
         :param eval_env: the env to evaluate on (``None``: a copy of ``env``'s tasks)
         :param seed: seed of the adaptation (the model's random generators and the evaluation env)
+        :param split: without ``env``: the test split (``None``: the meta-training split)
+        :param task: without ``env``: the test task of ``"gradient"`` (``None``: one drawn from ``split``)
+        :param env_id: without ``env``: the test env id (``None``: the meta-training env's)
         """
         # Imported here: adaptation builds on the algorithms (``docs/contributing.md``), not the other way round.
         from sb3_meta.adaptation import adapt_ood
@@ -105,6 +155,9 @@ class MetaAlgorithmMixin:
             progress_bar=progress_bar,
             eval_env=eval_env,
             seed=seed,
+            split=split,
+            task=task,
+            env_id=env_id,
         )
 
     def evaluate_return(
