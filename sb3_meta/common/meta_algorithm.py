@@ -19,6 +19,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import Evaluation, evaluate_meta, standard_error
+from sb3_meta.common.files import check_zip
 from sb3_meta.envs import describe_meta_vec_env
 from sb3_meta.registry import ADAPTATION_MODES
 
@@ -220,6 +221,11 @@ class MetaAlgorithmMixin:
 
 def checkpoint_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
     """:return: the sb3-meta algorithm that saved a checkpoint, or ``None`` for a checkpoint of another package"""
+    if not isinstance(path, io.BufferedIOBase):
+        # SB3 appends ".zip" to a path without it: so does this check.
+        path = pathlib.Path(path)
+        path = path if path.exists() or path.suffix == ".zip" else path.parent / f"{path.name}.zip"
+        check_zip(path)
     data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
     return None if data is None else data.get(ALGORITHM_KEY)
 

@@ -16,6 +16,7 @@ import json
 import os
 import re
 import tempfile
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.adaptation import BestModelCallback, adapt_ood, train_baseline
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.files import read_json
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
 
@@ -175,11 +177,29 @@ class ResultStore:
         return self.root / "checkpoints" / f"{name}.zip"
 
     def has(self, job: Job) -> bool:
-        return self.path(job).exists()
+        """Whether the job has a readable result; a corrupted one is reported and counts as none, so it reruns."""
+        return self._read(self.path(job)) is not None
 
     def load(self, job: Job) -> dict[str, Any]:
-        with open(self.path(job)) as file:
-            return json.load(file)["result"]
+        record = self._read(self.path(job))
+        if record is None:
+            raise FileNotFoundError(f"No readable result of {job.name} at {self.path(job)}")
+        return record["result"]
+
+    @staticmethod
+    def _read(path: Path) -> dict[str, Any] | None:
+        """The record at ``path``, or ``None`` when there is none or it is corrupted (with a warning naming it)."""
+        if not path.exists():
+            return None
+        try:
+            record = read_json(path)
+        except ValueError as error:
+            warnings.warn(f"{error}; the job will run again", stacklevel=3)
+            return None
+        if not isinstance(record, dict) or not {"job", "result"} <= set(record):
+            warnings.warn(f"{path}: not a study result (no 'job' and 'result'); the job will run again", stacklevel=3)
+            return None
+        return record
 
     def save(self, job: Job, result: Mapping[str, Any]) -> None:
         write_json_atomic(self.path(job), {"job": job.to_dict(), "result": result})
@@ -187,9 +207,9 @@ class ResultStore:
     def records(self) -> Iterable[tuple[Job, dict[str, Any]]]:
         """:return: every stored (job, result), in file-name order"""
         for path in sorted((self.root / "results").glob("*/*.json")):
-            with open(path) as file:
-                record = json.load(file)
-            yield Job.from_dict(record["job"]), record["result"]
+            record = self._read(path)
+            if record is not None:
+                yield Job.from_dict(record["job"]), record["result"]
 
 
 #: A job function: runs one job and returns its JSON-safe result; the store gives it the checkpoint paths.

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from sb3_meta.common.files import read_yaml
 from sb3_meta.consistency.jobs import Condition, Job
 from sb3_meta.consistency.zoo import load_zoo_hyperparams
 from sb3_meta.envs import check_env_id
@@ -161,9 +161,11 @@ class StudySpec:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> StudySpec:
         """Read a spec file; relative ``zoo_config`` paths are relative to the spec file's folder."""
-        with open(path) as file:
-            data = yaml.safe_load(file)
-        return cls.from_dict(data, base_dir=Path(path).parent)
+        try:
+            return cls.from_dict(read_yaml(path), base_dir=Path(path).parent)
+        except ValueError as error:
+            message = str(error)
+            raise ValueError(message if message.startswith(str(path)) else f"{path}: {message}") from None
 
     @classmethod
     def from_dict(cls, data: Any, base_dir: str | os.PathLike = ".") -> StudySpec:

@@ -1,0 +1,64 @@
+"""
+Reading the user's files with errors that say where: YAML specs and hyper-parameter files, JSON results, checkpoints.
+
+Each error is a ``ValueError`` whose message starts with the file (and, for YAML, its line and column), so that the
+command line can print it as one line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from typing import Any
+
+import yaml
+
+
+def read_yaml(path: str | os.PathLike) -> Any:
+    """
+    Parse a YAML file (safe loader).
+
+    :param path: the file
+    :return: its content
+    :raises FileNotFoundError: when it does not exist
+    :raises ValueError: ``PATH:LINE:COLUMN: problem`` when it is not valid YAML
+    """
+    with open(path) as file:
+        try:
+            return yaml.safe_load(file)
+        except yaml.MarkedYAMLError as error:
+            mark = error.problem_mark or error.context_mark
+            where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+            problem = error.problem or error.context or "not valid YAML"
+            raise ValueError(f"{where}: malformed YAML: {problem}") from None
+        except yaml.YAMLError as error:
+            raise ValueError(f"{path}: malformed YAML: {error}") from None
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """
+    Parse a JSON file.
+
+    :raises ValueError: ``PATH:LINE:COLUMN: problem`` when it is not valid JSON (a truncated or corrupted file)
+    """
+    with open(path) as file:
+        try:
+            return json.load(file)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{path}:{error.lineno}:{error.colno}: corrupted JSON: {error.msg}") from None
+
+
+def check_zip(path: str | os.PathLike) -> None:
+    """
+    :raises FileNotFoundError: when ``path`` does not exist
+    :raises ValueError: naming the file when it is not a whole zip archive (a truncated or foreign checkpoint)
+    """
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"No checkpoint at {path}")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path} is not a checkpoint: not a zip archive (truncated, or another kind of file)")
+    with zipfile.ZipFile(path) as archive:
+        broken = archive.testzip()
+    if broken is not None:
+        raise ValueError(f"{path} is a corrupted checkpoint: its member {broken!r} fails its checksum")

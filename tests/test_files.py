@@ -1,0 +1,67 @@
+"""Bad files get errors that name them: malformed YAML with its line and column, corrupted results and checkpoints."""
+
+from __future__ import annotations
+
+import pytest
+
+from sb3_meta import RL2
+from sb3_meta.common.files import read_json, read_yaml
+from sb3_meta.consistency.backends import LocalBackend, run_study
+from sb3_meta.consistency.study import ResultStore, StudySpec
+from tests.test_adaptation import small_model
+from tests.test_study import fake_job, small_spec
+
+
+def test_malformed_yaml_names_file_line_and_column(tmp_path):
+    path = tmp_path / "spec.yml"
+    path.write_text("name: quick\ntrain: {env: sb3_meta/PointNav-v0, splits: [left\nseeds: 1\n")
+    with pytest.raises(ValueError, match=rf"^{path}:3:\d+: malformed YAML"):
+        read_yaml(path)
+    with pytest.raises(ValueError, match=rf"^{path}:3:\d+: malformed YAML"):
+        StudySpec.from_yaml(path)
+
+
+def test_a_bad_spec_value_names_the_file(tmp_path):
+    path = tmp_path / "spec.yml"
+    path.write_text("name: quick\nseeds: 1\n")
+    with pytest.raises(ValueError, match=rf"^{path}: A study spec needs the key 'train'"):
+        StudySpec.from_yaml(path)
+
+
+def test_corrupted_json_names_file_line_and_column(tmp_path):
+    path = tmp_path / "result.json"
+    path.write_text('{"job": {"kind": "expert"}, "resu')
+    with pytest.raises(ValueError, match=rf"^{path}:1:\d+: corrupted JSON"):
+        read_json(path)
+
+
+def test_a_study_reruns_a_job_whose_result_is_corrupted(tmp_path):
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    store = ResultStore(tmp_path)
+    job = next(job for job in spec.jobs() if job.kind == "expert")
+    store.path(job).write_text('{"job": ')  # as a disk that filled up mid-write on another tool
+    with pytest.warns(UserWarning, match=str(store.path(job))):
+        assert not store.has(job)
+    (tmp_path / "calls.log").unlink()
+    with pytest.warns(UserWarning, match="will run again"):
+        run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    assert (tmp_path / "calls.log").read_text().split() == [job.name]
+    assert store.has(job) and "curve" in store.load(job)
+
+
+def test_truncated_or_foreign_checkpoint_names_the_file(tmp_path):
+    path = tmp_path / "model.zip"
+    small_model("rl2").save(path)
+    data = path.read_bytes()
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match=rf"{truncated} is not a checkpoint"):
+        RL2.load(truncated)
+    text = tmp_path / "notes.zip"
+    text.write_text("not a model")
+    with pytest.raises(ValueError, match=rf"{text} is not a checkpoint"):
+        RL2.load(text)
+    with pytest.raises(FileNotFoundError, match="No checkpoint at"):
+        RL2.load(tmp_path / "missing")
+    assert RL2.load(tmp_path / "model").n_envs == 4  # SB3's ".zip" completion still works
