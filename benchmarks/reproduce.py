@@ -214,20 +214,15 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     import torch as th
 
     th.set_num_threads(1)
-    from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_model
-    from sb3_meta.envs import make_meta_vec_env
+    from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
 
     hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{run.algorithm}.yml", run.env_id)
     hyperparams.update({key: yaml.safe_load(value) for key, value in run.hyperparams})
 
     def env(seed: int, n_envs: int | None = None) -> Any:
-        return make_meta_vec_env(
-            run.env_id,
-            split=run.split,
-            n_envs=n_envs or hyperparams.get("n_envs", 1),
-            seed=seed,
-            episodes_per_trial=hyperparams.get("episodes_per_trial"),
-        )
+        # The envs as a study builds them from the zoo entry (its n_envs unless given).
+        entry = hyperparams if n_envs is None else {**hyperparams, "n_envs": n_envs}
+        return make_env(entry, run.env_id, run.split, seed)
 
     model = make_model(run.algorithm, hyperparams, env(run.seed), run.seed)
     # Evaluation envs of their own seeds: the curve's and the final evaluation's tasks are not training's, and each
