@@ -7,23 +7,33 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.env_util import is_wrapped, make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_meta.envs import (
     DIRECTION_SPLITS,
+    META_ENVS,
     NAVIGATION_SPLITS,
     VELOCITY_SPLITS,
     Arc,
     DiscreteChoice,
     Interval,
+    PadObservationAction,
+    PointNavEnv,
     PointNavVecEnv,
     TrialObsLayout,
+    TrialWrapper,
     describe_meta_vec_env,
     get_action_mask,
     make_meta_env,
     make_meta_vec_env,
+    pinned_task,
+    unwrapped_meta_env,
 )
+from sb3_meta.envs.navigation import AGENT_COLOUR, ARC_COLOUR, GOAL_COLOUR, PATH_COLOUR, REWARD_ZONE_COLOUR
+from sb3_meta.envs.rendering import FRAME_SIZE, Canvas
 from tests.helpers import assert_same, without_wall_time
 
 NAVIGATION_IDS = ["sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0"]
@@ -213,7 +223,12 @@ def test_spaces_and_episode_lengths(env_id, obs_dim, action_dim, length):
     env = gym.make(env_id)
     assert env.observation_space.shape == (obs_dim,)
     assert env.action_space.shape == (action_dim,)
-    assert env.spec.max_episode_steps == length
+    # The entry point applies the episode length; the registration has none, which gymnasium would apply outermost.
+    assert META_ENVS[env_id][1] == length and gym.spec(env_id).max_episode_steps is None
+    env.reset(seed=0)
+    for step in range(length):
+        _, _, terminated, truncated, _ = env.step(np.zeros(action_dim, dtype=np.float32))
+        assert not terminated and truncated == (step == length - 1)
 
 
 # --- seeding and task control ------------------------------------------------------------------------------------
@@ -301,13 +316,15 @@ def test_trial_semantics(vec_env_cls):
         assert not np.array_equal(tasks[0], tasks[1])  # a new task for every trial
 
 
+class StandStill:
+    """A policy that never moves (for navigation: a return of -1 per step)."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(obs), 2), dtype=np.float32), None
+
+
 def test_monitor_counts_trials_and_evaluate_policy_returns_trial_returns():
     env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=2, seed=0, episodes_per_trial=2, vec_env_cls=DummyVecEnv)
-
-    class StandStill:
-        def predict(self, obs, state=None, episode_start=None, deterministic=True):
-            return np.zeros((len(obs), 2), dtype=np.float32), None
-
     returns, lengths = evaluate_policy(StandStill(), env, n_eval_episodes=4, return_episode_rewards=True)
     # Standing at the origin costs exactly 1 per step: a trial of 2 x 100 steps returns -200.
     assert returns == pytest.approx([-200.0] * 4)
@@ -361,6 +378,109 @@ def test_padding_passes_only_meaningful_actions_to_the_simulator():
     step_padded, step_plain = padded.step(action), plain.step(action[:6])
     np.testing.assert_array_equal(step_padded[0][:17], step_plain[0])
     assert step_padded[1] == step_plain[1]
+
+
+# --- trials and padding as env options ---------------------------------------------------------------------------
+
+#: (env id, env kwargs, padded sizes or None): with and without padding, navigation and MuJoCo (with early ends).
+HAND_BUILT_CASES = [
+    ("sb3_meta/PointNav-v0", {"split": "left"}, None),
+    ("sb3_meta/SparsePointNav-v0", {"task": [0.0, 1.0]}, (5, 3)),
+    ("sb3_meta/HalfCheetahDir-v0", {"split": "both"}, (105, 8)),
+    ("sb3_meta/AntDir-v0", {}, None),
+]
+
+
+def _hand_built(env_id, env_kwargs, pad_sizes, episodes_per_trial):
+    """The chain ``make_meta_env`` has always built: ``Monitor(TrialWrapper(PadObservationAction(gym.make(id))))``."""
+    env = gym.make(env_id, **env_kwargs)
+    if pad_sizes is not None:
+        env = PadObservationAction(env, *pad_sizes)
+    return Monitor(TrialWrapper(env, episodes_per_trial))
+
+
+@pytest.mark.parametrize("env_id, env_kwargs, pad_sizes", HAND_BUILT_CASES)
+def test_make_meta_env_equals_the_hand_built_chain(env_id, env_kwargs, pad_sizes):
+    made = make_meta_env(env_id, episodes_per_trial=2, pad_to=pad_sizes, **env_kwargs)
+    reference = _hand_built(env_id, env_kwargs, pad_sizes, 2)
+    assert made.observation_space == reference.observation_space and made.action_space == reference.action_space
+    assert_same(made.reset(seed=4), reference.reset(seed=4))
+    rng = np.random.default_rng(0)
+    trial_ends = 0
+    while trial_ends < 2:
+        action = rng.uniform(-1, 1, made.action_space.shape).astype(np.float32)
+        out_made, out_reference = made.step(action), reference.step(action)
+        assert_same(list(out_made[:4]), list(out_reference[:4]))
+        assert_same(without_wall_time([out_made[4]]), without_wall_time([out_reference[4]]))
+        if out_made[2] or out_made[3]:
+            trial_ends += 1
+            assert len(out_made[4]["trial_episode_returns"]) == 2
+            assert_same(made.reset(), reference.reset())
+
+
+@pytest.mark.parametrize("env_id, env_kwargs, pad_sizes", HAND_BUILT_CASES[:3])
+def test_make_meta_vec_env_equals_hand_built_envs(env_id, env_kwargs, pad_sizes):
+    # Native for navigation without padding, else a DummyVecEnv of make_meta_env.
+    made = make_meta_vec_env(env_id, n_envs=2, seed=1, episodes_per_trial=3, pad_to=pad_sizes, **env_kwargs)
+    reference = DummyVecEnv([lambda: _hand_built(env_id, env_kwargs, pad_sizes, 3)] * 2)
+    reference.seed(1)
+    assert_same(made.reset(), reference.reset())
+    rng = np.random.default_rng(2)
+    for _ in range(2 * 3 * META_ENVS[env_id][1] + 5):
+        actions = rng.uniform(-1, 1, (2, *made.action_space.shape)).astype(np.float32)
+        out_made, out_reference = made.step(actions), reference.step(actions)
+        assert_same(list(out_made[:3]), list(out_reference[:3]))
+        assert_same(without_wall_time(out_made[3]), without_wall_time(out_reference[3]))
+
+
+@pytest.mark.parametrize("env_id", NAVIGATION_IDS + MUJOCO_IDS)
+def test_gym_make_builds_trials_and_padding(env_id):
+    env = gym.make(env_id, episodes_per_trial=2, pad_to=(120, 9))
+    assert is_wrapped(env, TrialWrapper) and is_wrapped(env, PadObservationAction)
+    assert TrialObsLayout.from_spaces(env.observation_space, env.action_space) == TrialObsLayout(120, 9)
+    assert env.get_wrapper_attr("episodes_per_trial") == 2
+    assert get_action_mask(env).sum() == env.unwrapped.action_space.shape[0]
+    assert unwrapped_meta_env(env) is env.unwrapped
+    # The inner episodes keep their time limit under the trial wrapper: the trial runs on past it.
+    env.reset(seed=0)
+    length = 0
+    while True:
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        length += 1
+        if "inner_episode" in info and info["inner_episode"]["index"] == 0:
+            assert not (terminated or truncated) and info["inner_episode"]["l"] <= META_ENVS[env_id][1]
+        if terminated or truncated:
+            break
+    assert terminated and not truncated and len(info["trial_episode_returns"]) == 2
+    if "PointNav" in env_id:
+        assert length == 2 * META_ENVS[env_id][1]
+
+
+def test_sb3_make_vec_env_gets_trials_from_env_kwargs():
+    env_kwargs = {"split": "left", "episodes_per_trial": 2}
+    env = make_vec_env("sb3_meta/PointNav-v0", n_envs=2, seed=0, env_kwargs=env_kwargs)
+    reference = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=2, seed=0, vec_env_cls=DummyVecEnv, **env_kwargs)
+    assert_same(env.reset(), reference.reset())
+    for _ in range(250):
+        actions = np.tile(np.array([-1.0, 0.0], dtype=np.float32), (2, 1))
+        out, out_reference = env.step(actions), reference.step(actions)
+        assert_same(list(out[:3]), list(out_reference[:3]))
+        assert_same(without_wall_time(out[3]), without_wall_time(out_reference[3]))
+    # Monitor is outermost, so its episodes are trials: evaluate_policy returns trial returns.
+    assert env.env_is_wrapped(TrialWrapper) == [True, True]
+    returns, lengths = evaluate_policy(StandStill(), env, n_eval_episodes=2, return_episode_rewards=True)
+    assert returns == pytest.approx([-200.0] * 2) and lengths == [200] * 2
+    description = describe_meta_vec_env(env)
+    assert description == {
+        "env_id": "sb3_meta/PointNav-v0",
+        "split": NAVIGATION_SPLITS["left"],
+        "episodes_per_trial": 2,
+    }
+    assert pinned_task(env) is None and get_action_mask(env) is None
+    pinned = make_vec_env("sb3_meta/HalfCheetahDir-v0", env_kwargs={"task": [-1.0], "pad_to": "sb3_meta/AntDir-v0"})
+    assert_same(pinned_task(pinned), np.array([-1.0]))
+    assert_same(get_action_mask(pinned), np.arange(8) < 6)
+    assert describe_meta_vec_env(pinned)["pad_to"] == (105, 8)
 
 
 # --- native vectorisation == per-env gymnasium envs --------------------------------------------------------------
@@ -455,3 +575,55 @@ def test_other_mujoco_warnings_still_reach_python():
 
     with pytest.warns(RuntimeWarning, match="MuJoCo: something else"):
         mujoco.get_mju_user_warning()("something else")
+
+
+# --- rendering --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("env_id", NAVIGATION_IDS)
+def test_navigation_frames(env_id):
+    env = gym.make(env_id, split="left", task=[-1.0, 0.0], render_mode="rgb_array", episodes_per_trial=2)
+    env.reset(seed=0)
+    first = env.render()
+    assert first.shape == (FRAME_SIZE, FRAME_SIZE, 3) and first.dtype == np.uint8
+    canvas = Canvas()
+
+    def colour_at(frame, point):
+        row, col = canvas.to_pixel(np.asarray(point)).astype(int)
+        return tuple(frame[row, col])
+
+    assert colour_at(first, [-1.0, 0.0]) == GOAL_COLOUR
+    assert colour_at(first, [0.0, 0.0]) == AGENT_COLOUR
+    # The split's arc of goals is drawn (at angle 0.8 pi, inside "left"), the rest of the circle is not.
+    assert colour_at(first, [math.cos(0.8 * math.pi), math.sin(0.8 * math.pi)]) == ARC_COLOUR
+    assert colour_at(first, [0.0, 1.0]) != ARC_COLOUR
+    # The sparse reward zone around the goal, drawn for the sparse env only.
+    assert (colour_at(first, [-0.85, 0.0]) == REWARD_ZONE_COLOUR) == ("Sparse" in env_id)
+    for _ in range(5):
+        env.step(np.array([0.0, 1.0], dtype=np.float32))
+    moved = env.render()
+    assert not np.array_equal(moved, first)
+    assert colour_at(moved, [0.0, 0.5]) == AGENT_COLOUR
+    assert colour_at(moved, [0.0, 0.25]) == PATH_COLOUR  # the path of the episode so far
+    assert colour_at(moved, [0.0, 0.0]) == PATH_COLOUR
+    # A new inner episode starts a new path.
+    for _ in range(95):
+        env.step(np.array([0.0, 1.0], dtype=np.float32))
+    restarted = env.render()
+    assert colour_at(restarted, [0.0, 0.25]) == (255, 255, 255)
+    assert_same(restarted, first)
+
+
+def test_rendering_options():
+    env = gym.make("sb3_meta/PointNav-v0")
+    env.reset(seed=0)
+    assert env.unwrapped._path is None  # no path is kept without a render mode
+    with pytest.warns(UserWarning, match='render_mode="rgb_array"'):
+        assert env.unwrapped.render() is None
+    with pytest.raises(ValueError, match="Unknown render_mode 'human' for PointNavEnv; accepted: None, 'rgb_array'"):
+        PointNavEnv(render_mode="human")
+    # make_meta_vec_env renders through gymnasium envs: the native one draws no frames.
+    vec_env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=2, seed=0, render_mode="rgb_array")
+    assert isinstance(vec_env, DummyVecEnv) and vec_env.render_mode == "rgb_array"
+    vec_env.reset()
+    assert [image.shape for image in vec_env.get_images()] == [(FRAME_SIZE, FRAME_SIZE, 3)] * 2

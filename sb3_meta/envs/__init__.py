@@ -1,4 +1,9 @@
-"""The paper's meta-env suite: task spaces and splits, meta-envs, trials, padding and vectorised envs."""
+"""
+The paper's meta-env suite: task spaces and splits, meta-envs, trials, padding and vectorised envs.
+
+Importing it registers the ids of ``META_ENVS`` with gymnasium, trials and padding being env options:
+``gym.make("sb3_meta/PointNav-v0", split="left", episodes_per_trial=3, pad_to=...)``.
+"""
 
 from sb3_meta.envs.core import KEEP_TASK, MetaEnv
 from sb3_meta.envs.mujoco import AntDirEnv, HalfCheetahDirEnv, HalfCheetahVelEnv
@@ -15,6 +20,7 @@ from sb3_meta.envs.tasks import (
 )
 from sb3_meta.envs.vec_env import (
     META_ENVS,
+    MetaEnvEntryPoint,
     check_env_id,
     describe_meta_vec_env,
     env_sizes,
@@ -42,6 +48,7 @@ __all__ = [
     "HalfCheetahVelEnv",
     "Interval",
     "MetaEnv",
+    "MetaEnvEntryPoint",
     "PadObservationAction",
     "PointNavEnv",
     "PointNavVecEnv",

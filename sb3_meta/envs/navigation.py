@@ -14,6 +14,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.rendering import Canvas
 from sb3_meta.envs.tasks import NAVIGATION_SPLITS, Arc, TaskSpace
 from sb3_meta.envs.wrappers import TrialObsLayout, TrialWrapper, trial_observation_space
 
@@ -23,6 +24,15 @@ STEP_SIZE = 0.1
 GOAL_RADIUS = 0.2
 #: Episode length of both navigation tasks.
 MAX_EPISODE_STEPS = 100
+
+#: Colours of the rendered frames: the goal, the sparse reward zone around it, the unit circle, the split's arc of
+#: goals, the path of the episode and the point.
+GOAL_COLOUR = (214, 39, 40)
+REWARD_ZONE_COLOUR = (250, 214, 214)
+CIRCLE_COLOUR = (200, 200, 200)
+ARC_COLOUR = (31, 119, 180)
+PATH_COLOUR = (90, 90, 90)
+AGENT_COLOUR = (0, 0, 0)
 
 
 def navigation_reward(position: np.ndarray, goal: np.ndarray, sparse: bool) -> np.ndarray:
@@ -48,34 +58,79 @@ class PointNavEnv(MetaEnv, gym.Env):
     A point starts at the origin and moves towards an unknown goal on the unit circle; the task is the goal ``(x, y)``.
 
     Observation: the position (2). Action: a step direction in ``[-1, 1]^2``, scaled by ``STEP_SIZE``. Reward: minus
-    the distance to the goal after the move. The episode never terminates; registration adds the 100-step time limit.
+    the distance to the goal after the move. The episode never terminates; its entry point adds the 100-step time limit.
+
+    ``render_mode="rgb_array"``: ``render()`` gives a ``FRAME_SIZE x FRAME_SIZE x 3`` uint8 frame of the goal, the
+    arc of goals of the split (the task space) and the point's path since the episode began.
 
     :param split: goal-angle split: ``"right"``, ``"up"``, ``"left"``, ``"bottom"``, ``"all"``, an explicit angle
         range ``"[low,high]"`` in radians, or a ``TaskSpace``
     :param task: pin the env to this goal (a single-task env); ``None`` draws a goal from the split at each reset
+    :param render_mode: ``None`` or ``"rgb_array"``
     """
 
-    metadata = {"render_modes": []}
+    # 20 frames a second show a 100-step episode in 5 seconds.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
     splits = NAVIGATION_SPLITS
     range_space = Arc
     sparse = False
 
-    def __init__(self, split: str | TaskSpace = "all", task: Sequence[float] | np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        split: str | TaskSpace = "all",
+        task: Sequence[float] | np.ndarray | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"Unknown render_mode {render_mode!r} for {type(self).__name__}; accepted: None, "
+                + ", ".join(repr(mode) for mode in self.metadata["render_modes"])
+            )
         self._init_task(split, task)
+        self.render_mode = render_mode
         self.observation_space: spaces.Box = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
         self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._position = np.zeros(2)
+        # The positions of the episode so far, kept only when rendering.
+        self._path: list[np.ndarray] | None = None
+        self._background: Canvas | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         self._reset_task(options)
         self._position = np.zeros(2)
+        if self.render_mode is not None:
+            self._path = [self._position]
         return self._position.astype(np.float32), {"task": self._task.copy()}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         self._position = _move(self._position, action)
+        if self._path is not None:
+            self._path.append(self._position)
         reward = float(navigation_reward(self._position, self._task, self.sparse))
         return self._position.astype(np.float32), reward, False, False, {"task": self._task.copy()}
+
+    def render(self) -> np.ndarray | None:
+        """:return: the frame of the current step (``render_mode="rgb_array"``), else ``None``"""
+        if self.render_mode is None:
+            gym.logger.warn(
+                f"render() of {type(self).__name__} without a render mode draws nothing: "
+                'make the env with render_mode="rgb_array"'
+            )
+            return None
+        if self._background is None:
+            self._background = Canvas()
+            self._background.ring(np.zeros(2), 1.0, 1, CIRCLE_COLOUR)
+            if isinstance(self.task_space, Arc):
+                angles = (self.task_space.low, self.task_space.high)
+                self._background.ring(np.zeros(2), 1.0, 5, ARC_COLOUR, angles)
+        canvas = self._background.copy()
+        if self.sparse:
+            canvas.disc(self._task, GOAL_RADIUS, REWARD_ZONE_COLOUR)
+        canvas.polyline(np.array(self._path if self._path else [self._position]), 2, PATH_COLOUR)
+        canvas.disc(self._task, 0.05, GOAL_COLOUR)
+        canvas.disc(self._position, 0.035, AGENT_COLOUR)
+        return canvas.frame
 
 
 class SparsePointNavEnv(PointNavEnv):

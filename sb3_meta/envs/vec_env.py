@@ -1,4 +1,12 @@
-"""Registration of the meta-envs and ``make_meta_vec_env``, the one way to build their vectorised envs."""
+"""
+Registration of the meta-envs, ``make_meta_env``, and ``make_meta_vec_env``, the one way to build their vectorised
+envs.
+
+Every id is registered with a ``MetaEnvEntryPoint``, so that trials and padding are env options:
+``gym.make("sb3_meta/PointNav-v0", split="left", episodes_per_trial=3)`` is a trial env, and so is what any tool that
+makes envs from an id and env kwargs builds (SB3's ``make_vec_env(env_id, env_kwargs=...)``, the RL Zoo). SB3's
+``make_vec_env`` puts ``Monitor`` outermost, so its episodes are trials.
+"""
 
 from __future__ import annotations
 
@@ -8,32 +16,101 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
+from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.mujoco import MAX_EPISODE_STEPS as MUJOCO_STEPS
+from sb3_meta.envs.mujoco import AntDirEnv, HalfCheetahDirEnv, HalfCheetahVelEnv
 from sb3_meta.envs.navigation import MAX_EPISODE_STEPS as NAVIGATION_STEPS
-from sb3_meta.envs.navigation import PointNavVecEnv
+from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import TaskSpace
 from sb3_meta.envs.wrappers import PadObservationAction, TrialWrapper, flat_box
 
-_MUJOCO_STEPS = 200
-#: id -> (entry point, episode length) of every meta-env of the suite.
+
+class InnerTimeLimit(TimeLimit):
+    """
+    gymnasium's ``TimeLimit`` on the meta-env's own episodes, applied under padding and trials by the entry point.
+
+    Unlike ``TimeLimit`` it leaves ``spec.max_episode_steps`` unset: ``gym.make(env.spec)`` applies that limit
+    outermost, where it would cut trials.
+    """
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        return self.env.spec
+
+
+class MetaEnvEntryPoint:
+    """
+    The gymnasium entry point of a meta-env id: ``TrialWrapper(PadObservationAction(InnerTimeLimit(env)))``, without
+    the wrappers not asked for; gymnasium's ``make`` adds its env checker and order enforcing around the result.
+
+    The time limit sits under the trial wrapper, so that each inner episode ends after ``max_episode_steps`` steps and
+    a trial of ``n`` episodes lasts up to ``n * max_episode_steps``. ``gym.spec(env_id).max_episode_steps`` is
+    ``None``, because gymnasium applies that limit outermost: ``gym.make(env_id, max_episode_steps=m)`` adds such a
+    limit, on trials when trials are asked for.
+
+    :param env_class: the meta-env class
+    :param max_episode_steps: length of the meta-env's episodes (the inner episodes of a trial)
+    """
+
+    def __init__(self, env_class: type[gym.Env], max_episode_steps: int) -> None:
+        self.env_class = env_class
+        self.max_episode_steps = max_episode_steps
+        # gymnasium's make reads the entry point's render modes to add HumanRendering or RenderCollection on request.
+        self.metadata = env_class.metadata
+
+    def __call__(
+        self, episodes_per_trial: int | None = None, pad_to: str | Sequence[int] | None = None, **env_kwargs: Any
+    ) -> gym.Env:
+        """
+        :param episodes_per_trial: make trials of this many episodes (``None``: plain episodes)
+        :param pad_to: pad observation and action to those of this env id, or to ``(obs_size, action_size)``
+        :param env_kwargs: passed to the meta-env's constructor (``split=``, ``task=`` pins one task, ``render_mode=``)
+        :return: the meta-env with its time limit, padding and trials
+        """
+        env: gym.Env = InnerTimeLimit(self.env_class(**env_kwargs), self.max_episode_steps)
+        if pad_to is not None:
+            env = PadObservationAction(env, *_pad_sizes(pad_to))
+        if episodes_per_trial is not None:
+            env = TrialWrapper(env, episodes_per_trial)
+        return env
+
+    def __repr__(self) -> str:
+        return f"MetaEnvEntryPoint({self.env_class.__name__}, max_episode_steps={self.max_episode_steps})"
+
+
+point_nav = MetaEnvEntryPoint(PointNavEnv, NAVIGATION_STEPS)
+sparse_point_nav = MetaEnvEntryPoint(SparsePointNavEnv, NAVIGATION_STEPS)
+half_cheetah_vel = MetaEnvEntryPoint(HalfCheetahVelEnv, MUJOCO_STEPS)
+half_cheetah_dir = MetaEnvEntryPoint(HalfCheetahDirEnv, MUJOCO_STEPS)
+ant_dir = MetaEnvEntryPoint(AntDirEnv, MUJOCO_STEPS)
+
+#: id -> (entry point, episode length) of every meta-env of the suite; the entry points are the
+#: ``MetaEnvEntryPoint`` objects above.
 META_ENVS: dict[str, tuple[str, int]] = {
-    "sb3_meta/PointNav-v0": ("sb3_meta.envs.navigation:PointNavEnv", NAVIGATION_STEPS),
-    "sb3_meta/SparsePointNav-v0": ("sb3_meta.envs.navigation:SparsePointNavEnv", NAVIGATION_STEPS),
-    "sb3_meta/HalfCheetahVel-v0": ("sb3_meta.envs.mujoco:HalfCheetahVelEnv", _MUJOCO_STEPS),
-    "sb3_meta/HalfCheetahDir-v0": ("sb3_meta.envs.mujoco:HalfCheetahDirEnv", _MUJOCO_STEPS),
-    "sb3_meta/AntDir-v0": ("sb3_meta.envs.mujoco:AntDirEnv", _MUJOCO_STEPS),
+    "sb3_meta/PointNav-v0": (f"{__name__}:point_nav", point_nav.max_episode_steps),
+    "sb3_meta/SparsePointNav-v0": (f"{__name__}:sparse_point_nav", sparse_point_nav.max_episode_steps),
+    "sb3_meta/HalfCheetahVel-v0": (f"{__name__}:half_cheetah_vel", half_cheetah_vel.max_episode_steps),
+    "sb3_meta/HalfCheetahDir-v0": (f"{__name__}:half_cheetah_dir", half_cheetah_dir.max_episode_steps),
+    "sb3_meta/AntDir-v0": (f"{__name__}:ant_dir", ant_dir.max_episode_steps),
 }
 _NATIVE_NAVIGATION = {"sb3_meta/PointNav-v0": False, "sb3_meta/SparsePointNav-v0": True}
 
 
 def register_envs() -> None:
-    """Register the meta-envs with gymnasium (done on ``import sb3_meta.envs``; calling again is harmless)."""
-    for env_id, (entry_point, max_episode_steps) in META_ENVS.items():
+    """
+    Register the meta-envs with gymnasium (done on ``import sb3_meta.envs``; calling again is harmless).
+
+    The registrations have no ``max_episode_steps``: the entry point applies the episode length itself, under the
+    trial wrapper (``MetaEnvEntryPoint``); ``META_ENVS`` gives it.
+    """
+    for env_id, (entry_point, _) in META_ENVS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_episode_steps)
+            gym.register(id=env_id, entry_point=entry_point)
 
 
 def check_env_id(env_id: str) -> str:
@@ -70,22 +147,20 @@ def make_meta_env(
     **env_kwargs: Any,
 ) -> gym.Env:
     """
-    Make one meta-env, wrapped in the order ``Monitor(TrialWrapper(PadObservationAction(env)))``.
+    Make one meta-env: ``gym.make(env_id, split=..., episodes_per_trial=..., pad_to=..., **env_kwargs)``, in SB3's
+    ``Monitor`` (outermost, so that its episodes are trials).
 
     :param env_id: a meta-env id, e.g. ``"sb3_meta/PointNav-v0"``
     :param split: the task split (``None``: the env's default split)
     :param episodes_per_trial: make trials of this many episodes (``None``: plain episodes)
     :param pad_to: pad observation and action to those of this env id, or to ``(obs_size, action_size)``
-    :param monitor: wrap in SB3's ``Monitor`` (outermost, so its episodes are trials)
+    :param monitor: wrap in SB3's ``Monitor``
     :param env_kwargs: passed to the env's constructor (``task=`` pins one task)
     """
-    if split is not None:
-        env_kwargs["split"] = split
+    # Only the options given go into the env's spec.kwargs, as they would with a plain gym.make.
+    options = {"split": split, "episodes_per_trial": episodes_per_trial, "pad_to": pad_to}
+    env_kwargs.update({name: value for name, value in options.items() if value is not None})
     env = gym.make(check_env_id(env_id), **env_kwargs)
-    if pad_to is not None:
-        env = PadObservationAction(env, *_pad_sizes(pad_to))
-    if episodes_per_trial is not None:
-        env = TrialWrapper(env, episodes_per_trial)
     return Monitor(env) if monitor else env
 
 
@@ -103,9 +178,9 @@ def make_meta_vec_env(
     """
     Make a vectorised meta-env.
 
-    PointNav and SparsePointNav without padding and without an explicit ``vec_env_cls`` are built natively
+    PointNav and SparsePointNav without padding, rendering and an explicit ``vec_env_cls`` are built natively
     vectorised (``PointNavVecEnv``: one numpy step for all envs), behaving exactly as the ``DummyVecEnv`` of
-    gymnasium envs that ``vec_env_cls=DummyVecEnv`` gives.
+    gymnasium envs that ``vec_env_cls=DummyVecEnv`` gives (``make_meta_env`` in each, so ``Monitor`` outermost).
 
     :param env_id: a meta-env id, e.g. ``"sb3_meta/PointNav-v0"``
     :param split: the task split, e.g. ``"left"`` or ``"[0,1]"`` (``None``: the env's default)
@@ -121,7 +196,9 @@ def make_meta_vec_env(
     if not isinstance(n_envs, int | np.integer) or n_envs < 1:
         raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
     vec_env: VecEnv
-    if env_id in _NATIVE_NAVIGATION and vec_env_cls is None and pad_to is None:
+    # The native env draws no frames: with a render mode, each env is a gymnasium env that does.
+    rendering = env_kwargs.get("render_mode") is not None
+    if env_id in _NATIVE_NAVIGATION and vec_env_cls is None and pad_to is None and not rendering:
         unknown = set(env_kwargs) - {"task"}
         if unknown:
             raise TypeError(f"{env_id} takes no env kwargs {sorted(unknown)}; accepted: split, task")
@@ -149,7 +226,7 @@ def describe_meta_vec_env(env: VecEnv) -> dict[str, Any]:
     How to build another VecEnv of the same tasks: ``make_meta_vec_env(**describe_meta_vec_env(env), n_envs=...)``
     gives envs with the same env id, task space, pinned task, trials and padding (evaluation envs are made so).
 
-    :param env: a VecEnv made by ``make_meta_vec_env``
+    :param env: a VecEnv of the suite's meta-envs, made by ``make_meta_vec_env`` or by SB3's ``make_vec_env``
     """
     if isinstance(env, PointNavVecEnv):
         env_id = env.env_id

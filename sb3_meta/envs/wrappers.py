@@ -67,7 +67,7 @@ def trial_observation_space(observation_space: spaces.Space, action_space: space
     return spaces.Box(low, high, dtype=np.float32)
 
 
-class TrialWrapper(gym.Wrapper):
+class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
     Make one episode of ``episodes_per_trial`` inner episodes on one task: a trial, or BAMDP episode.
 
@@ -85,12 +85,16 @@ class TrialWrapper(gym.Wrapper):
     episode); at trial end ``info["trial_episode_returns"]``, the list of per-episode returns. Wrap the result in
     ``Monitor`` so that SB3's ``ep_rew_mean`` and ``evaluate_policy`` count whole trials.
 
-    :param env: the meta-env (with its time limit)
+    ``gym.make(env_id, episodes_per_trial=...)`` builds it over the suite's ids. Its constructor arguments are recorded
+    (``gym.utils.RecordConstructorArgs``), so that ``gym.make(env.spec)`` rebuilds an env wrapped by hand too.
+
+    :param env: the meta-env, with the time limit of its episodes (a trial ends only when its episodes do)
     :param episodes_per_trial: inner episodes per trial
     """
 
     def __init__(self, env: gym.Env, episodes_per_trial: int) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, episodes_per_trial=episodes_per_trial)
+        gym.Wrapper.__init__(self, env)
         if not isinstance(episodes_per_trial, int | np.integer) or episodes_per_trial < 1:
             raise ValueError(f"episodes_per_trial must be a positive integer, got {episodes_per_trial!r}")
         self.episodes_per_trial = int(episodes_per_trial)
@@ -145,11 +149,12 @@ class TrialWrapper(gym.Wrapper):
         return self._trial_obs(obs, np.asarray(action), reward, True), reward, False, False, info
 
 
-class PadObservationAction(gym.Wrapper):
+class PadObservationAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
     Pad the observation with zeros and widen the action space, so that bodies of different sizes share one policy
     (cheetah <-> ant transfer, paper section 4.1). Only the first ``n`` action dimensions reach the simulator;
     ``action_mask`` marks them, for algorithms to count log-probability and entropy over those dimensions only.
+    ``gym.make(env_id, pad_to=...)`` builds it over the suite's ids; its constructor arguments are recorded in the spec.
 
     :param env: an env with flat Box observation and action spaces
     :param obs_size: padded observation size (at least the env's)
@@ -157,7 +162,8 @@ class PadObservationAction(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, obs_size: int, action_size: int) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, obs_size=obs_size, action_size=action_size)
+        gym.Wrapper.__init__(self, env)
         obs_space, action_space = env.observation_space, env.action_space
         if not (isinstance(obs_space, spaces.Box) and isinstance(action_space, spaces.Box)):
             raise ValueError(f"Padding needs Box spaces, got {obs_space} and {action_space}")
