@@ -63,6 +63,7 @@ from sb3_meta.consistency.metrics import (
     peak_return,
     summarize,
 )
+from sb3_meta.consistency.paper import budget_comparison, paper_domain, paper_score
 from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
 
 METRICS = ("score", "rate")
@@ -244,14 +245,30 @@ def _format(value: float) -> str:
     return "NaN" if math.isnan(value) else f"{value:.2f}"
 
 
-def summary_markdown(name: str, rows: Sequence[SummaryRow], untrained: Sequence[Job] = ()) -> str:
+def _paper_cell(domain: str, method: str) -> str:
+    value = paper_score(domain, method)
+    return "n/a" if value is None else f"{value:.2f}"
+
+
+def summary_markdown(
+    name: str,
+    rows: Sequence[SummaryRow],
+    untrained: Sequence[Job] = (),
+    domain: str | None = None,
+    comparison: Sequence[str] = (),
+) -> str:
     """
     :param name: the study's name
     :param rows: the summary rows (``summary_rows``)
     :param untrained: the meta-trainings that learnt nothing (``meta_trainings_that_learnt_nothing``), listed
+    :param domain: the paper's domain of the study (``sb3_meta.consistency.paper.paper_domain``): a column gives the
+        paper's score of each row
+    :param comparison: lines comparing the study's budgets with the paper's (``paper.budget_comparison``)
     :return: the summary tables as Markdown, one per setting, as the paper's Tables 1 and 2
     """
     lines = [f"# Consistency study `{name}`", ""]
+    if comparison:
+        lines += [*comparison, ""]
     for setting, title in (("single-task", "Table 1"), ("multi-task", "Table 2")):
         selected = [row for row in rows if row.setting == setting]
         if not selected:
@@ -262,8 +279,9 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow], untrained: Sequence[
             "Per seed the mean over out-of-distribution (train != test) pairs, then the mean over seeds "
             "[95% bootstrap interval over seeds].",
             "",
-            "| method | score | rate | seeds | OOD pairs | undefined | flagged | meta-learnt nothing |",
-            "|---|---|---|---|---|---|---|---|",
+            "| method | score | rate | seeds | OOD pairs | undefined | flagged | meta-learnt nothing |"
+            + (" paper's score |" if domain else ""),
+            "|---|---|---|---|---|---|---|---|" + ("---|" if domain else ""),
         ]
         methods = dict.fromkeys((row.algorithm, row.mode) for row in selected)
         for algorithm, mode in methods:
@@ -276,6 +294,7 @@ def summary_markdown(name: str, rows: Sequence[SummaryRow], untrained: Sequence[
             lines.append(
                 f"| {method_name(algorithm, mode)} | {text[0]} | {text[1]} | {score.n_seeds} | "
                 f"{score.n_pairs} | {score.n_undefined} | {score.n_flagged} | {score.n_meta_learnt_nothing} |"
+                + (f" {_paper_cell(domain, method_name(algorithm, mode))} |" if domain else "")
             )
         lines.append("")
     lines += [
@@ -409,14 +428,19 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
         order = [(algorithm, mode) for algorithm, mode in order if paper_row(algorithm, mode)]
     rows = summary_rows(values, order)
 
-    markdown = summary_markdown(study["name"], rows, meta_trainings_that_learnt_nothing(records))
+    domain = paper_domain([c.env_id for c in train], [c.env_id for c in test])
+    comparison = [] if domain is None else budget_comparison(domain, study["budgets"], len(study["seeds"]))
+    untrained = meta_trainings_that_learnt_nothing(records)
+    markdown = summary_markdown(study["name"], rows, untrained, domain, comparison)
     (out / "summary.md").write_text(markdown)
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high"]
     columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
     with open(out / "summary.csv", "w", newline="") as file:
         writer = csv.writer(file)
-        writer.writerow(columns)
-        writer.writerows([getattr(row, column) for column in columns] for row in rows)
+        writer.writerow([*columns, "paper_score"])
+        for row in rows:
+            paper = paper_score(domain, row.method) if row.metric == "score" else None
+            writer.writerow([*(getattr(row, column) for column in columns), "" if paper is None else paper])
     values_columns = ["seed", "ood", *METRICS, "adapted_return", "baseline_return", "init_return", "n_tasks"]
     values_columns += [*FLAGS, "meta_learnt_nothing"]
     with open(out / "pairs.csv", "w", newline="") as file:
