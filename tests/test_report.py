@@ -50,11 +50,15 @@ def test_report_files(study):
         "heatmaps/score-rl2-in_context.png",
         "heatmaps/score-rl2-cmt.png",
         "heatmaps/rate-rl2-gradient.png",
+        "heatmaps/single-task-score.png",
+        "heatmaps/single-task-score.pdf",
+        "heatmaps/multi-task-rate.pdf",
+        "curves/rl2-cmt.pdf",
     ):
         assert (report / name).stat().st_size > 0, name
     assert not (report / "heatmaps/rate-rl2-in_context.png").exists()
     index = (report / "index.html").read_text()
-    assert "heatmaps/score-rl2-gradient.png" in index and "summary.csv" in index
+    assert "heatmaps/single-task-score.png" in index and "summary.csv" in index
     assert "| RL²-GA |" in (report / "summary.md").read_text()
 
 

@@ -34,8 +34,9 @@ Files written under the study folder (``report/`` by default)::
     summary.csv           the same numbers, one row per algorithm x mode x metric
     pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init, flags,
                           meta_learnt_nothing
-    heatmaps/METRIC-ALGORITHM-MODE.png
-    curves/ALGORITHM-MODE.png   adaptation curves of every pair with their baselines
+    heatmaps/SETTING-METRIC.png (.pdf)   a panel per method on one colour scale (``sb3_meta.consistency.figures``)
+    heatmaps/METRIC-ALGORITHM-MODE.png (.pdf)   one method
+    curves/ALGORITHM-MODE.png (.pdf)   adaptation curves of every pair with their baselines and the in-context level
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_meta.consistency.figures import CurvePanel, CurveSet, HeatmapPanel, curves_figure, heatmap_figure
 from sb3_meta.consistency.jobs import Condition, Job, ResultStore
 from sb3_meta.consistency.metrics import (
     LearningCurve,
@@ -336,64 +338,37 @@ def _grid(
     return grid, marks
 
 
-def _heatmap(
-    path: Path,
-    grid: np.ndarray,
-    marks: np.ndarray,
-    metric: str,
-    title: str,
-    rows: list[str],
-    columns: list[str],
-) -> None:
-    from matplotlib import colors
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(1.2 + 0.9 * len(columns), 1.0 + 0.8 * len(rows)), layout="constrained")
-    axes = figure.subplots()
-    axes.set_facecolor("lightgrey")
-    if metric == "score":
-        # Darker is better, as in the paper's score figures; 0 and 1 always lie on the scale.
-        finite = grid[np.isfinite(grid)]
-        low, high = min(0.0, *finite) if finite.size else 0.0, max(1.0, *finite) if finite.size else 1.0
-        image = axes.imshow(grid, cmap="Blues", vmin=low, vmax=high)
-    else:
-        # Green above 1 (positive transfer), red below, on a log scale: the rate lies in (0, 100].
-        image = axes.imshow(grid, cmap="RdYlGn", norm=colors.LogNorm(vmin=1e-2, vmax=1e2))
-    for (i, j), value in np.ndenumerate(grid):
-        axes.text(j, i, _format(value) + marks[i, j], ha="center", va="center", fontsize=8)
-    axes.set_xticks(range(len(columns)), columns, rotation=30, ha="right")
-    axes.set_yticks(range(len(rows)), rows)
-    axes.set_xlabel("test")
-    axes.set_ylabel("meta-train")
-    axes.set_title(title, fontsize=10)
-    figure.colorbar(image, ax=axes, shrink=0.8)
-    figure.savefig(path, dpi=100)
-
-
-def _curves(path: Path, store_records: list[tuple[Job, dict]], algorithm: str, mode: str, layout: dict) -> None:
-    from matplotlib.figure import Figure
-
+def _curve_panels(records: list[tuple[Job, dict]], algorithm: str, mode: str, layout: dict) -> list[list[CurvePanel]]:
+    """Per train -> test pair: adapted curves of all seeds and test tasks, their baselines and the in-context level."""
     train, test, with_env = layout["train"], layout["test"], layout["with_env"]
-    figure = Figure(figsize=(2.6 * len(test), 2.0 * len(train)), layout="constrained")
-    axes = np.atleast_2d(figure.subplots(len(train), len(test), squeeze=False))
-    baselines = {
-        _baseline_key(job): result["curve"] for job, result in store_records if job.kind in ("expert", "scratch")
-    }
-    for job, result in store_records:
-        if job.kind != "adapt" or (job.algorithm, job.mode) != (algorithm, mode):
+    baselines = {_baseline_key(job): result["curve"] for job, result in records if job.kind in ("expert", "scratch")}
+    adapted: dict[tuple, list[dict]] = defaultdict(list)
+    reference: dict[tuple, list[dict]] = defaultdict(list)
+    in_context: dict[tuple, list[float]] = defaultdict(list)
+    for job, result in records:
+        if job.kind != "adapt" or job.algorithm != algorithm:
             continue
-        panel = axes[train.index(job.train), test.index(job.test)]
-        panel.plot(result["curve"]["frames"], result["curve"]["returns"], color="tab:orange", alpha=0.8)
+        pair = (job.train, job.test)
+        if job.mode == "in_context" and mode != "in_context":
+            in_context[pair].append(result["curve"]["returns"][0])
+        if job.mode != mode:
+            continue
+        adapted[pair].append(result["curve"])
         baseline = baselines.get(_baseline_key(job))
         if baseline is not None:
-            panel.plot(baseline["frames"], baseline["returns"], color="tab:blue", linestyle="--", alpha=0.8)
-    for i, row in enumerate(train):
-        for j, column in enumerate(test):
-            axes[i, j].set_title(f"{row.label(with_env)} → {column.label(with_env)}", fontsize=8)
-            axes[i, j].tick_params(labelsize=6)
-    baseline_name = "scratch" if mode in MULTI_TASK_MODES else "expert"
-    figure.suptitle(f"{method_name(algorithm, mode)} (orange) and {baseline_name} (blue, dashed): return vs frames")
-    figure.savefig(path, dpi=80)
+            reference[pair].append(baseline)
+    return [
+        [
+            CurvePanel(
+                f"{row.label(with_env)} → {column.label(with_env)}",
+                CurveSet.of(adapted[row, column]),
+                CurveSet.of(reference[row, column]),
+                float(np.mean(in_context[row, column])) if in_context[row, column] else None,
+            )
+            for column in test
+        ]
+        for row in train
+    ]
 
 
 def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, paper_rows_only: bool = True) -> Path:
@@ -454,20 +429,31 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
 
     row_labels = [c.label(with_env) for c in train]
     column_labels = [c.label(with_env) for c in test]
+    diagonal = [(i, j) for i, row in enumerate(train) for j, column in enumerate(test) if row == column]
     images: dict[str, list[tuple[str, str]]] = defaultdict(list)
+    panels: dict[tuple[str, str], list[HeatmapPanel]] = defaultdict(list)
     for algorithm, mode in order:
         selected = [v for v in values if (v.algorithm, v.mode) == (algorithm, mode)]
         for metric in METRICS:
             if metric == "rate" and mode == "in_context":
                 continue
-            name = f"heatmaps/{metric}-{algorithm}-{mode}.png"
             grid, marks = _grid(selected, metric, train, test)
+            panel = HeatmapPanel(method_name(algorithm, mode), grid, marks)
+            panels[setting_of(mode), metric].append(panel)
+            name = f"heatmaps/{metric}-{algorithm}-{mode}.png"
             title = f"{method_name(algorithm, mode)}: consistency {metric}"
-            _heatmap(out / name, grid, marks, metric, title, row_labels, column_labels)
-            images[f"{setting_of(mode)} {metric}"].append((name, title))
+            heatmap_figure(out / name, [panel], metric, row_labels, column_labels, diagonal, title)
         name = f"curves/{algorithm}-{mode}.png"
-        _curves(out / name, records, algorithm, mode, layout)
+        baseline = "scratch" if mode in MULTI_TASK_MODES else "expert"
+        curve_panels = _curve_panels(records, algorithm, mode, layout)
+        title = f"{method_name(algorithm, mode)}: adaptation curves (mean over seeds and test tasks, band: their range)"
+        curves_figure(out / name, curve_panels, method_name(algorithm, mode), baseline, title)
         images[f"{setting_of(mode)} curves"].append((name, f"{method_name(algorithm, mode)}: adaptation curves"))
+    for (setting, metric), setting_panels in panels.items():
+        name = f"heatmaps/{setting}-{metric}.png"
+        title = f"Consistency {metric}, {setting} setting (outlined: in distribution)"
+        heatmap_figure(out / name, setting_panels, metric, row_labels, column_labels, diagonal, title)
+        images[f"{setting} {metric}"].append((name, title))
     (out / "index.html").write_text(_index_html(study, markdown, images, len(records), len(names)))
     return out
 

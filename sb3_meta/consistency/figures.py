@@ -1,0 +1,213 @@
+"""
+The report's figures, drawn for print: heatmaps of score and rate (a panel per method, one colour scale for all
+panels, the in-distribution diagonal outlined) and adaptation curves (mean over seeds with their spread, against the
+baseline and the in-context level). Each is written as a 150 dpi PNG and a PDF beside it.
+
+Colour scales: the score diverges at 0 (no gain over the untrained policy) with 1 (as good as the baseline) marked
+on the colour bar; the rate is on a log scale centred on 1 (as fast as the baseline) over its range [0.01, 100].
+Cell text is black or white, whichever reads better on the cell's colour.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Resolution of the PNGs (the PDFs are vector graphics).
+DPI = 150
+#: Range of the rate's colour scale: it is at most 1 / 0.01 (``metrics.RATE_EPSILON``).
+RATE_RANGE = (1e-2, 1e2)
+
+
+@dataclass(frozen=True)
+class HeatmapPanel:
+    """One method's grid: ``values[i, j]`` for train row ``i`` and test column ``j``, with each cell's marks."""
+
+    title: str
+    values: np.ndarray
+    marks: np.ndarray
+
+
+def _format(value: float) -> str:
+    return "NaN" if math.isnan(value) else f"{value:.2f}"
+
+
+def score_norm(panels: Sequence[HeatmapPanel]) -> Any:
+    """The shared colour norm of score panels: diverging at 0, reaching at least -1 and 1 (and every value)."""
+    from matplotlib import colors
+
+    finite = np.concatenate([panel.values[np.isfinite(panel.values)] for panel in panels] or [np.zeros(0)])
+    bound = max(1.0, float(np.abs(finite).max()) if finite.size else 1.0)
+    return colors.TwoSlopeNorm(vmin=-bound, vcenter=0.0, vmax=bound)
+
+
+def rate_norm() -> Any:
+    """The colour norm of rate panels: log scale over [0.01, 100], centred on 1."""
+    from matplotlib import colors
+
+    return colors.LogNorm(vmin=RATE_RANGE[0], vmax=RATE_RANGE[1])
+
+
+def text_colour(rgba: Sequence[float]) -> str:
+    """:return: ``"black"`` or ``"white"``, whichever contrasts more with a colour (by its relative luminance)"""
+    red, green, blue = (c / 12.92 if c <= 0.03928 else ((c + 0.055) / 1.055) ** 2.4 for c in rgba[:3])
+    luminance = 0.2126 * red + 0.7152 * green + 0.0722 * blue
+    return "black" if luminance > 0.179 else "white"
+
+
+def save(figure: Any, path: Path) -> list[Path]:
+    """Write ``figure`` as ``path`` (PNG, ``DPI``) and as the PDF beside it; :return: both paths"""
+    pdf = path.with_suffix(".pdf")
+    figure.savefig(path, dpi=DPI)
+    figure.savefig(pdf)
+    return [path, pdf]
+
+
+def heatmap_figure(
+    path: Path,
+    panels: Sequence[HeatmapPanel],
+    metric: str,
+    rows: Sequence[str],
+    columns: Sequence[str],
+    diagonal: Sequence[tuple[int, int]] = (),
+    title: str | None = None,
+) -> Any:
+    """
+    Draw heatmaps of one metric, a panel per method, on one colour scale; write them (``save``).
+
+    :param path: the PNG to write (the PDF goes beside it)
+    :param panels: the methods' grids
+    :param metric: ``"score"`` or ``"rate"``
+    :param rows: the train conditions' labels
+    :param columns: the test conditions' labels
+    :param diagonal: the in-distribution cells ``(row, column)`` (train condition = test condition), outlined
+    :param title: the figure's title
+    :return: the figure (tests read its panels and colour limits back)
+    """
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    norm = score_norm(panels) if metric == "score" else rate_norm()
+    cmap = "RdBu" if metric == "score" else "PiYG"
+    width = 0.75 * len(columns) + 1.2
+    figure = Figure(figsize=(width * len(panels) + 1.0, 0.62 * len(rows) + 1.6), layout="constrained")
+    axes = figure.subplots(1, len(panels), squeeze=False)[0]
+    image = None
+    for panel_axes, panel in zip(axes, panels, strict=True):
+        panel_axes.set_facecolor("0.85")  # NaN cells (undefined values) show the background
+        image = panel_axes.imshow(np.ma.masked_invalid(panel.values), cmap=cmap, norm=norm, aspect="auto")
+        for (i, j), value in np.ndenumerate(panel.values):
+            colour = "black" if not np.isfinite(value) else text_colour(image.cmap(image.norm(value)))
+            text = _format(value) + str(panel.marks[i, j])
+            panel_axes.text(j, i, text, ha="center", va="center", fontsize=7, color=colour)
+        for i, j in diagonal:
+            panel_axes.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="black", linewidth=1.6))
+        panel_axes.set_xticks(range(len(columns)), columns, rotation=35, ha="right", fontsize=8)
+        panel_axes.set_yticks(range(len(rows)), rows, fontsize=8)
+        panel_axes.set_xlabel("test", fontsize=8)
+        panel_axes.set_title(panel.title, fontsize=9)
+    axes[0].set_ylabel("meta-train", fontsize=8)
+    bar = figure.colorbar(image, ax=list(axes), shrink=0.9, pad=0.02)
+    bar.set_label(f"consistency {metric}", fontsize=8)
+    marker = 1.0
+    bar.ax.axhline(marker, color="black", linewidth=1.2)
+    if metric == "score":
+        bar.set_ticks(sorted({-norm.vmax, -1.0, 0.0, 1.0, norm.vmax}))
+    else:
+        bar.set_ticks([1e-2, 1e-1, 1.0, 1e1, 1e2], labels=["0.01", "0.1", "1", "10", "100"])
+    bar.ax.tick_params(labelsize=7)
+    if title:
+        figure.suptitle(title, fontsize=10)
+    save(figure, path)
+    return figure
+
+
+@dataclass(frozen=True)
+class CurveSet:
+    """Curves of several seeds on common frames: ``returns[seed, point]``."""
+
+    frames: np.ndarray
+    returns: np.ndarray
+
+    @classmethod
+    def of(cls, curves: Sequence[dict[str, Sequence[float]]]) -> CurveSet | None:
+        """Put curves on the first one's frames (linear interpolation); ``None`` for no curve."""
+        if not curves:
+            return None
+        frames = np.asarray(curves[0]["frames"], dtype=np.float64)
+        returns = np.array([np.interp(frames, curve["frames"], curve["returns"]) for curve in curves])
+        return cls(frames, returns)
+
+    def draw(self, axes: Any, label: str, colour: str, linestyle: str = "-") -> None:
+        """The mean over seeds, and the range of the seeds as a band when there are several."""
+        mean = self.returns.mean(axis=0)
+        axes.plot(self.frames, mean, color=colour, linestyle=linestyle, linewidth=1.2, label=label)
+        if len(self.returns) > 1:
+            low, high = self.returns.min(axis=0), self.returns.max(axis=0)
+            axes.fill_between(self.frames, low, high, color=colour, alpha=0.2, linewidth=0)
+
+
+@dataclass(frozen=True)
+class CurvePanel:
+    """One train -> test pair: the adapted curves, the baseline's, and the in-context level (where there is one)."""
+
+    title: str
+    adapted: CurveSet | None
+    baseline: CurveSet | None
+    in_context: float | None = None
+
+
+def curves_figure(
+    path: Path,
+    panels: Sequence[Sequence[CurvePanel]],
+    method: str,
+    baseline: str,
+    title: str | None = None,
+) -> Any:
+    """
+    Draw adaptation curves, a panel per train -> test pair (rows: train, columns: test); write them (``save``).
+
+    :param path: the PNG to write (the PDF goes beside it)
+    :param panels: ``panels[i][j]`` for train ``i`` and test ``j``
+    :param method: the adapted method's name, for the legend
+    :param baseline: the baseline's name (``"expert"`` or ``"scratch"``)
+    :param title: the figure's title
+    :return: the figure
+    """
+    from matplotlib.figure import Figure
+
+    n_rows, n_columns = len(panels), len(panels[0])
+    figure = Figure(figsize=(2.5 * n_columns + 0.6, 1.9 * n_rows + 1.0), layout="constrained")
+    axes = figure.subplots(n_rows, n_columns, squeeze=False, sharex=True)
+    for i, row in enumerate(panels):
+        for j, panel in enumerate(row):
+            panel_axes = axes[i, j]
+            if panel.baseline is not None:
+                panel.baseline.draw(panel_axes, baseline, "tab:blue", "--")
+            if panel.adapted is not None:
+                panel.adapted.draw(panel_axes, method, "tab:orange")
+            if panel.in_context is not None:
+                panel_axes.axhline(panel.in_context, color="tab:grey", linestyle=":", linewidth=1.2, label="in context")
+            panel_axes.set_title(panel.title, fontsize=8)
+            panel_axes.tick_params(labelsize=6)
+            panel_axes.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+            panel_axes.xaxis.get_offset_text().set_fontsize(6)
+            if i == n_rows - 1:
+                panel_axes.set_xlabel("frames", fontsize=7)
+            if j == 0:
+                panel_axes.set_ylabel("return per episode", fontsize=7)
+    handles: dict[str, Any] = {}
+    for panel_axes in axes.flat:
+        for handle, label in zip(*panel_axes.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, handle)
+    if handles:
+        figure.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=len(handles), fontsize=7)
+    if title:
+        figure.suptitle(title, fontsize=10)
+    save(figure, path)
+    return figure

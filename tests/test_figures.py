@@ -1,0 +1,69 @@
+"""The report's figures: panels, shared colour scales, the diagonal outline, readable cell text, PNG and PDF."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib.patches import Rectangle
+
+from sb3_meta.consistency.figures import (
+    CurvePanel,
+    CurveSet,
+    HeatmapPanel,
+    curves_figure,
+    heatmap_figure,
+    text_colour,
+)
+
+ROWS, COLUMNS = ["left", "right"], ["left", "right", "up"]
+
+
+def _panel(title, values):
+    values = np.array(values, dtype=float)
+    return HeatmapPanel(title, values, np.full(values.shape, "", dtype=object))
+
+
+def test_score_panels_share_one_diverging_scale(tmp_path):
+    panels = [
+        _panel("RL²-GA", [[0.5, -1.5, 0.2], [0.9, 1.0, np.nan]]),
+        _panel("VariBAD-GA", [[0.1, 0.3, 2.4], [0, 1, 1]]),
+    ]
+    figure = heatmap_figure(tmp_path / "score.png", panels, "score", ROWS, COLUMNS, diagonal=[(0, 0), (1, 1)])
+    assert (tmp_path / "score.png").stat().st_size > 0 and (tmp_path / "score.pdf").stat().st_size > 0
+    images = [axes.images[0] for axes in figure.axes if axes.images]
+    assert [axes.get_title() for axes in figure.axes if axes.images] == ["RL²-GA", "VariBAD-GA"]
+    # One norm for both panels, symmetric about 0 and wide enough for every value (2.4) and for -1 and 1.
+    assert all(image.norm is images[0].norm for image in images)
+    assert images[0].norm.vcenter == 0 and images[0].norm.vmin == -2.4 and images[0].norm.vmax == 2.4
+    outlines = [patch for patch in figure.axes[0].patches if isinstance(patch, Rectangle)]
+    assert sorted(patch.get_xy() for patch in outlines) == [(-0.5, -0.5), (0.5, 0.5)]
+    texts = [text.get_text() for text in figure.axes[0].texts]
+    assert "-1.50" in texts and "NaN" in texts
+
+
+def test_rate_panels_are_log_scaled_about_one(tmp_path):
+    figure = heatmap_figure(
+        tmp_path / "rate.png", [_panel("MAML", [[1, 100, 0.01], [3, 0.5, 1]])], "rate", ROWS, COLUMNS
+    )
+    norm = figure.axes[0].images[0].norm
+    assert (norm.vmin, norm.vmax) == (0.01, 100) and np.sqrt(norm.vmin * norm.vmax) == pytest.approx(1.0)
+
+
+def test_cell_text_contrasts_with_its_colour():
+    assert text_colour((0.05, 0.05, 0.3, 1.0)) == "white" and text_colour((0.95, 0.95, 0.9, 1.0)) == "black"
+
+
+def test_curves_with_a_band_over_seeds(tmp_path):
+    adapted = CurveSet.of(
+        [{"frames": [0, 10, 20], "returns": [-10, -5, -1]}, {"frames": [0, 10, 20], "returns": [-12, -7, -3]}]
+    )
+    baseline = CurveSet.of([{"frames": [0, 20], "returns": [-10, -2]}])
+    assert np.allclose(baseline.returns, [[-10, -2]])
+    panels = [[CurvePanel("left → right", adapted, baseline, in_context=-8.0)]]
+    figure = curves_figure(tmp_path / "curves.png", panels, "RL²-GA", "expert", title="RL²-GA")
+    axes = figure.axes[0]
+    assert axes.get_xlabel() == "frames" and axes.get_ylabel() == "return per episode"
+    assert len(axes.collections) == 1  # the band of the two seeds (one baseline seed: no band)
+    labels = [text.get_text() for text in figure.legends[0].get_texts()]
+    assert labels == ["expert", "RL²-GA", "in context"]
+    assert (tmp_path / "curves.pdf").exists()
