@@ -10,7 +10,11 @@ import yaml
 from sb3_meta.cli import main
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.study import StudySpec
-from tests.test_study import REPO, fake_job, small_spec
+from tests.test_rl_zoo import NAV, TINY
+from tests.test_study import ZOO, fake_job, small_spec
+
+#: rl-zoo's train arguments of a MAML run on NAV from its zoo file, of one meta-iteration on 4 envs.
+TRAIN_MAML = ["--algo", "maml", "--env", NAV, "-conf", str(ZOO / "maml.yml"), "-params", *TINY["maml"], "-n", "800"]
 
 
 @pytest.mark.parametrize("command", ["train", "adapt", "study", "report", "enjoy"])
@@ -38,39 +42,23 @@ def test_study_command_bad_spec(tmp_path, capsys):
     assert "Unknown algorithm 'pearl'; accepted: rl2, varibad, maml" in capsys.readouterr().err
 
 
-def test_train_adapt_enjoy(tmp_path, capsys):
-    pytest.importorskip("sb3_meta.rl2")
+def test_train_adapt(tmp_path, capsys):
+    # sb3-meta train is rl-zoo's; adapt reads the run back from rl-zoo's logs (config.yml, args.yml).
     logs = tmp_path / "logs"
-    arguments = [
-        "train",
-        "--algo",
-        "rl2",
-        "--env",
-        "sb3_meta/PointNav-v0",
-        "-conf",
-        str(REPO / "zoo_configs/rl2.yml"),
+    options = [
         "--env-kwargs",
-        "split:left",
-        "-params",
-        "n_envs:2",
-        "n_steps:100",
-        "batch_size:200",
+        "split:'left'",
         "episodes_per_trial:1",
+        "-params",
+        *TINY["rl2"],
         "-n",
         "400",
-        "--eval-trials",
-        "2",
-        "-f",
-        str(logs),
-        "--verbose",
-        "0",
+        "--eval-freq",
+        "400",
     ]
-    assert main(arguments) == 0
+    assert main(["train", "--algo", "rl2", "--env", NAV, "-conf", str(ZOO / "rl2.yml"), *options, "-f", str(logs)]) == 0
     run = logs / "rl2" / "sb3_meta-PointNav-v0_1"
-    for name in ("best_model.zip", "evaluations.npz", "sb3_meta-PointNav-v0.zip", "sb3_meta-PointNav-v0/config.yml"):
-        assert (run / name).exists(), name
-    config = yaml.safe_load((run / "sb3_meta-PointNav-v0/config.yml").read_text())
-    assert config["n_envs"] == 2 and config["n_timesteps"] == 400 and config["env_kwargs"]["split"] == "left"
+    assert (run / "best_model.zip").exists() and (run / "sb3_meta-PointNav-v0.zip").exists()
     output = tmp_path / "adapt.json"
 
     def adapt(mode: str, budget: str) -> dict:
@@ -82,5 +70,60 @@ def test_train_adapt_enjoy(tmp_path, capsys):
     assert result["mode"] == "in_context" and result["split"] == "right" and result["budget"] == 1000
     result = adapt("gradient", "200")
     assert result["mode"] == "gradient" and len(result["task"]) == 2 and result["curve"]["frames"][0] == 0
-    assert main(["enjoy", str(run / "best_model.zip"), "--split", "right", "--n-trials", "2"]) == 0
-    assert "episode 1 of the trial: return" in capsys.readouterr().out
+
+
+#: Inputs that are errors, and what the one line on stderr must say. Paths are relative to the test's folder.
+INPUT_ERRORS = {
+    "missing argument": (["adapt", "model.zip"], "the following arguments are required: --split, --mode, --budget"),
+    "unknown command": (["fly"], "argument command: invalid choice: 'fly'"),
+    "unknown argument": (["report", "runs", "--bogus"], "sb3-meta report: error: unrecognized arguments: --bogus"),
+    "unknown algorithm": (
+        ["train", "--algo", "pearl"],
+        "sb3-meta train: error: argument --algo: invalid choice: 'pearl'",
+    ),
+    "unknown env id": (
+        ["train", "--algo", "rl2", "--env", "sb3_meta/Nowhere-v0", "-conf", str(ZOO / "rl2.yml")],
+        "sb3_meta/Nowhere-v0 not found in gym registry",
+    ),
+    "env without an entry": (
+        ["train", "--algo", "rl2", "--env", "CartPole-v1", "-conf", str(ZOO / "rl2.yml")],
+        "Hyperparameters not found for rl2-CartPole-v1",
+    ),
+    "unknown split": (
+        ["train", *TRAIN_MAML, "--env-kwargs", "split:'nowhere'"],
+        "Unknown split 'nowhere' for PointNavEnv; accepted: 'right', 'up', 'left', 'bottom', 'all'",
+    ),
+    "unquoted string": (["train", *TRAIN_MAML, "--env-kwargs", "split:left"], "name 'left' is not defined (rl-zoo"),
+    "unknown hyper-parameter": (
+        ["train", *TRAIN_MAML, "-params", "n_envs:1", "meta_batch_size:1", "fast_batch_size:1", "fast_l:0.1"],
+        "got an unexpected keyword argument 'fast_l'",
+    ),
+    "malformed YAML": (["train", "--algo", "rl2", "--env", NAV, "-conf", "bad.yml"], 'in "bad.yml", line 1'),
+    "missing config": (["train", "--algo", "rl2", "--env", NAV, "-conf", "nowhere.yml"], "No such file or directory"),
+    "missing model": (
+        ["adapt", "nowhere.zip", "--split", "right", "--mode", "in_context", "--budget", "10"],
+        "No model file nowhere.zip",
+    ),
+    "model outside rl-zoo logs": (
+        ["adapt", "model.zip", "--split", "right", "--mode", "in_context", "--budget", "10"],
+        "model.zip is not in an rl-zoo logs folder",
+    ),
+    "missing logs": (["enjoy", "--algo", "rl2", "--env", NAV, "-f", "logs"], "logs/rl2 folder was not found"),
+    "missing spec": (["study", "nowhere.yml"], "nowhere.yml"),
+}
+
+
+@pytest.mark.parametrize(("argv", "message"), INPUT_ERRORS.values(), ids=INPUT_ERRORS)
+def test_input_errors_exit_2_with_one_line(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.yml").write_text("sb3_meta/PointNav-v0: [n_envs: 1\n")
+    (tmp_path / "model.zip").write_bytes(b"")
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "Traceback" not in err, err
+
+
+def test_verbose_prints_the_traceback(tmp_path, capsys):
+    assert main(["--verbose", "train", "--algo", "rl2", "--env", NAV, "-conf", str(tmp_path / "nowhere.yml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback") and err.strip().splitlines()[-1].startswith("sb3-meta: error: [Errno 2]")

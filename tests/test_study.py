@@ -262,7 +262,12 @@ def test_real_jobs_end_to_end(tmp_path):
             n_eval_trials=2,
             hyperparams={
                 "rl2": {
-                    "sb3_meta/PointNav-v0": {"n_envs": 2, "episodes_per_trial": 2, "n_steps": 200, "batch_size": 200}
+                    "sb3_meta/PointNav-v0": {
+                        "n_envs": 2,
+                        "env_kwargs": {"episodes_per_trial": 2},
+                        "n_steps": 200,
+                        "batch_size": 200,
+                    }
                 },
                 "maml": {"sb3_meta/PointNav-v0": {"n_envs": 4, "meta_batch_size": 2, "fast_batch_size": 2}},
             },

@@ -1,15 +1,15 @@
 # VariBAD hyper-parameters in rl-baselines3-zoo format: one entry per env id of the suite.
 # Reference: the official VariBAD code's per-env config files, as VARIBAD_PRESETS ("pointrobot" for both navigation
 # envs, "cheetah-vel", "cheetah-dir", "ant-dir"); n_timesteps are the paper's meta-training budgets (its Table 3).
-# Keys n_envs, env_kwargs and episodes_per_trial build the envs; the rest go to VariBAD(...). batch_size is the
-# minibatch size in steps: n_envs * n_steps / number of minibatches. The value loss is the reference's: Huber, clipped
+# n_envs and env_kwargs build the envs (episodes_per_trial, split, pad_to are gym.make options of the meta-envs); the
+# rest go to VariBAD(...). batch_size is the minibatch size in steps: n_envs * n_steps / number of minibatches. The value loss is the reference's: Huber, clipped
 # by the PPO clip range (clip_range_vf), halved; advantages are normalised over the rollout.
 
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 5e6
   policy: MlpVariBADPolicy
   n_envs: 16
-  episodes_per_trial: 3
+  env_kwargs: {episodes_per_trial: 3}
   n_steps: 200
   batch_size: 400
   n_epochs: 2
@@ -31,7 +31,7 @@ sb3_meta/SparsePointNav-v0:
   n_timesteps: !!float 2e7
   policy: MlpVariBADPolicy
   n_envs: 16
-  episodes_per_trial: 3
+  env_kwargs: {episodes_per_trial: 3}
   n_steps: 200
   batch_size: 400
   n_epochs: 2
@@ -53,7 +53,7 @@ sb3_meta/HalfCheetahVel-v0:
   n_timesteps: !!float 1e7
   policy: MlpVariBADPolicy
   n_envs: 16
-  episodes_per_trial: 2
+  env_kwargs: {episodes_per_trial: 2}
   n_steps: 200
   batch_size: 800
   n_epochs: 2
@@ -76,7 +76,7 @@ sb3_meta/HalfCheetahDir-v0:
   n_timesteps: !!float 1e7
   policy: MlpVariBADPolicy
   n_envs: 16
-  episodes_per_trial: 2
+  env_kwargs: {episodes_per_trial: 2}
   n_steps: 200
   batch_size: 800
   n_epochs: 2
@@ -99,7 +99,7 @@ sb3_meta/AntDir-v0:
   n_timesteps: !!float 2e7
   policy: MlpVariBADPolicy
   n_envs: 16
-  episodes_per_trial: 2
+  env_kwargs: {episodes_per_trial: 2}
   n_steps: 200
   batch_size: 800
   n_epochs: 2

@@ -2,8 +2,9 @@
 rl-baselines3-zoo hyper-parameter entries made into models and envs, for the study and the CLI alike.
 
 A zoo file (``zoo_configs/ALGO.yml``) maps env ids to entries: ``policy``, ``n_timesteps``, the env keys (``n_envs``,
-``env_kwargs``, ``episodes_per_trial``) and the algorithm's constructor arguments. The algorithm's class comes from
-its registry entry (``sb3_meta.registry.ALGORITHMS``), imported here, above the algorithms' layer.
+``env_kwargs``: the meta-env's ``gym.make`` options, ``episodes_per_trial`` among them) and the algorithm's constructor
+arguments. The algorithm's class comes from its registry entry (``sb3_meta.registry.ALGORITHMS``), imported here,
+above the algorithms' layer.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import algorithm_entry
 
 #: Keys of an rl-zoo hyper-parameter entry that describe the envs rather than the algorithm.
-ENV_KEYS = ("n_envs", "env_kwargs", "episodes_per_trial")
+ENV_KEYS = ("n_envs", "env_kwargs")
 #: Keys of an rl-zoo entry that neither the env nor the algorithm constructor takes.
 ZOO_KEYS = ("n_timesteps", "policy")
 
@@ -60,7 +61,7 @@ def make_env(
     pad_to: str | None = None,
 ) -> VecEnv:
     """
-    Build the vectorised env of an rl-zoo entry (``n_envs``, ``env_kwargs``, ``episodes_per_trial``).
+    Build the vectorised env of an rl-zoo entry (``n_envs``, ``env_kwargs`` with ``episodes_per_trial`` for trials).
 
     :param hyperparams: the rl-zoo entry
     :param env_id: the env id
@@ -77,7 +78,6 @@ def make_env(
         split=split,
         n_envs=hyperparams.get("n_envs", 1),
         seed=seed,
-        episodes_per_trial=hyperparams.get("episodes_per_trial"),
         pad_to=pad_to,
         **env_kwargs,
     )
