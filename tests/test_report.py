@@ -59,6 +59,9 @@ def test_report_files(study):
     assert not (report / "heatmaps/rate-rl2-in_context.png").exists()
     index = (report / "index.html").read_text()
     assert "heatmaps/single-task-score.png" in index and "summary.csv" in index
+    # The tables as HTML tables, the spec as YAML.
+    assert "<th>method</th>" in index and "<td>RL²-GA</td>" in index
+    assert "<pre>name: small\n" in index
     assert "| RL²-GA |" in (report / "summary.md").read_text()
 
 

@@ -458,25 +458,78 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
     return out
 
 
+def markdown_to_html(markdown: str) -> str:
+    """
+    The report's Markdown (headings, paragraphs, bullet lists, pipe tables, inline code) as HTML: enough for
+    ``summary.md``, which this module writes, without a Markdown dependency.
+    """
+
+    def inline(text: str) -> str:
+        parts = html.escape(text).split("`")
+        return "".join(f"<code>{part}</code>" if index % 2 else part for index, part in enumerate(parts))
+
+    blocks: list[str] = []
+    lines = markdown.splitlines()
+    index = 0
+    while index < len(lines):
+        line = lines[index]
+        if line.startswith("|"):
+            table = []
+            while index < len(lines) and lines[index].startswith("|"):
+                table.append([cell.strip() for cell in lines[index].strip().strip("|").split("|")])
+                index += 1
+            header, body = table[0], [row for row in table[1:] if not all(set(cell) <= {"-"} for cell in row)]
+            rows = "".join("<tr>" + "".join(f"<td>{inline(cell)}</td>" for cell in row) + "</tr>" for row in body)
+            heads = "".join(f"<th>{inline(cell)}</th>" for cell in header)
+            blocks.append(f"<table><thead><tr>{heads}</tr></thead><tbody>{rows}</tbody></table>")
+            continue
+        if line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            blocks.append(f"<h{level + 1}>{inline(line[level:].strip())}</h{level + 1}>")
+        elif line.startswith("- "):
+            items = []
+            while index < len(lines) and lines[index].startswith("- "):
+                items.append(f"<li>{inline(lines[index][2:])}</li>")
+                index += 1
+            blocks.append(f"<ul>{''.join(items)}</ul>")
+            continue
+        elif line.strip():
+            blocks.append(f"<p>{inline(line)}</p>")
+        index += 1
+    return "\n".join(blocks)
+
+
+_STYLE = (
+    "body{font-family:sans-serif;max-width:1200px;margin:auto;padding:1em}"
+    "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:0.25em 0.6em;text-align:right}"
+    "td:first-child,th:first-child{text-align:left}img{max-width:100%}pre{background:#f4f4f4;padding:0.6em}"
+)
+
+
 def _index_html(
     study: dict[str, Any], markdown: str, images: dict[str, list[tuple[str, str]]], n_results: int, n_jobs: int
 ) -> str:
+    import yaml
+
     title = html.escape(f"Consistency study {study['name']}")
+    spec = {key: value for key, value in study.items() if key != "jobs"}
     parts = [
-        f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title></head><body>",
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title><style>{_STYLE}</style></head><body>",
         f"<h1>{title}</h1><p>{html.escape(study.get('description', ''))}</p>",
-        f"<p>{n_results} of {n_jobs} jobs have results; seeds {html.escape(str(study['seeds']))}; budgets (frames) "
-        f"{html.escape(json.dumps(study['budgets']))}.</p>",
+        f"<p>{n_results} of {n_jobs} jobs have results.</p>",
         "<p><a href='summary.md'>summary.md</a> · <a href='summary.csv'>summary.csv</a> · "
         "<a href='pairs.csv'>pairs.csv</a></p>",
-        f"<pre>{html.escape(markdown)}</pre>",
+        markdown_to_html(markdown),
     ]
     for section, entries in images.items():
         parts.append(f"<h2>{html.escape(section)}</h2>")
         for name, caption in entries:
+            pdf = name.removesuffix(".png") + ".pdf"
             parts.append(
-                f"<figure><a href='{name}'><img src='{name}' alt='{html.escape(caption)}'></a>"
-                f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+                f"<figure><a href='{pdf}'><img src='{name}' alt='{html.escape(caption)}'></a>"
+                f"<figcaption>{html.escape(caption)} (<a href='{pdf}'>PDF</a>)</figcaption></figure>"
             )
+    parts.append("<h2>The study</h2>")
+    parts.append(f"<pre>{html.escape(yaml.safe_dump(spec, sort_keys=False, allow_unicode=True))}</pre>")
     parts.append("</body></html>")
     return "\n".join(parts)
