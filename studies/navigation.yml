@@ -21,7 +21,7 @@ seeds: [0, 1, 2]
 budgets: {meta_train: 5e6, adaptation: 2e6, multi_task: 5e6}
 # Evaluations along each curve after the one at frame 0, and trials per evaluation.
 n_evaluations: 20
-n_eval_trials: 10
+n_eval_trials: 20
 # Single test tasks drawn per test split (with task_seed) for the single-task setting.
 n_test_tasks: 1
 task_seed: 0

@@ -139,7 +139,9 @@ class StudySpec:
     :param seeds: seeds; every job runs once per seed
     :param n_evaluations: evaluations along each adaptation curve after the one at frame 0
         (evaluation frequency = budget / n_evaluations)
-    :param n_eval_trials: trials (episodes for MAML) per evaluation
+    :param n_eval_trials: trials (episodes for MAML; tasks for its meta-test on a split) per evaluation; 20 keeps the
+        standard error of an evaluation of a trained agent on a split within about 3.5% of the untrained-to-oracle gap
+        on navigation (``docs/study.md``)
     :param n_test_tasks: single test tasks drawn from each test split for the single-task setting
     :param task_seed: seed of the draw of the test tasks (the same tasks for every algorithm and seed)
     :param pad_to: pad observations and actions to those of this env id (cheetah <-> ant transfer)
@@ -152,7 +154,7 @@ class StudySpec:
     algorithms: tuple[AlgorithmSpec, ...]
     seeds: tuple[int, ...]
     n_evaluations: int = 20
-    n_eval_trials: int = 10
+    n_eval_trials: int = 20
     n_test_tasks: int = 1
     task_seed: int = 0
     pad_to: str | None = None
@@ -207,7 +209,7 @@ class StudySpec:
             algorithms=algorithms,
             seeds=tuple(seeds),
             n_evaluations=_positive_int(data.get("n_evaluations", 20), "n_evaluations"),
-            n_eval_trials=_positive_int(data.get("n_eval_trials", 10), "n_eval_trials"),
+            n_eval_trials=_positive_int(data.get("n_eval_trials", 20), "n_eval_trials"),
             n_test_tasks=_positive_int(data.get("n_test_tasks", 1), "n_test_tasks"),
             task_seed=int(data.get("task_seed", 0)),
             pad_to=pad_to,
