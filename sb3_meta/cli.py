@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import traceback
 from collections.abc import Sequence
@@ -28,7 +29,9 @@ import yaml
 
 from sb3_meta.adaptation import adapt_ood
 from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.meta_algorithm import checkpoint_algorithm
 from sb3_meta.consistency.backends import BACKENDS, run_study
+from sb3_meta.consistency.estimate import estimate_study, estimate_table
 from sb3_meta.consistency.jobs import Condition
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.spec import StudySpec
@@ -64,52 +67,62 @@ def _number(text: str) -> int:
     return int(value)
 
 
-def _load(args: argparse.Namespace) -> tuple[Any, str, dict[str, Any], str]:
-    """:return: (class, env id, hyper-parameters, algorithm) of the model ``args.model``, read from its rl-zoo run"""
-    path = Path(args.model)
-    if not path.is_file():
-        raise FileNotFoundError(f"No model file {path}")
-    if args.algo and args.env:
-        hyperparams: dict[str, Any] = {}
-        algo, env_id = args.algo, args.env
-    else:
-        algo, env_id, hyperparams = trained_run(path)
-        algo, env_id = args.algo or algo, args.env or env_id
-    return algorithm_class(algo), env_id, hyperparams, algo
+def _algorithm_of(path: Path) -> str:
+    """:return: the registry name of the algorithm that saved a checkpoint; ``ValueError`` for another package's"""
+    found = checkpoint_algorithm(path)
+    for name in ALGORITHMS:
+        if algorithm_class(name).__name__ == found:
+            return name
+    raise ValueError(f"{path} is not a checkpoint of an sb3-meta algorithm ({', '.join(ALGORITHMS)})")
 
 
-def adapt(args: argparse.Namespace) -> dict[str, Any]:
-    """Adapt a saved model out of distribution and write the ``AdaptationResult`` as JSON."""
-    cls, env_id, hyperparams, _ = _load(args)
-    task = yaml.safe_load(args.task) if args.task else None
+def _logs_env(args: argparse.Namespace, env_id: str, hyperparams: dict[str, Any], task: Any) -> Any:
+    """The test env of a model without a recorded env, from its rl-zoo run's config (trials and padding)."""
     if task is None and args.mode == "gradient":
         # Gradient adaptation needs one task: draw it from the test split, as a study does.
         space = Condition(env_id, args.split).task_space()
         task = [float(x) for x in space.sample(np.random.default_rng(args.seed))]
-        print(f"Test task drawn from split {args.split!r} with seed {args.seed}: {task}")
-    n_envs = args.n_envs or hyperparams.get("n_envs", 1)
-    # The trials and padding are env options of the training run (rl-zoo's env_kwargs).
     env_kwargs = hyperparams.get("env_kwargs") or {}
-    env = make_meta_vec_env(
+    return make_meta_vec_env(
         env_id,
         split=args.split,
-        n_envs=n_envs,
+        n_envs=args.n_envs or hyperparams.get("n_envs", 1),
         seed=args.seed,
         episodes_per_trial=env_kwargs.get("episodes_per_trial"),
         pad_to=args.pad_to or env_kwargs.get("pad_to"),
         **({"task": task} if task is not None else {}),
     )
-    model = cls.load(args.model, env=env)
-    result = adapt_ood(
-        model,
-        env,
-        args.mode,
-        args.budget,
-        eval_freq=args.eval_freq,
-        n_eval_trials=args.eval_trials,
-        progress_bar=args.progress,
-        seed=args.seed,
-    )
+
+
+def adapt(args: argparse.Namespace) -> dict[str, Any]:
+    """
+    Adapt a saved model out of distribution and write the ``AdaptationResult`` as JSON. The checkpoint records the
+    env it was meta-trained on (env id, trials, padding), so it adapts from anywhere; an older checkpoint needs its
+    rl-zoo logs folder (``config.yml``) or ``--algo`` and ``--env``.
+    """
+    path = Path(args.model)
+    if not path.is_file():
+        raise FileNotFoundError(f"No model file {path}")
+    model = algorithm_class(args.algo or _algorithm_of(path)).load(path)
+    task = yaml.safe_load(args.task) if args.task else None
+    options = {
+        "eval_freq": args.eval_freq,
+        "n_eval_trials": args.eval_trials,
+        "progress_bar": args.progress,
+        "seed": args.seed,
+    }
+    if model.meta_env is not None and args.n_envs is None and args.pad_to is None:
+        result = adapt_ood(model, None, args.mode, args.budget, split=args.split, task=task, env_id=args.env, **options)
+    else:
+        if args.env is None and model.meta_env is None:
+            _, env_id, hyperparams = trained_run(path)
+        else:
+            env_id = args.env or model.meta_env["env_id"]
+            hyperparams = {"n_envs": model.n_envs, "env_kwargs": dict(model.meta_env or {})}
+        env = _logs_env(args, env_id, hyperparams, task)
+        result = adapt_ood(model, env, args.mode, args.budget, **options)
+    if result.task is not None and task is None:
+        print(f"Test task drawn from split {args.split!r} with seed {args.seed}: {result.task}")
     data = result.to_dict()
     if args.output:
         write_json_atomic(args.output, data)
@@ -118,9 +131,17 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
     return data
 
 
-def study(args: argparse.Namespace) -> Path:
-    """Run a study spec (resuming a previous run in the same folder), then write and print its report."""
+def study(args: argparse.Namespace) -> Path | None:
+    """
+    Run a study spec (resuming a previous run in the same folder), then write and print its report; with
+    ``--dry-run``, print its jobs and the core-hours they need at this machine's speeds instead.
+    """
     spec = StudySpec.from_yaml(args.spec)
+    if args.dry_run:
+        estimates = estimate_study(spec, progress=True)
+        print(f"Study {spec.name}: {len(spec.jobs())} jobs")
+        print(estimate_table(estimates, args.workers or os.cpu_count() or 1))
+        return None
     out = Path(args.output or Path("runs") / spec.name)
     print(f"Study {spec.name}: {len(spec.jobs())} jobs, results under {out}")
     run_study(
@@ -165,8 +186,8 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument(
         "--task", default=None, help="the test task for --mode gradient, e.g. [1.0,0.0] (default: drawn from the split)"
     )
-    command.add_argument("--algo", choices=algorithms, default=None, help="default: read from the logs folder")
-    command.add_argument("--env", default=None, help="default: read from the logs folder")
+    command.add_argument("--algo", choices=algorithms, default=None, help="default: read from the checkpoint")
+    command.add_argument("--env", default=None, help="the test env id (default: the meta-training env)")
     command.add_argument("--n-envs", type=int, default=None, help="default: the model's config")
     command.add_argument("--eval-freq", type=_number, default=None, help="frames between evaluations")
     command.add_argument("--eval-trials", type=int, default=10)
@@ -185,6 +206,11 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
     command.add_argument("--workers", type=int, default=None, help="jobs at once (default: one per core)")
     command.add_argument("--no-progress", action="store_true", help="no progress bars")
+    command.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the jobs and an estimate of their core-hours from a short calibration on this machine; run nothing",
+    )
     command.add_argument(
         "--all-rows", action="store_true", help="also show rows that are not the paper's (MAML-frozen) in the report"
     )

@@ -18,10 +18,10 @@ n_eval_trials: 4
 n_test_tasks: 1
 hyperparams:
   rl2:
-    sb3_meta/PointNav-v0: {n_envs: 4, episodes_per_trial: 2, n_steps: 400, batch_size: 400}
+    sb3_meta/PointNav-v0: {n_envs: 4, env_kwargs: {episodes_per_trial: 2}, n_steps: 400, batch_size: 400}
   varibad:
     sb3_meta/PointNav-v0:
-      {n_envs: 4, episodes_per_trial: 2, n_steps: 200, batch_size: 200, vae_batch_trials: 4, vae_updates: 1,
-       elbo_terms: 20, decode_steps: 20, vae_precollect_frames: 1000}
+      {n_envs: 4, env_kwargs: {episodes_per_trial: 2}, n_steps: 200, batch_size: 200, vae_batch_trials: 4,
+       vae_updates: 1, elbo_terms: 20, decode_steps: 20, vae_precollect_frames: 1000}
   maml:
     sb3_meta/PointNav-v0: {n_envs: 20, meta_batch_size: 4, fast_batch_size: 5}

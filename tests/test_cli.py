@@ -72,6 +72,35 @@ def test_train_adapt(tmp_path, capsys):
     assert result["mode"] == "gradient" and len(result["task"]) == 2 and result["curve"]["frames"][0] == 0
 
 
+def test_adapt_a_checkpoint_outside_any_logs_folder(tmp_path, capsys):
+    from tests.test_adaptation import small_model
+
+    path = tmp_path / "anywhere" / "model.zip"
+    small_model("rl2").save(path)  # meta-trained on "left", trials of 2 episodes: recorded in the checkpoint
+    output = tmp_path / "adapt.json"
+    command = ["adapt", str(path), "--split", "right", "--mode", "gradient", "--budget", "400", "--eval-trials", "2"]
+    assert main([*command, "-o", str(output)]) == 0
+    result = json.loads(output.read_text())
+    assert result["algorithm"] == "RL2" and result["split"] == "right" and len(result["task"]) == 2
+    assert "Test task drawn from split 'right'" in capsys.readouterr().out
+
+
+def test_study_dry_run_prints_the_cost_and_runs_nothing(tmp_path, capsys):
+    spec = small_spec(seeds=[0], algorithms={"maml": {"modes": ["gradient"]}})
+    spec["hyperparams"] = {"maml": {NAV: {"n_envs": 4, "meta_batch_size": 2, "fast_batch_size": 2}}}
+    path = tmp_path / "spec.yml"
+    path.write_text(yaml.safe_dump(spec))
+    assert main(["study", str(path), "--dry-run", "-o", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "Calibrating maml on sb3_meta/PointNav-v0" in out and "core-hours" in out
+    assert [line.split()[:3] for line in out.splitlines() if line.startswith("maml")] == [
+        ["maml", "meta_train", "2"],
+        ["maml", "expert", "2"],
+        ["maml", "adapt", "4"],
+    ]
+    assert not (tmp_path / "out").exists()
+
+
 #: Inputs that are errors, and what the one line on stderr must say. Paths are relative to the test's folder.
 INPUT_ERRORS = {
     "missing argument": (["adapt", "model.zip"], "the following arguments are required: --split, --mode, --budget"),
@@ -104,9 +133,9 @@ INPUT_ERRORS = {
         ["adapt", "nowhere.zip", "--split", "right", "--mode", "in_context", "--budget", "10"],
         "No model file nowhere.zip",
     ),
-    "model outside rl-zoo logs": (
+    "not a checkpoint": (
         ["adapt", "model.zip", "--split", "right", "--mode", "in_context", "--budget", "10"],
-        "model.zip is not in an rl-zoo logs folder",
+        "model.zip is not a checkpoint: not a zip archive",
     ),
     "missing logs": (["enjoy", "--algo", "rl2", "--env", NAV, "-f", "logs"], "logs/rl2 folder was not found"),
     "missing spec": (["study", "nowhere.yml"], "nowhere.yml"),

@@ -627,3 +627,17 @@ def test_rendering_options():
     assert isinstance(vec_env, DummyVecEnv) and vec_env.render_mode == "rgb_array"
     vec_env.reset()
     assert [image.shape for image in vec_env.get_images()] == [(FRAME_SIZE, FRAME_SIZE, 3)] * 2
+
+
+def test_action_mask_of_subprocess_envs():
+    plain = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=2, vec_env_cls=SubprocVecEnv)
+    padded = make_meta_vec_env(
+        "sb3_meta/HalfCheetahDir-v0", n_envs=2, vec_env_cls=SubprocVecEnv, pad_to="sb3_meta/AntDir-v0"
+    )
+    try:
+        assert get_action_mask(plain) is None  # and the workers are still alive:
+        assert plain.get_attr("split") == ["all", "all"]
+        assert get_action_mask(padded).tolist() == [True] * 6 + [False] * 2
+    finally:
+        plain.close()
+        padded.close()

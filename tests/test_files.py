@@ -65,3 +65,12 @@ def test_truncated_or_foreign_checkpoint_names_the_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="No checkpoint at"):
         RL2.load(tmp_path / "missing")
     assert RL2.load(tmp_path / "model").n_envs == 4  # SB3's ".zip" completion still works
+
+
+def test_an_unknown_hyper_parameter_is_named_with_the_accepted_ones():
+    from sb3_meta.consistency.zoo import make_model
+    from sb3_meta.envs import make_meta_vec_env
+
+    env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=4)
+    with pytest.raises(ValueError, match=r"Unknown MAML hyper-parameter\(s\) fast_lrate; accepted: .*fast_lr, "):
+        make_model("maml", {"policy": "MlpPolicy", "fast_lrate": 0.1}, env, seed=0)

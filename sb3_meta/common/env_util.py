@@ -67,7 +67,8 @@ def make_trial_env(
     if isinstance(env, VecEnv):
         raise ValueError(
             f"{type(env).__name__} does not run trials and a VecEnv cannot be wrapped in TrialWrapper: build it with "
-            "make_meta_vec_env(env_id, episodes_per_trial=...), or pass the env id"
+            "make_meta_vec_env(env_id, episodes_per_trial=...) or make_vec_env(env_id, env_kwargs={'episodes_per_trial'"
+            ": N}) (rl-zoo: env_kwargs: {episodes_per_trial: N}, or --env-kwargs episodes_per_trial:N), or pass the id"
         )
     unwrapped_meta_env(env)
     if episodes_per_trial is None:

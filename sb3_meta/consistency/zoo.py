@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import importlib
+import inspect
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -99,6 +100,23 @@ def parse_policy_kwargs(text: str) -> dict[str, Any]:
     return value
 
 
+def accepted_hyperparams(cls: type) -> set[str]:
+    """
+    :return: the constructor arguments of an algorithm class, following ``**kwargs`` up its base classes (RL2 passes
+        them to TrialRecurrentPPO, and so on), less ``policy`` and ``env``
+    """
+    accepted: set[str] = set()
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        parameters = inspect.signature(init).parameters.values()
+        accepted |= {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+        if not any(p.kind == p.VAR_KEYWORD for p in parameters):
+            break
+    return accepted - {"self", "policy", "env", "_init_setup_model"}
+
+
 def make_model(algorithm: str, hyperparams: Mapping[str, Any], env: VecEnv, seed: int, verbose: int = 0) -> Any:
     """
     A freshly initialised model from an rl-zoo entry: ``policy`` and the algorithm's arguments (env keys left out).
@@ -110,6 +128,11 @@ def make_model(algorithm: str, hyperparams: Mapping[str, Any], env: VecEnv, seed
     :param verbose: SB3 verbosity
     """
     kwargs = {k: v for k, v in hyperparams.items() if k not in ENV_KEYS + ZOO_KEYS}
+    cls = algorithm_class(algorithm)
+    unknown = sorted(set(kwargs) - accepted_hyperparams(cls))
+    if unknown:
+        accepted = ", ".join(sorted(accepted_hyperparams(cls) | set(ENV_KEYS) | set(ZOO_KEYS)))
+        raise ValueError(f"Unknown {cls.__name__} hyper-parameter(s) {', '.join(unknown)}; accepted: {accepted}")
     if isinstance(kwargs.get("policy_kwargs"), str):
         kwargs["policy_kwargs"] = parse_policy_kwargs(kwargs["policy_kwargs"])
-    return algorithm_class(algorithm)(hyperparams["policy"], env, seed=seed, verbose=verbose, **kwargs)
+    return cls(hyperparams["policy"], env, seed=seed, verbose=verbose, **kwargs)

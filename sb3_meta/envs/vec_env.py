@@ -272,11 +272,15 @@ def pinned_task(env: VecEnv) -> np.ndarray | None:
 
 def get_action_mask(env: VecEnv | gym.Env) -> np.ndarray | None:
     """:return: the padding wrapper's mask of meaningful action dimensions, or ``None`` for an unpadded env"""
+    if isinstance(env, VecEnv):
+        # has_attr asks the workers of a SubprocVecEnv, whose get_attr would die on a missing attribute.
+        if not env.has_attr("action_mask"):
+            return None
+        return np.asarray(env.get_attr("action_mask", indices=[0])[0], dtype=bool)
     try:
-        masks = env.get_attr("action_mask") if isinstance(env, VecEnv) else [env.get_wrapper_attr("action_mask")]
+        return np.asarray(env.get_wrapper_attr("action_mask"), dtype=bool)
     except AttributeError:
         return None
-    return np.asarray(masks[0], dtype=bool)
 
 
 def unwrapped_meta_env(env: gym.Env) -> MetaEnv:
