@@ -165,6 +165,7 @@ def test_summarize():
     assert summary.mean == pytest.approx(2.0)
     assert summary.n == 3 and summary.n_undefined == 1
     assert 1.0 <= summary.low <= 2.0 <= summary.high <= 3.0
-    assert summarize([4.0]) == (4.0, 4.0, 4.0, 1, 0)
+    single = summarize([4.0])
+    assert (single.mean, single.n) == (4.0, 1) and math.isnan(single.low) and math.isnan(single.high)
     empty = summarize([math.nan])
     assert math.isnan(empty.mean) and empty.n_undefined == 1

@@ -162,9 +162,7 @@ def test_flagged_pairs_are_marked_and_their_rates_left_out(tmp_path):
     assert float(summary["score"]["mean"]) == pytest.approx((0.0 - 0.95 / 5.6 + 4 * 5.2 / 5.6) / 6)
     assert float(summary["rate"]["mean"]) == pytest.approx(1 / 1.01)
     assert all(int(row["n_flagged"]) == 2 and int(row["n_undefined"]) == 0 for row in summary.values())
-    assert (
-        "| RL²-GA | 0.59 [0.59, 0.59] | 0.99 [0.99, 0.99] | 1 | 6 | 0 | 2 | 0 |" in (report / "summary.md").read_text()
-    )
+    assert "| RL²-GA | 0.59 [n/a] | 0.99 [n/a] | 1 | 6 | 0 | 2 | 0 |" in (report / "summary.md").read_text()
 
 
 def right_meta_training_learns_nothing(job: Job, store: ResultStore, progress_bar: bool) -> dict:

@@ -184,7 +184,8 @@ class Summary(NamedTuple):
 
 def summarize(values: Iterable[float], confidence: float = 0.95, n_resamples: int = 2000, seed: int = 0) -> Summary:
     """
-    Mean of the defined values with a percentile-bootstrap interval.
+    Mean of the defined values with a percentile-bootstrap interval; a single value has no interval (NaN bounds, shown
+    as "n/a"), never a zero-width one.
 
     :param values: per-seed (or per-pair) values; NaN marks an undefined one and is left out of the mean
     :param confidence: width of the interval
@@ -198,7 +199,7 @@ def summarize(values: Iterable[float], confidence: float = 0.95, n_resamples: in
         return Summary(math.nan, math.nan, math.nan, 0, n_undefined)
     mean = float(defined.mean())
     if defined.size == 1:
-        return Summary(mean, mean, mean, 1, n_undefined)
+        return Summary(mean, math.nan, math.nan, 1, n_undefined)
     rng = np.random.default_rng(seed)
     means = rng.choice(defined, size=(n_resamples, defined.size), replace=True).mean(axis=1)
     alpha = (1.0 - confidence) / 2

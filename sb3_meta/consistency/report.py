@@ -247,6 +247,13 @@ def _format(value: float) -> str:
     return "NaN" if math.isnan(value) else f"{value:.2f}"
 
 
+def _interval(row: SummaryRow) -> str:
+    # One seed gives no interval: "n/a", never a zero-width one.
+    if math.isnan(row.low) or math.isnan(row.high):
+        return "[n/a]"
+    return f"[{_format(row.low)}, {_format(row.high)}]"
+
+
 def _paper_cell(domain: str, method: str) -> str:
     value = paper_score(domain, method)
     return "n/a" if value is None else f"{value:.2f}"
@@ -291,7 +298,7 @@ def summary_markdown(
             text = []
             for metric in METRICS:
                 row = cells.get(metric)
-                text.append("n/a" if row is None else f"{_format(row.mean)} [{_format(row.low)}, {_format(row.high)}]")
+                text.append("n/a" if row is None else f"{_format(row.mean)} {_interval(row)}")
             score = cells["score"]
             lines.append(
                 f"| {method_name(algorithm, mode)} | {text[0]} | {text[1]} | {score.n_seeds} | "
