@@ -181,12 +181,16 @@ def _curve_callback(eval_env: Any, algorithm: str, every: int, n_trials: int, se
             super().__init__()
             self.frames: list[int] = []
             self.returns: list[list[float]] = []
+            self.action_stds: list[float] = []
             self.next_frame = 0
 
         def _on_rollout_start(self) -> None:
             if self.num_timesteps >= self.next_frame:
                 self.frames.append(int(self.num_timesteps))
                 self.returns.append(_evaluate(self.model, eval_env, algorithm, n_trials, seed)["returns"])
+                # The policy's exploration: the mean standard deviation of its Gaussian actions (state-independent).
+                log_std = getattr(self.model.policy, "log_std", None)
+                self.action_stds.append(float("nan") if log_std is None else float(log_std.detach().exp().mean()))
                 self.next_frame = self.num_timesteps + every
 
         def _on_step(self) -> bool:
@@ -239,7 +243,7 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
         "run": run.__dict__,
         "untrained": untrained,
         "trained": trained,
-        "curve": {"frames": callback.frames, "returns": callback.returns},
+        "curve": {"frames": callback.frames, "returns": callback.returns, "action_stds": callback.action_stds},
         "num_timesteps": int(model.num_timesteps),
         "seconds": seconds,
         "eval_trials": n_eval_trials,
