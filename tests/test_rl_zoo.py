@@ -174,3 +174,12 @@ def test_trained_run_needs_rl_zoo_logs(tmp_path):
     model.write_bytes(b"")
     with pytest.raises(FileNotFoundError, match="is not in an rl-zoo logs folder"):
         zoo.trained_run(model)
+
+
+@pytest.mark.parametrize("algo", ["rl2", "maml"])
+def test_rl_zoo_trains_on_subprocess_envs(algo, tmp_path):
+    # --vec-env subproc: the envs live in worker processes, which attribute lookups must not kill.
+    logs = tmp_path / "logs"
+    zoo.run("train", [*train_arguments(algo, logs), "--vec-env", "subproc"])
+    model = algorithm_class(algo).load(logs / algo / f"{NAV_NAME}_1" / f"{NAV_NAME}.zip")
+    assert model.meta_env["env_id"] == NAV and model.num_timesteps > 0
