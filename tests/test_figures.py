@@ -67,3 +67,16 @@ def test_curves_with_a_band_over_seeds(tmp_path):
     labels = [text.get_text() for text in figure.legends[0].get_texts()]
     assert labels == ["expert", "RL²-GA", "in context"]
     assert (tmp_path / "curves.pdf").exists()
+
+
+def test_trajectories_draw_the_arcs_the_goal_and_each_path(tmp_path):
+    from sb3_meta.consistency.figures import TrajectoryPanel, trajectories_figure
+
+    paths = {"in context": np.zeros((3, 2)), "gradient adaptation": np.array([[0, 0], [0.5, 0.5], [0.7, 0.7]])}
+    panel = TrajectoryPanel("right → up", paths, (0.0, 1.0), (-0.78, 0.78), (0.78, 2.36))
+    figure = trajectories_figure(tmp_path / "paths.png", [[panel]], title="RL²-GA: paths")
+    labels = [line.get_label() for line in figure.axes[0].get_lines()]
+    assert {"train split", "test split", "in context", "gradient adaptation", "goal"} <= set(labels)
+    goal = next(line for line in figure.axes[0].get_lines() if line.get_label() == "goal")
+    assert goal.get_xydata().tolist() == [[0.0, 1.0]]
+    assert (tmp_path / "paths.pdf").exists()

@@ -284,8 +284,16 @@ def test_real_jobs_end_to_end(tmp_path):
     for job, result in records:
         if job.kind != "meta_train":
             assert result["curve"]["frames"][0] == 0 and result["algorithm"] in ("RL2", "MAML")
+        # Single-task navigation jobs keep the agent's path on their goal (one list of positions per episode of a
+        # trial: 2 episodes of 100 steps for RL², one episode for MAML), except MAML in context.
+        if job.task is not None and not (job.algorithm == "maml" and job.mode == "in_context"):
+            episodes = 2 if job.algorithm == "rl2" else 1
+            assert [len(path) for path in result["paths"]] == [101] * episodes, job
+        else:
+            assert "paths" not in result
     report = write_report(tmp_path)
     assert (report / "summary.csv").exists() and (report / "index.html").exists()
+    assert (report / "trajectories" / "rl2.png").exists() and (report / "trajectories" / "maml.pdf").exists()
 
 
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))

@@ -121,3 +121,40 @@ def evaluate_meta(
     if return_trial_returns:
         return trial_returns
     return trial_returns.mean(axis=0), trial_returns.std(axis=0)
+
+
+def record_paths(model: Any, env: VecEnv, seed: int | None = None, deterministic: bool = True) -> list[np.ndarray]:
+    """
+    The observations of env 0 along one trial (one episode for an env without trials), split into its inner
+    episodes: on navigation they are the agent's positions, for the paper's exploration figures.
+
+    :param model: an object with ``predict(observation, state, episode_start, deterministic)``
+    :param env: a VecEnv of the task (made by ``make_meta_vec_env``)
+    :param seed: run on common random numbers (``common_random_numbers``)
+    :param deterministic: use deterministic actions
+    :return: per inner episode, its observations ``(steps + 1, obs_dim)``, from the reset to the last one
+    """
+    # A trial observation is [obs, previous action, previous reward, done flag] (``TrialObsLayout``).
+    size = env.observation_space.shape[0]
+    part = slice(0, size - env.action_space.shape[0] - 2) if episodes_per_trial_of(env) else slice(None)
+    paths: list[np.ndarray] = []
+    with common_random_numbers(env, seed):
+        observations = env.reset()
+        states, starts = None, np.ones(env.num_envs, dtype=bool)
+        path = [observations[0, part].copy()]
+        while True:
+            actions, states = model.predict(
+                observations, state=states, episode_start=starts, deterministic=deterministic
+            )
+            observations, _, dones, infos = env.step(actions)
+            starts = dones
+            info = infos[0]
+            if dones[0]:
+                path.append(np.asarray(info["terminal_observation"])[part].copy())
+                paths.append(np.array(path))
+                return paths
+            if "inner_terminal_observation" in info:
+                path.append(np.asarray(info["inner_terminal_observation"])[part].copy())
+                paths.append(np.array(path))
+                path = []
+            path.append(observations[0, part].copy())

@@ -11,6 +11,7 @@ Cell text is black or white, whichever reads better on the cell's colour.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -209,5 +210,81 @@ def curves_figure(
         figure.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=len(handles), fontsize=7)
     if title:
         figure.suptitle(title, fontsize=10)
+    save(figure, path)
+    return figure
+
+
+@dataclass(frozen=True)
+class TrajectoryPanel:
+    """
+    One train -> test pair on navigation: the agents' paths to one test goal (label -> positions of the last episode of
+    a trial), the goal, and the arcs (angles in radians) of the train and test splits.
+    """
+
+    title: str
+    paths: dict[str, np.ndarray]
+    goal: Sequence[float]
+    train_arc: tuple[float, float] | None
+    test_arc: tuple[float, float] | None
+
+
+#: Colours and line styles of the paths, by label.
+PATH_STYLES = {
+    "in context": ("tab:grey", ":"),
+    "gradient adaptation": ("tab:orange", "-"),
+    "expert": ("tab:blue", "--"),
+}
+
+
+def trajectories_figure(path: Path, panels: Sequence[Sequence[TrajectoryPanel]], title: str | None = None) -> Any:
+    """
+    Draw the paths of navigation agents on an out-of-distribution goal, as the paper's exploration figures: a panel per
+    train -> test pair with the unit circle, the train split's arc (thick), the test split's (thin), the goal, and
+    each agent's path; write them (``save``).
+
+    :param path: the PNG to write (the PDF goes beside it)
+    :param panels: ``panels[i][j]`` for train ``i`` and test ``j``
+    :param title: the figure's title
+    :return: the figure
+    """
+    from matplotlib.figure import Figure
+
+    n_rows, n_columns = len(panels), len(panels[0])
+    figure = Figure(figsize=(2.4 * n_columns + 0.4, 2.4 * n_rows + 0.9), layout="constrained")
+    axes = figure.subplots(n_rows, n_columns, squeeze=False)
+    circle = np.linspace(0.0, 2 * np.pi, 200)
+    for i, row in enumerate(panels):
+        for j, panel in enumerate(row):
+            panel_axes = axes[i, j]
+            panel_axes.plot(np.cos(circle), np.sin(circle), color="0.85", linewidth=0.8)
+            for arc, width, colour, label in (
+                (panel.train_arc, 5.0, "tab:green", "train split"),
+                (panel.test_arc, 2.0, "tab:red", "test split"),
+            ):
+                if arc is not None:
+                    angles = np.linspace(arc[0], arc[1], 60)
+                    panel_axes.plot(
+                        np.cos(angles), np.sin(angles), color=colour, linewidth=width, alpha=0.5, label=label
+                    )
+            for label, positions in panel.paths.items():
+                colour, style = PATH_STYLES.get(label, ("black", "-"))
+                positions = np.asarray(positions)
+                panel_axes.plot(positions[:, 0], positions[:, 1], color=colour, linestyle=style, label=label)
+            panel_axes.plot(*panel.goal, marker="*", markersize=11, color="gold", markeredgecolor="black", label="goal")
+            panel_axes.plot(0, 0, marker="o", markersize=3, color="black")
+            panel_axes.set_xlim(-1.3, 1.3)
+            panel_axes.set_ylim(-1.3, 1.3)
+            panel_axes.set_aspect("equal")
+            panel_axes.set_title(panel.title, fontsize=8)
+            panel_axes.tick_params(labelsize=6)
+    handles: dict[str, Any] = {}
+    for panel_axes in axes.flat:
+        for handle, label in zip(*panel_axes.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, handle)
+    # As many legend columns as fit the figure's width, and the title wrapped to it.
+    ncols = min(len(handles), max(2, 2 * n_columns))
+    figure.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=ncols, fontsize=7)
+    if title:
+        figure.suptitle(textwrap.fill(title, width=int(28 * n_columns + 10)), fontsize=9)
     save(figure, path)
     return figure

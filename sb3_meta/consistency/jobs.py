@@ -29,9 +29,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.adaptation import BestModelCallback, adapt_ood, train_baseline
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.evaluation import record_paths
 from sb3_meta.common.files import read_json
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
+from sb3_meta.registry import env_entry
 
 JOB_KINDS = ("meta_train", "expert", "scratch", "adapt")
 
@@ -283,11 +285,28 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
         )
         env = job_env(job, job.test, job.seed, task=job.task)
         model = algorithm_class(job.algorithm).load(store.checkpoint(job.parent), env=env)
-        return adapt_ood(model, env, job.mode, job.budget, **options).to_dict()
+        return _with_paths(job, model, adapt_ood(model, env, job.mode, job.budget, **options).to_dict())
     task = job.task if job.kind == "expert" else None
     env = job_env(job, job.test, job.seed, task=task)
     untrained = make_model(job.algorithm, hyperparams, env, job.seed)
-    return train_baseline(job.kind, untrained, env, job.budget, **options).to_dict()
+    return _with_paths(job, untrained, train_baseline(job.kind, untrained, env, job.budget, **options).to_dict())
+
+
+def _with_paths(job: Job, model: Any, result: dict[str, Any]) -> dict[str, Any]:
+    """
+    On navigation, a single-task job's result also keeps the agent's path on its task after the job (the frozen
+    meta-trained agent in context, the adapted one, the expert), one list of positions per episode of a trial: the
+    report draws them as the paper's exploration figures. MAML's in-context path would need its inner step: none.
+    """
+    assert job.test is not None
+    if job.task is None or env_entry(job.test.env_id).task_family != "navigation":
+        return result
+    if job.algorithm == "maml" and job.mode == "in_context":
+        return result
+    env = job_env(job, job.test, job.seed + EVAL_SEED_OFFSET, task=job.task)
+    result["paths"] = [path.tolist() for path in record_paths(model, env, seed=job.seed + EVAL_SEED_OFFSET)]
+    env.close()
+    return result
 
 
 def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job, progress_bar: bool = False) -> str:

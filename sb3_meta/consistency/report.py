@@ -37,6 +37,7 @@ Files written under the study folder (``report/`` by default)::
     heatmaps/SETTING-METRIC.png (.pdf)   a panel per method on one colour scale (``sb3_meta.consistency.figures``)
     heatmaps/METRIC-ALGORITHM-MODE.png (.pdf)   one method
     curves/ALGORITHM-MODE.png (.pdf)   adaptation curves of every pair with their baselines and the in-context level
+    trajectories/ALGORITHM.png (.pdf)  navigation: paths to a test goal in context, adapted, and the expert's
 """
 
 from __future__ import annotations
@@ -54,7 +55,15 @@ from typing import Any
 
 import numpy as np
 
-from sb3_meta.consistency.figures import CurvePanel, CurveSet, HeatmapPanel, curves_figure, heatmap_figure
+from sb3_meta.consistency.figures import (
+    CurvePanel,
+    CurveSet,
+    HeatmapPanel,
+    TrajectoryPanel,
+    curves_figure,
+    heatmap_figure,
+    trajectories_figure,
+)
 from sb3_meta.consistency.jobs import Condition, Job, ResultStore
 from sb3_meta.consistency.metrics import (
     LearningCurve,
@@ -66,6 +75,7 @@ from sb3_meta.consistency.metrics import (
     summarize,
 )
 from sb3_meta.consistency.paper import budget_comparison, paper_domain, paper_score
+from sb3_meta.envs.tasks import Arc
 from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
 
 METRICS = ("score", "rate")
@@ -378,6 +388,45 @@ def _curve_panels(records: list[tuple[Job, dict]], algorithm: str, mode: str, la
     ]
 
 
+def _arc(condition: Condition) -> tuple[float, float] | None:
+    space = condition.task_space()
+    return (space.low, space.high) if isinstance(space, Arc) else None
+
+
+def _trajectory_panels(records: list[tuple[Job, dict]], algorithm: str, layout: dict) -> list[list[TrajectoryPanel]]:
+    """
+    Per train -> test pair, on its first test task and the first seed: the last episode of a trial of the frozen agent
+    in context, of the agent after gradient adaptation and of the expert (the jobs' ``paths``).
+    """
+    train, test, with_env = layout["train"], layout["test"], layout["with_env"]
+    found: dict[tuple, dict[str, Any]] = {}
+    experts: dict[tuple, Any] = {}
+    for job, result in sorted(records, key=lambda record: (record[0].seed, str(record[0].task))):
+        if job.algorithm != algorithm or "paths" not in result:
+            continue
+        last = result["paths"][-1]
+        if job.kind == "expert":
+            experts.setdefault((job.test, job.seed, tuple(job.task)), last)
+        elif job.kind == "adapt" and job.mode in ("in_context", "gradient"):
+            entry = found.setdefault((job.train, job.test), {"seed": job.seed, "task": tuple(job.task), "paths": {}})
+            if (job.seed, tuple(job.task)) == (entry["seed"], entry["task"]):
+                label = "in context" if job.mode == "in_context" else "gradient adaptation"
+                entry["paths"][label] = last
+    panels = []
+    for row in train:
+        panel_row = []
+        for column in test:
+            entry = found.get((row, column), {"seed": None, "task": (0.0, 0.0), "paths": {}})
+            paths = dict(entry["paths"])
+            expert = experts.get((column, entry["seed"], entry["task"]))
+            if expert is not None:
+                paths["expert"] = expert
+            title = f"{row.label(with_env)} → {column.label(with_env)}"
+            panel_row.append(TrajectoryPanel(title, paths, entry["task"], _arc(row), _arc(column)))
+        panels.append(panel_row)
+    return panels
+
+
 def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, paper_rows_only: bool = True) -> Path:
     """
     Write the report of a study folder.
@@ -456,6 +505,14 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
         title = f"{method_name(algorithm, mode)}: adaptation curves (mean over seeds and test tasks, band: their range)"
         curves_figure(out / name, curve_panels, method_name(algorithm, mode), baseline, title)
         images[f"{setting_of(mode)} curves"].append((name, f"{method_name(algorithm, mode)}: adaptation curves"))
+    if any("paths" in result for _, result in records):
+        for algorithm in dict.fromkeys(algorithm for algorithm, mode in order if mode == "gradient"):
+            name = f"trajectories/{algorithm}.png"
+            (out / "trajectories").mkdir(exist_ok=True)
+            method = method_name(algorithm, "gradient")
+            title = f"{method}: paths to one test goal (last episode of a trial), in context, adapted, and the expert's"
+            trajectories_figure(out / name, _trajectory_panels(records, algorithm, layout), title)
+            images["exploration"].append((name, f"{method}: paths on a test goal"))
     for (setting, metric), setting_panels in panels.items():
         name = f"heatmaps/{setting}-{metric}.png"
         title = f"Consistency {metric}, {setting} setting (outlined: in distribution)"
