@@ -7,9 +7,11 @@ import math
 
 import numpy as np
 import pytest
+import scipy.stats
+from rliable import library, metrics
 
 from sb3_meta.consistency.backends import LocalBackend, run_study
-from sb3_meta.consistency.metrics import LearningCurve, consistency_rate, consistency_score, summarize
+from sb3_meta.consistency.metrics import LearningCurve, consistency_rate, consistency_score
 from sb3_meta.consistency.report import method_name, write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
 from tests.test_study import fake_job, small_spec
@@ -66,7 +68,10 @@ def test_report_files(study):
 
 
 def expected_values(root, spec, mode, metric):
-    """Per seed, the mean over OOD pairs of the metric, computed from the stored curves."""
+    """
+    Per seed, the metric of each OOD pair (in the aggregates' order of pairs: by their text) and how many are
+    undefined, from the stored curves.
+    """
     store = ResultStore(root)
     curves = {
         job.name: LearningCurve.from_dict(result["curve"])
@@ -76,7 +81,7 @@ def expected_values(root, spec, mode, metric):
     jobs = spec.jobs()
     per_seed = {}
     for seed in spec.seeds:
-        values = []
+        values = {}
         for job in jobs:
             if job.kind != "adapt" or job.mode != mode or job.seed != seed or job.train == job.test:
                 continue
@@ -87,11 +92,11 @@ def expected_values(root, spec, mode, metric):
             adapted, reference = curves[job.name], curves[baseline.name]
             init = reference.returns[0]
             if metric == "score":
-                values.append(consistency_score(adapted, reference, init))
+                values[job.train, job.test] = consistency_score(adapted, reference, init)
             else:
-                values.append(consistency_rate(adapted, reference, init, job.budget))
-        defined = [value for value in values if not math.isnan(value)]
-        per_seed[seed] = (np.mean(defined) if defined else math.nan, len(values) - len(defined))
+                values[job.train, job.test] = consistency_rate(adapted, reference, init, job.budget)
+        ordered = [values[pair] for pair in sorted(values, key=str)]
+        per_seed[seed] = (ordered, sum(math.isnan(value) for value in ordered))
     return per_seed
 
 
@@ -105,9 +110,21 @@ def test_summary_equals_metrics(study, mode, metric):
     assert len(rows) == 1
     row = rows[0]
     per_seed = expected_values(root, spec, mode, metric)
-    summary = summarize([per_seed[seed][0] for seed in spec.seeds])
-    assert float(row["mean"]) == pytest.approx(summary.mean)
-    assert float(row["low"]) == pytest.approx(summary.low) and float(row["high"]) == pytest.approx(summary.high)
+    # The aggregates take the pairs defined in every seed: a seeds x pairs matrix, given to rliable.
+    matrix = np.array([per_seed[seed][0] for seed in spec.seeds])
+    matrix = matrix[:, ~np.isnan(matrix).any(axis=0)]
+    assert float(row["mean"]) == pytest.approx(matrix.mean())
+    assert float(row["iqm"]) == pytest.approx(scipy.stats.trim_mean(matrix, 0.25, axis=None))
+    # rliable resamples with numpy's global generator: seeded with the report's seed, 0.
+    np.random.seed(0)
+    _, interval = library.get_interval_estimates(
+        {"m": matrix},
+        lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)]),
+        reps=2000,
+        random_state=np.random.RandomState(0),
+    )
+    assert [float(row["low"]), float(row["high"])] == pytest.approx(interval["m"][:, 0].tolist())
+    assert [float(row["iqm_low"]), float(row["iqm_high"])] == pytest.approx(interval["m"][:, 1].tolist())
     assert int(row["n_seeds"]) == 3 and int(row["n_pairs"]) == 2
     # Single-task: the left expert learnt nothing, so right -> left is undefined for every seed, score and rate.
     expected_undefined = 3 if mode != "cmt" else 0
@@ -162,7 +179,8 @@ def test_flagged_pairs_are_marked_and_their_rates_left_out(tmp_path):
     assert float(summary["score"]["mean"]) == pytest.approx((0.0 - 0.95 / 5.6 + 4 * 5.2 / 5.6) / 6)
     assert float(summary["rate"]["mean"]) == pytest.approx(1 / 1.01)
     assert all(int(row["n_flagged"]) == 2 and int(row["n_undefined"]) == 0 for row in summary.values())
-    assert "| RL²-GA | 0.59 [n/a] | 0.99 [n/a] | 1 | 6 | 0 | 2 | 0 |" in (report / "summary.md").read_text()
+    row = "| RL²-GA | 0.59 [n/a] | 0.70 [n/a] | 0.99 [n/a] | 0.99 [n/a] | 1 | 6 | 0 | 2 | 0 |"
+    assert row in (report / "summary.md").read_text()
 
 
 def right_meta_training_learns_nothing(job: Job, store: ResultStore, progress_bar: bool) -> dict:

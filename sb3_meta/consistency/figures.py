@@ -288,3 +288,42 @@ def trajectories_figure(path: Path, panels: Sequence[Sequence[TrajectoryPanel]],
         figure.suptitle(textwrap.fill(title, width=int(28 * n_columns + 10)), fontsize=9)
     save(figure, path)
     return figure
+
+
+def profile_figure(
+    path: Path,
+    thresholds: np.ndarray,
+    profiles: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    metric: str = "score",
+    title: str | None = None,
+) -> Any:
+    """
+    Draw performance profiles (rliable's): per method, the fraction of (pair, seed) values above each threshold, its
+    confidence band where there are several seeds; write them (``save``).
+
+    :param path: the PNG to write (the PDF goes beside it)
+    :param thresholds: the thresholds
+    :param profiles: per method, (profile, band's lower bound, upper bound)
+    :param metric: the metric's name, for the axis
+    :param title: the figure's title
+    :return: the figure
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(5.2, 3.4), layout="constrained")
+    axes = figure.subplots()
+    for method, (profile, low, high) in profiles.items():
+        (line,) = axes.plot(thresholds, profile, label=method)
+        if np.isfinite(low).all() and np.isfinite(high).all():
+            axes.fill_between(thresholds, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+    axes.axvline(0.0, color="0.6", linewidth=0.8)
+    axes.axvline(1.0, color="0.6", linewidth=0.8, linestyle="--")
+    axes.set_xlabel(f"consistency {metric} threshold τ", fontsize=8)
+    axes.set_ylabel(f"fraction of OOD pairs and seeds with {metric} > τ", fontsize=8)
+    axes.set_ylim(0, 1.02)
+    axes.tick_params(labelsize=7)
+    axes.legend(fontsize=7)
+    if title:
+        axes.set_title(title, fontsize=9)
+    save(figure, path)
+    return figure

@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_meta.consistency.aggregates import Improvement, aggregate, performance_profile, probability_of_improvement
 from sb3_meta.consistency.figures import (
     CurvePanel,
     CurveSet,
@@ -62,6 +63,7 @@ from sb3_meta.consistency.figures import (
     TrajectoryPanel,
     curves_figure,
     heatmap_figure,
+    profile_figure,
     trajectories_figure,
 )
 from sb3_meta.consistency.jobs import Condition, Job, ResultStore
@@ -72,7 +74,6 @@ from sb3_meta.consistency.metrics import (
     fast_without_gain,
     never_above_init,
     peak_return,
-    summarize,
 )
 from sb3_meta.consistency.paper import budget_comparison, paper_domain, paper_score
 from sb3_meta.envs.tasks import Arc
@@ -206,6 +207,9 @@ class SummaryRow:
     n_undefined: int
     n_flagged: int
     n_meta_learnt_nothing: int = 0
+    iqm: float = math.nan
+    iqm_low: float = math.nan
+    iqm_high: float = math.nan
 
     @property
     def method(self) -> str:
@@ -214,10 +218,11 @@ class SummaryRow:
 
 def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) -> list[SummaryRow]:
     """
-    The paper's summary (Tables 1 and 2): per seed, the mean over OOD pairs; then ``summarize`` over seeds. The means
-    leave out undefined values (counted in ``n_undefined``), the rates of flagged pairs (all flagged pair values
-    are counted in ``n_flagged``, whose scores stay in), and both metrics of pairs whose meta-training learnt nothing
-    (counted in ``n_meta_learnt_nothing``, apart from the other two counts).
+    The paper's summary (Tables 1 and 2): the mean over OOD pairs and seeds, and the interquartile mean, with rliable's
+    stratified-bootstrap confidence intervals over seeds (``sb3_meta.consistency.aggregates``). The aggregates leave
+    out undefined values (counted in ``n_undefined``), the rates of flagged pairs (all flagged pair values are counted
+    in ``n_flagged``, whose scores stay in), and both metrics of pairs whose meta-training learnt nothing (counted in
+    ``n_meta_learnt_nothing``, apart from the other two counts): a pair with such a value in one seed is left out.
 
     :param values: the pair values
     :param order: (algorithm, mode) in the order of the table's rows
@@ -231,23 +236,25 @@ def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
         for metric in METRICS:
             if metric == "rate" and mode == "in_context":
                 continue
-            per_seed: dict[int, list[float]] = defaultdict(list)
-            for value in ood:
-                per_seed[value.seed].append(value.averaged(metric))
             n_undefined = sum(math.isnan(getattr(v, metric)) and not v.meta_learnt_nothing for v in ood)
-            summary = summarize([_nanmean(per_seed[seed]) for seed in sorted(per_seed)])
+            result = aggregate(ood, metric)
             rows.append(
                 SummaryRow(
                     setting_of(mode),
                     algorithm,
                     mode,
                     metric,
-                    *summary[:3],
-                    summary.n,
+                    result.mean,
+                    result.mean_low,
+                    result.mean_high,
+                    result.n_seeds,
                     n_pairs,
                     n_undefined,
                     n_flagged,
                     n_untrained,
+                    result.iqm,
+                    result.iqm_low,
+                    result.iqm_high,
                 )
             )
     return rows
@@ -257,11 +264,11 @@ def _format(value: float) -> str:
     return "NaN" if math.isnan(value) else f"{value:.2f}"
 
 
-def _interval(row: SummaryRow) -> str:
+def _interval(low: float, high: float) -> str:
     # One seed gives no interval: "n/a", never a zero-width one.
-    if math.isnan(row.low) or math.isnan(row.high):
+    if math.isnan(low) or math.isnan(high):
         return "[n/a]"
-    return f"[{_format(row.low)}, {_format(row.high)}]"
+    return f"[{_format(low)}, {_format(high)}]"
 
 
 def _paper_cell(domain: str, method: str) -> str:
@@ -275,6 +282,7 @@ def summary_markdown(
     untrained: Sequence[Job] = (),
     domain: str | None = None,
     comparison: Sequence[str] = (),
+    improvements: Sequence[tuple[str, Improvement]] = (),
 ) -> str:
     """
     :param name: the study's name
@@ -283,6 +291,7 @@ def summary_markdown(
     :param domain: the paper's domain of the study (``sb3_meta.consistency.paper.paper_domain``): a column gives the
         paper's score of each row
     :param comparison: lines comparing the study's budgets with the paper's (``paper.budget_comparison``)
+    :param improvements: per algorithm, the probability that its GA scores above its in-context adaptation
     :return: the summary tables as Markdown, one per setting, as the paper's Tables 1 and 2
     """
     lines = [f"# Consistency study `{name}`", ""]
@@ -295,12 +304,12 @@ def summary_markdown(
         lines += [
             f"## {setting.capitalize()} setting (as the paper's {title}): mean over OOD pairs",
             "",
-            "Per seed the mean over out-of-distribution (train != test) pairs, then the mean over seeds "
-            "[95% bootstrap interval over seeds].",
+            "Mean and interquartile mean (IQM) over out-of-distribution (train != test) pairs and seeds, with 95% "
+            "stratified-bootstrap intervals over seeds (rliable; n/a with one seed).",
             "",
-            "| method | score | rate | seeds | OOD pairs | undefined | flagged | meta-learnt nothing |"
-            + (" paper's score |" if domain else ""),
-            "|---|---|---|---|---|---|---|---|" + ("---|" if domain else ""),
+            "| method | score | score IQM | rate | rate IQM | seeds | OOD pairs | undefined | flagged "
+            "| meta-learnt nothing |" + (" paper's score |" if domain else ""),
+            "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if domain else ""),
         ]
         methods = dict.fromkeys((row.algorithm, row.mode) for row in selected)
         for algorithm, mode in methods:
@@ -308,10 +317,14 @@ def summary_markdown(
             text = []
             for metric in METRICS:
                 row = cells.get(metric)
-                text.append("n/a" if row is None else f"{_format(row.mean)} {_interval(row)}")
+                if row is None:
+                    text += ["n/a", "n/a"]
+                else:
+                    text.append(f"{_format(row.mean)} {_interval(row.low, row.high)}")
+                    text.append(f"{_format(row.iqm)} {_interval(row.iqm_low, row.iqm_high)}")
             score = cells["score"]
             lines.append(
-                f"| {method_name(algorithm, mode)} | {text[0]} | {text[1]} | {score.n_seeds} | "
+                f"| {method_name(algorithm, mode)} | {' | '.join(text)} | {score.n_seeds} | "
                 f"{score.n_pairs} | {score.n_undefined} | {score.n_flagged} | {score.n_meta_learnt_nothing} |"
                 + (f" {_paper_cell(domain, method_name(algorithm, mode))} |" if domain else "")
             )
@@ -328,6 +341,20 @@ def summary_markdown(
         "mark their cells with '†'.",
         "",
     ]
+    if improvements:
+        lines += [
+            "## Does gradient adaptation improve on in-context adaptation?",
+            "",
+            "P(GA > in context): the probability that on a random OOD pair a random seed of GA scores above a random "
+            "seed of in-context adaptation (rliable's probability of improvement; 95% interval, n/a with one seed).",
+            "",
+            "| algorithm | P(GA > in context) | OOD pairs |",
+            "|---|---|---|",
+        ]
+        for algorithm, improvement in improvements:
+            interval = _interval(improvement.low, improvement.high)
+            lines.append(f"| {algorithm} | {_format(improvement.probability)} {interval} | {improvement.n_pairs} |")
+        lines.append("")
     if untrained:
         lines += ["## Meta-trainings that learnt nothing", ""]
         lines += [f"- {job.algorithm} on {job.train.env_id} `{job.train.split}`, seed {job.seed}" for job in untrained]
@@ -462,9 +489,21 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
     domain = paper_domain([c.env_id for c in train], [c.env_id for c in test])
     comparison = [] if domain is None else budget_comparison(domain, study["budgets"], len(study["seeds"]))
     untrained = meta_trainings_that_learnt_nothing(records)
-    markdown = summary_markdown(study["name"], rows, untrained, domain, comparison)
+    ood = defaultdict(list)
+    for value in values:
+        if value.ood:
+            ood[value.algorithm, value.mode].append(value)
+    improvements = [
+        (
+            algorithm_entry(algorithm).display_name,
+            probability_of_improvement(ood[algorithm, "gradient"], ood[algorithm, "in_context"]),
+        )
+        for algorithm in dict.fromkeys(algorithm for algorithm, _ in order)
+        if ood[algorithm, "gradient"] and ood[algorithm, "in_context"]
+    ]
+    markdown = summary_markdown(study["name"], rows, untrained, domain, comparison, improvements)
     (out / "summary.md").write_text(markdown)
-    columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high"]
+    columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high", "iqm", "iqm_low", "iqm_high"]
     columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
     with open(out / "summary.csv", "w", newline="") as file:
         writer = csv.writer(file)
@@ -513,6 +552,19 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
             title = f"{method}: paths to one test goal (last episode of a trial), in context, adapted, and the expert's"
             trajectories_figure(out / name, _trajectory_panels(records, algorithm, layout), title)
             images["exploration"].append((name, f"{method}: paths on a test goal"))
+    thresholds = np.linspace(-1.0, 2.0, 61)
+    for setting in dict.fromkeys(setting_of(mode) for _, mode in order):
+        profiles = {
+            method_name(algorithm, mode): performance_profile(ood[algorithm, mode], thresholds)
+            for algorithm, mode in order
+            if setting_of(mode) == setting and ood[algorithm, mode]
+        }
+        if profiles:
+            (out / "profiles").mkdir(exist_ok=True)
+            name = f"profiles/{setting}-score.png"
+            title = f"Performance profiles of the score, {setting} setting"
+            profile_figure(out / name, thresholds, profiles, "score", title)
+            images[f"{setting} score"].append((name, title))
     for (setting, metric), setting_panels in panels.items():
         name = f"heatmaps/{setting}-{metric}.png"
         title = f"Consistency {metric}, {setting} setting (outlined: in distribution)"
