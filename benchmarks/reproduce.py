@@ -24,6 +24,7 @@ finished ones are read back. One torch thread per process; ``--workers`` runs th
     python benchmarks/reproduce.py --workers 2 --plots docs/reproduction
     python benchmarks/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
     python benchmarks/reproduce.py --runs rl2:HalfCheetahVel-v0:[1,2] --expert-frames 1e6
+    python benchmarks/reproduce.py --table runs/reproduce --plots docs/reproduction   # finished results only
 """
 
 from __future__ import annotations
@@ -308,6 +309,31 @@ def print_table(results: list[dict[str, Any]]) -> None:
     print("Reference: the oracle on navigation, single-task experts on MuJoCo (standing still in the results).")
 
 
+def markdown_table(results: list[dict[str, Any]]) -> str:
+    """The results as the Markdown table of ``docs/reproduction.md``, best curve point and gap closed at it included."""
+    lines = [
+        "| algorithm | env | split | frames | hyper-parameters | seed | untrained (per episode) "
+        "| trained (per episode) | best curve point | reference | gap closed (final) | gap closed (best point) "
+        "| minutes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for result in results:
+        run = _run_of(result["run"])
+        returns = [point[-1] for point in result["curve"]["returns"]]
+        best = int(np.argmax(returns))
+        untrained, reference = result["untrained"]["returns"][-1], reference_return(result)
+        best_gap = (returns[best] - untrained) / (reference - untrained)
+        overrides = ", ".join(f"{key}={value}" for key, value in run.hyperparams) or "preset"
+        lines.append(
+            f"| {run.algorithm} | {run.env_id.split('/')[-1]} | {run.split} | {run.frames:.0e} | {overrides} "
+            f"| {run.seed} | {' / '.join(f'{v:.1f}' for v in result['untrained']['returns'])} "
+            f"| {' / '.join(f'{v:.1f}' for v in result['trained']['returns'])} "
+            f"| {returns[best]:.1f} at {result['curve']['frames'][best] / 1e6:.1f}M | {reference:.1f} "
+            f"| {gap_closed(result):.0%} | {best_gap:.0%} | {result['seconds'] / 60:.0f} |"
+        )
+    return "\n".join(lines)
+
+
 def _run_of(record: dict[str, Any]) -> Run:
     """The ``Run`` of a result's ``run`` record (JSON turns its pairs into lists)."""
     return Run(**{**record, "hyperparams": tuple(tuple(pair) for pair in record.get("hyperparams", ()))})
@@ -340,6 +366,13 @@ def plot_curves(results: list[dict[str, Any]], folder: Path) -> None:
         axes.axhline(result["untrained"]["returns"][-1], color="grey", linestyle=":", label="untrained")
         axes.set_xlabel("meta-training frames")
         axes.set_ylabel("return per episode")
+        stds = np.array(result["curve"].get("action_stds", []), dtype=float)
+        if stds.size and np.isfinite(stds).all():
+            # The policy's exploration along meta-training, on a second axis.
+            twin = axes.twinx()
+            twin.plot(frames, stds, color="tab:purple", linestyle="-.", linewidth=1.0)
+            twin.set_ylabel("action standard deviation", color="tab:purple")
+            twin.set_ylim(0, max(1.05, float(stds.max()) * 1.05))
         axes.set_title(f"{run['algorithm']} on {run['env_id'].split('/')[-1]} ({run['split']})")
         axes.legend(fontsize=8)
         figure.tight_layout()
@@ -382,8 +415,24 @@ def main() -> None:
     parser.add_argument("--plots", type=Path, help="write each run's learning curve as a PNG into this folder")
     parser.add_argument("--progress", action="store_true", help="progress bars (one worker)")
     parser.add_argument("--expert-frames", type=float, default=1e6, help="frames of each MuJoCo expert")
+    parser.add_argument(
+        "--table",
+        type=Path,
+        nargs="+",
+        metavar="FOLDER",
+        help="print the Markdown table of the results in FOLDERs; run nothing",
+    )
     parser.add_argument("--expert-tasks", type=int, default=3, help="tasks of the split given a MuJoCo expert")
     args = parser.parse_args()
+    if args.table:
+        paths = sorted(
+            path for folder in args.table for path in folder.glob("*.json") if not path.name.startswith("expert-")
+        )
+        results = [json.loads(path.read_text()) for path in paths]
+        print(markdown_table(results))
+        if args.plots:
+            plot_curves(results, args.plots)
+        return
     frames = None if args.frames is None else int(args.frames)
     overrides = _parse_hyperparams(args.hyperparams)
     if args.runs:
