@@ -5,7 +5,10 @@
 # and the expert baseline) repeats the inner step on fast_batch_size episodes, on as many envs of the test task,
 # whatever n_envs says. fast_lr is tuned per domain in {0.1, 0.05, 0.02, 0.01} by the paper; 0.1 is
 # pytorch-maml-rl's value for navigation and MuJoCo alike. policy MlpPolicy is sb3_meta.maml.MlpPolicy: initialised as
-# pytorch-maml-rl's (Xavier-uniform weights, zero biases, standard deviation 1).
+# pytorch-maml-rl's (Xavier-uniform weights, zero biases, standard deviation 1). With the paper's 10 x 10 batches the
+# post-adaptation return on the whole navigation circle falls after 4 to 6M frames in two of three seeds
+# (docs/reproduction.md): studies adapt the best checkpoint; pytorch-maml-rl's own 20 x 20 (meta_batch_size: 20,
+# fast_batch_size: 20, n_envs: 400) trains stably and faster per frame.
 
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 1e7
