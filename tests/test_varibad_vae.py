@@ -114,6 +114,24 @@ def test_batched_elbo_equals_loop(options, subsample, chunk_pairs):
         th.testing.assert_close(grad, reference, rtol=1e-4, atol=1e-5, msg=lambda msg, name=name: f"{name}: {msg}")
 
 
+@pytest.mark.parametrize("subsample", [False, True])
+def test_pair_loss_in_either_memory_layout(subsample):
+    # The ELBO passes time-major tensors seen batch-major; contiguous batch-major inputs give the same loss and grads.
+    th.manual_seed(0)
+    decoder = VariBADVAE(LAYOUT.obs_dim, LAYOUT.action_dim, reward_decoder_layers=(8, 4)).reward_decoder
+    latents, time_major = th.randn(3, 7, 5), th.randn(6, 3, 32)
+    target, weights = th.randn(3, 6, 1), th.rand(3, 7, 4 if subsample else 6)
+    decode_index = th.randint(0, 6, (3, 7, 4)) if subsample else None
+    results = []
+    for step_input in (time_major.transpose(0, 1), time_major.transpose(0, 1).contiguous()):
+        step_input = step_input.clone().requires_grad_()
+        loss = decoder.pair_loss(latents, step_input, target, weights, decode_index, chunk_pairs=10)
+        parameters = [*decoder.latent_input.parameters(), *decoder.step_input_layer.parameters()]
+        results.append((loss, *th.autograd.grad(loss, [step_input, *parameters, *decoder.layers.parameters()])))
+    for value, expected in zip(*results, strict=True):
+        th.testing.assert_close(value, expected)
+
+
 def test_elbo_without_grad_matches():
     th.manual_seed(0)
     vae = VariBADVAE(LAYOUT.obs_dim, LAYOUT.action_dim, encoder_hidden_size=8)

@@ -29,63 +29,99 @@ DEFAULT_CHUNK_PAIRS = 4096
 
 class _PairwiseSquaredError(th.autograd.Function):
     """
-    ``sum_{b,i,d} w[b,i,d] * mean_k (f(latent_part[b,i] + step_part[b,i|0,d])_k - target[b,i|0,d,k])^2`` where ``f`` is
-    ReLU followed by the decoder's remaining layers. Forward and backward run together chunk by chunk (the gradient of
-    a sum of squares needs nothing the forward pass does not have at hand), so no (pairs x hidden) tensor outlives its
-    chunk; ``backward`` only scales the stored gradients.
+    ``sum_{b,i,d} w[b,i,d] * mean_k (f(latent_part[b,i] + step_part[b,j])_k - target[b,j,k])^2`` with ``j = d`` (all
+    steps) or ``j = decode_index[b,i,d]``, where ``f`` is ReLU followed by the decoder's remaining layers. Forward and
+    backward run together chunk by chunk (the gradient of a sum of squares needs nothing the forward pass does not
+    have at hand), in workspaces allocated once per call, so no (pairs x hidden) tensor outlives its chunk; the decode
+    steps of a chunk are gathered there and their gradients scattered back, never materialised for all pairs.
+    ``backward`` only scales the stored gradients.
     """
 
     @staticmethod
     def forward(  # type: ignore[override]
         ctx,
         latent_part: th.Tensor,  # (B, N, H)
-        step_part: th.Tensor,  # (B, M, D, H), M == 1 (shared by all latents of a trial) or M == N
-        targets: th.Tensor,  # (B, M, D, K)
+        step_part: th.Tensor,  # (B, T, H)
+        targets: th.Tensor,  # (B, T, K)
         weights: th.Tensor,  # (B, N, D)
+        decode_index: th.Tensor | None,  # (B, N, D) steps of each pair, or None: all T steps (D == T)
         chunk_pairs: int,
         *layer_params: th.Tensor,  # weight, bias of each layer after the first
     ) -> th.Tensor:
         weights_and_biases = list(zip(layer_params[::2], layer_params[1::2], strict=True))
-        needs_grad = any(ctx.needs_input_grad[:2]) or any(ctx.needs_input_grad[5:])
-        n_trials, n_latents, n_steps = weights.shape
-        shared_steps = step_part.shape[1] == 1
+        # Transposed copies: products with a contiguous right operand are faster at these sizes.
+        transposed = [weight.t().contiguous() for weight, _ in weights_and_biases]
+        needs_grad = any(ctx.needs_input_grad[:2]) or any(ctx.needs_input_grad[6:])
+        n_trials, n_latents, n_decode = weights.shape
         scale = 1.0 / targets.shape[-1]
-        loss = latent_part.new_zeros(())
+        block = max(1, min(n_latents, chunk_pairs // n_decode))
+        # Workspaces shared by every chunk (a fresh tensor per chunk costs an allocation, with page faults, each), and
+        # their views for each chunk size, made once (a view costs about as much as a small operation).
+        max_pairs = block * n_decode
+        sizes = [latent_part.shape[-1], *(weight.shape[0] for weight, _ in weights_and_biases)]
+        hidden_buffers = [latent_part.new_empty(max_pairs, size) for size in sizes]
+        grad_buffers = [latent_part.new_empty(max_pairs, size) for size in sizes[:-1]]
+        ones = latent_part.new_ones(block)
+        views: dict[int, tuple[list[th.Tensor], list[th.Tensor]]] = {}
+        losses = []
         grad_latent = th.zeros_like(latent_part) if needs_grad else None
-        grad_step = th.zeros_like(step_part) if needs_grad else None
+        grad_step = step_part.new_zeros(step_part.shape) if needs_grad else None  # contiguous, whatever step_part is
         grad_params = [th.zeros_like(param) for param in layer_params] if needs_grad else None
-        block = max(1, chunk_pairs // n_steps)
         for trial in range(n_trials):
+            trial_steps, trial_targets, trial_weights = step_part[trial], targets[trial], weights[trial]
             for start in range(0, n_latents, block):
                 stop = min(start + block, n_latents)
-                steps = slice(0, 1) if shared_steps else slice(start, stop)
-                pre = latent_part[trial, start:stop, None, :] + step_part[trial, steps]  # (n, D, H)
-                hidden = [th.relu_(pre).view(-1, pre.shape[-1])]  # (n * D, H) each
-                for weight, bias in weights_and_biases[:-1]:
-                    hidden.append(th.relu_(th.addmm(bias, hidden[-1], weight.t())))
-                weight, bias = weights_and_biases[-1]
-                prediction = th.addmm(bias, hidden[-1], weight.t())  # (n * D, K)
-                target = targets[trial, steps].expand(stop - start, -1, -1).reshape(prediction.shape)
-                error = prediction - target
-                pair_weight = weights[trial, start:stop].reshape(-1, 1)
-                weighted_error = error * pair_weight
-                loss += (weighted_error * error).sum() * scale
+                n = stop - start
+                if n not in views:
+                    views[n] = (
+                        [buffer[: n * n_decode] for buffer in hidden_buffers],
+                        [buffer[: n * n_decode] for buffer in grad_buffers],
+                    )
+                hidden, grad_inputs = views[n]  # (n * D, size) each
+                pre = hidden[0].view(n, n_decode, -1)  # (n, D, H)
+                latent = latent_part[trial, start:stop, None]  # (n, 1, H)
+                if decode_index is None:
+                    th.add(latent, trial_steps, out=pre)
+                    target = trial_targets  # (D, K), the same for every latent
+                else:
+                    steps = decode_index[trial, start:stop].reshape(-1)  # (n * D,)
+                    th.index_select(trial_steps, 0, steps, out=hidden[0]).view_as(pre).add_(latent)
+                    target = trial_targets.index_select(0, steps).view(n, n_decode, -1)  # (n, D, K)
+                th.relu_(hidden[0])
+                for layer in range(len(transposed) - 1):
+                    th.relu_(
+                        th.addmm(weights_and_biases[layer][1], hidden[layer], transposed[layer], out=hidden[layer + 1])
+                    )
+                # The prediction, then in place its error: (n * D, K).
+                error = th.addmm(weights_and_biases[-1][1], hidden[-2], transposed[-1], out=hidden[-1])
+                error.view(n, n_decode, -1).sub_(target)
+                weighted_error = error * trial_weights[start:stop].reshape(-1, 1)
+                losses.append(th.dot(weighted_error.view(-1), error.view(-1)))
                 if not needs_grad:
                     continue
                 grad = weighted_error.mul_(2.0 * scale)  # d loss / d prediction
-                for layer in range(len(weights_and_biases) - 1, -1, -1):
-                    weight = weights_and_biases[layer][0]
+                for layer in range(len(transposed) - 1, -1, -1):
                     grad_params[2 * layer].addmm_(grad.t(), hidden[layer])
                     grad_params[2 * layer + 1] += grad.sum(0)
-                    # ReLU's gradient from its output: hidden > 0 exactly where the pre-activation was.
-                    grad = th.ops.aten.threshold_backward(grad @ weight, hidden[layer], 0.0)
-                grad = grad.view(stop - start, n_steps, -1)  # (n, D, H)
-                grad_latent[trial, start:stop] = grad.sum(1)
-                if shared_steps:
-                    grad_step[trial, 0] += grad.sum(0)
+                    weight = weights_and_biases[layer][0]
+                    if weight.shape[0] == 1:  # one output (the reward decoder's): an outer product, by broadcasting
+                        grad_input = th.mul(grad, weight, out=grad_inputs[layer])
+                    else:
+                        grad_input = th.mm(grad, weight, out=grad_inputs[layer])
+                    # ReLU's gradient from its output: hidden > 0 exactly where the pre-activation was; in place.
+                    grad = th.ops.aten.threshold_backward.grad_input(
+                        grad_input, hidden[layer], 0.0, grad_input=grad_input
+                    )
+                grad = grad.view(n, n_decode, -1)  # (n, D, H)
+                th.sum(grad, 1, out=grad_latent[trial, start:stop])
+                if decode_index is None:  # the sum over latents as a product with ones: faster than sum(0) here
+                    grad_step[trial].view(-1).addmv_(grad.view(n, -1).t(), ones[:n])
                 else:
-                    grad_step[trial, start:stop] = grad
+                    grad_step[trial].index_add_(0, steps, grad.view(n * n_decode, -1))
+        loss = th.stack(losses).sum() * scale if losses else latent_part.new_zeros(())
         if needs_grad:
+            # In step_part's memory layout, so that its producer's backward needs no copy.
+            grad_step = th.empty_like(step_part).copy_(grad_step)
             ctx.save_for_backward(grad_latent, grad_step, *grad_params)
         return loss
 
@@ -95,6 +131,7 @@ class _PairwiseSquaredError(th.autograd.Function):
         return (
             grad_latent * grad_output,
             grad_step * grad_output,
+            None,
             None,
             None,
             None,
@@ -160,14 +197,10 @@ class PairwiseDecoder(nn.Module):
         :param chunk_pairs: pairs per chunk
         """
         latent_part = self.latent_input(latents)  # (B, N, H)
-        step_part = self.step_input_layer(step_input)  # (B, T, H)
-        if decode_index is None:
-            step_part, target = step_part[:, None], target[:, None]  # one set of steps shared by every latent
-        else:
-            trials = th.arange(len(decode_index), device=decode_index.device)[:, None, None]
-            step_part, target = step_part[trials, decode_index], target[trials, decode_index]  # (B, N, D, .)
+        # In the memory order of the ELBO's step inputs (time-major, seen batch-major): no copy before the product.
+        step_part = self.step_input_layer(step_input.transpose(0, 1)).transpose(0, 1)  # (B, T, H)
         params = [tensor for layer in self.layers for tensor in (layer.weight, layer.bias)]
-        return _PairwiseSquaredError.apply(latent_part, step_part, target, weights, chunk_pairs, *params)
+        return _PairwiseSquaredError.apply(latent_part, step_part, target, weights, decode_index, chunk_pairs, *params)
 
 
 class RewardDecoder(PairwiseDecoder):
