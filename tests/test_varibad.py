@@ -1,5 +1,6 @@
 """VariBAD: the posterior's resets, sequence processing, presets and learning (save/load: ``test_save_load.py``)."""
 
+import contextlib
 import functools
 import inspect
 from pathlib import Path
@@ -7,10 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+from torch.nn import functional as F
 
 from sb3_meta.common.evaluation import evaluate_meta
 from sb3_meta.consistency.zoo import load_zoo_hyperparams, parse_policy_kwargs
 from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer
+from sb3_meta.varibad.fused_step import FusedStep
 from sb3_meta.varibad.vae import VariBADVAE
 from sb3_meta.varibad.varibad import VARIBAD_PRESETS, VariBAD
 
@@ -56,21 +60,116 @@ def test_posterior_resets_at_trial_starts_only():
         assert not np.allclose(states[step + 1, env], states[step, env])
 
 
+@pytest.mark.parametrize("encoder_states", ["stored", "recomputed"])
 @pytest.mark.parametrize("sequence_length", [None, 7])
-def test_sequences_reproduce_collection(sequence_length):
-    # The whole-sequence encoder call in training gives the log-probabilities and values of step-by-step collection.
+def test_sequences_reproduce_collection(sequence_length, encoder_states):
+    # Training gives the log-probabilities and values of step-by-step collection, from the encoder's states stored at
+    # collection as from the whole-sequence encoder call on the trial observations alone.
     model = VariBAD(
         "MlpVariBADPolicy", short_trials(), seed=1, sequence_length=sequence_length, **{**SMALL, "n_steps": 230}
     )
     collect(model)
     buffer = model.rollout_buffer
     samples = buffer.get_sequences(np.arange(len(buffer.sequence_starts().T.nonzero()[0])))
+    layout, hidden_size = model.policy.layout, model.vae.encoder.hidden_size
+    assert samples.observations.shape[-1] == layout.size + hidden_size
+    observations = samples.observations if encoder_states == "stored" else samples.observations[..., : layout.size]
     with th.no_grad():
         values, log_prob, _ = model.policy.evaluate_actions(
-            samples.observations, samples.actions, samples.states, samples.episode_starts
+            observations, samples.actions, samples.states, samples.episode_starts
         )
     th.testing.assert_close(log_prob[samples.mask], samples.old_log_prob, rtol=1e-4, atol=1e-4)
     th.testing.assert_close(values.flatten()[samples.mask], samples.old_values, rtol=1e-4, atol=1e-4)
+
+
+def test_ppo_gradient_on_stored_encoder_states_equals_recomputed():
+    # The VAE changes only after the PPO update, so the encoder states of collection are those the encoder would give
+    # again: the PPO loss on them has the gradient of the loss that reruns the encoder on the minibatch. (Whole updates
+    # are compared no closer than float rounding lets Adam's first steps diverge, on weights whose gradient is ~0.)
+    model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **{**SMALL, "n_steps": 230})
+    model.learn(2 * model.n_steps * model.n_envs)  # trained weights and normalisers
+    collect(model)
+    buffer = model.rollout_buffer
+    assert isinstance(buffer, EncoderStateRolloutBuffer)
+    samples = buffer.get_sequences(np.arange(len(buffer.sequence_starts().T.nonzero()[0])))
+    policy, size = model.policy, model.policy.layout.size
+    parameters = list(policy.rl_parameters())
+    results = []
+    for observations in (samples.observations, samples.observations[..., :size]):  # stored, then recomputed
+        values, log_prob, entropy = policy.evaluate_actions(
+            observations, samples.actions, samples.states, samples.episode_starts
+        )
+        ratio = th.exp(log_prob[samples.mask] - samples.old_log_prob)
+        loss = -(samples.advantages * ratio).mean() + F.smooth_l1_loss(values.flatten()[samples.mask], samples.returns)
+        loss = loss - 1e-3 * entropy[samples.mask].mean()
+        results.append((loss, th.autograd.grad(loss, parameters)))
+    (loss, grads), (expected_loss, expected_grads) = results
+    th.testing.assert_close(loss, expected_loss, rtol=1e-5, atol=1e-6)
+    for grad, expected in zip(grads, expected_grads, strict=True):
+        th.testing.assert_close(grad, expected, rtol=1e-4, atol=1e-6)
+    assert max(grad.abs().max() for grad in grads) > 1e-3
+
+
+FUSED_POLICIES = {
+    "preset": {},
+    "two layers": {"net_arch": dict(pi=[16, 16], vf=[16, 16])},
+    "relu, no normalisers": {"activation_fn": th.nn.ReLU, "normalize_obs": False, "normalize_latent": False},
+    "unfusable": {"net_arch": dict(pi=[16], vf=[8])},
+}
+
+
+@pytest.mark.parametrize("masked", [False, True])
+@pytest.mark.parametrize("deterministic", [False, True])
+@pytest.mark.parametrize("policy_kwargs", FUSED_POLICIES.values(), ids=FUSED_POLICIES)
+def test_fused_step_equals_the_modules(policy_kwargs, deterministic, masked):
+    # The rollout's step gives the actions, values, log-probabilities and state of the modules' step, at trial starts
+    # as elsewhere, with the same noise.
+    kwargs = {**SMALL, "policy_kwargs": {**SMALL["policy_kwargs"], **policy_kwargs}}
+    model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **{**kwargs, "n_steps": 230})
+    model.learn(model.n_steps * model.n_envs)  # trained weights and normalisers
+    policy = model.policy
+    assert FusedStep.supports(policy) == (policy_kwargs is not FUSED_POLICIES["unfusable"])
+    if masked:
+        policy.set_action_mask(np.array([True, False]))
+    buffer = model.rollout_buffer
+    for step in (0, 1, 120, 229):  # trial starts, then inside a trial
+        obs = th.as_tensor(buffer.observations[step])
+        state = (th.as_tensor(buffer.states[0][step]),)
+        starts = th.as_tensor(buffer.episode_starts[step], dtype=th.float32)
+        steps = []
+        for context in (policy.fused_steps(), contextlib.nullcontext()):
+            th.manual_seed(step)
+            with context, th.no_grad():
+                steps.append(policy(obs, state, starts, deterministic=deterministic))
+        for value, expected in zip(steps[0][:3], steps[1][:3], strict=True):  # actions, values, log-probabilities
+            th.testing.assert_close(value, expected, rtol=1e-5, atol=1e-5)
+        th.testing.assert_close(steps[0][3][0], steps[1][3][0], rtol=1e-5, atol=1e-6)
+
+
+def test_rollouts_step_fused_with_the_weights_of_their_start(monkeypatch):
+    model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **SMALL)
+    policy = model.policy
+    built, calls = [], []
+    monkeypatch.setattr(
+        FusedStep, "__init__", lambda self, policy, init=FusedStep.__init__: built.append(1) or init(self, policy)
+    )
+    monkeypatch.setattr(
+        FusedStep, "__call__", lambda self, *args, call=FusedStep.__call__: calls.append(1) or call(self, *args)
+    )
+    model.learn(2 * model.n_steps * model.n_envs)
+    assert len(built) == 2 and len(calls) == 2 * model.n_steps  # one per rollout, every step of it
+    assert policy._fused_step is None  # outside a rollout, the modules
+    obs, starts, state = th.zeros(4, policy.layout.size), th.zeros(4), policy.initial_state(4)
+    with policy.fused_steps(), th.no_grad():
+        before = policy(obs, state, starts, deterministic=True)[0]
+        policy.action_net.bias += 1.0
+        policy.vae.encoder.gru.weight_ih_l0 += 1.0
+        th.testing.assert_close(policy(obs, state, starts, deterministic=True)[0], before)  # the entry's weights
+        policy.vae.encoder.gru.weight_ih_l0 -= 1.0
+    with th.no_grad():
+        th.testing.assert_close(policy(obs, state, starts, deterministic=True)[0], before + 1.0, atol=1e-5, rtol=0)
+    with policy.fused_steps():  # autograd on: the modules, whose gradient it needs
+        assert policy(obs, state, starts)[1].requires_grad
 
 
 def test_trials_reach_the_vae_buffer_whole():
@@ -118,6 +217,8 @@ def test_rl_loss_through_encoder_trains_the_encoder():
     for through, changes in ((False, False), (True, True)):
         kwargs["policy_kwargs"] = {**SMALL["policy_kwargs"], "rl_loss_through_encoder": through}
         model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **kwargs)
+        # The RL loss reaches the encoder only if the encoder runs on the minibatches: no stored encoder states.
+        assert isinstance(model.rollout_buffer, EncoderStateRolloutBuffer) != through
         before = [param.clone() for param in model.vae.encoder.parameters()]
         model.learn(model.n_steps * model.n_envs)
         changed = any(not th.equal(a, b) for a, b in zip(before, model.vae.encoder.parameters(), strict=True))

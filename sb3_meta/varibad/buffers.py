@@ -1,6 +1,7 @@
 """
 Whole trials for VariBAD's VAE: ``TrialBuffer`` keeps them first-in first-out, ``TrialBatch`` pads a sample of them
-into the time-major tensors the encoder and the decoders read.
+into the time-major tensors the encoder and the decoders read. ``EncoderStateRolloutBuffer`` is the rollout buffer of
+the PPO update, which also keeps the encoder's state after each step.
 
 A trial is stored as its trial observations ``[obs, previous action, previous reward, done flag]`` from the first to
 the terminal one, which hold every transition of the trial, and the trial observations that ended its inner episodes,
@@ -16,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 
+from sb3_meta.common.buffers import TrialRolloutBuffer
 from sb3_meta.envs.wrappers import TrialObsLayout
 
 
@@ -168,3 +170,39 @@ class TrialBuffer:
         indices = rng.choice(len(self._trials), size=min(n_trials, len(self._trials)), replace=False)
         trials, inner_terminals = zip(*(self._trials[index] for index in indices), strict=True)
         return TrialBatch.from_trial_observations(trials, self.layout, device, inner_terminals)
+
+
+class EncoderStateRolloutBuffer(TrialRolloutBuffer):
+    """
+    ``TrialRolloutBuffer`` that also keeps the encoder's hidden state after each step, as the policy computed it at
+    collection, and appends it to the observations of its samples (``(n_seq, seq_len, obs_size + hidden_size)``):
+    ``VariBADPolicy`` then reads the posteriors from those states instead of running the encoder again. VariBAD updates
+    its VAE after the PPO update, so during the PPO update the encoder is still the collection's and both give the
+    same posteriors; the VariBAD reference code, too, updates the policy on the latents stored at collection.
+
+    :param hidden_size: size of the encoder's hidden state
+    :param args: ``TrialRolloutBuffer``'s arguments
+    :param kwargs: ``TrialRolloutBuffer``'s keyword arguments
+    """
+
+    def __init__(self, *args, hidden_size: int, **kwargs) -> None:
+        self.hidden_size = hidden_size
+        super().__init__(*args, **kwargs)
+
+    def reset(self) -> None:
+        super().reset()
+        self.encoder_states = np.zeros((self.buffer_size, self.n_envs, self.hidden_size), dtype=np.float32)
+
+    def add_encoder_state(self, hidden: th.Tensor) -> None:
+        """
+        Record the encoder's state after the step that ``add`` stores next.
+
+        :param hidden: ``(n_envs, hidden_size)``
+        """
+        self.encoder_states[self.pos] = hidden.cpu().numpy()
+
+    def _prepare(self) -> None:
+        super()._prepare()
+        n_frames = self.buffer_size * self.n_envs
+        states = self.to_torch(self.encoder_states.swapaxes(0, 1).reshape(n_frames, self.hidden_size))
+        self._observations = th.cat([self._observations, states], dim=1)  # (n_frames, obs_size + hidden_size)

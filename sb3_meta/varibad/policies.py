@@ -5,11 +5,16 @@ The recurrent state is the encoder's GRU hidden state ``(h,)``, ``(1, n_envs, hi
 observation the hidden state is zero and the posterior is the prior; every later trial observation
 ``[obs, previous action, previous reward, done]`` is one encoder step on (previous action, obs, previous reward),
 exactly the transitions the ELBO encodes (``sb3_meta.varibad.vae``).
+
+Two shortcuts, with the same results: in a rollout (``fused_steps``) a step runs as a ``FusedStep``, in a third of the
+operations; and trial observations with the encoder's hidden state after each step appended (the samples of
+``EncoderStateRolloutBuffer``) give their posteriors from those states, without running the encoder.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import torch as th
@@ -21,6 +26,7 @@ from torch import nn
 from sb3_meta.common.policies import RecurrentTrialPolicy
 from sb3_meta.common.recurrent import RecurrentState, mask_state, rnn_step
 from sb3_meta.envs.wrappers import TrialObsLayout
+from sb3_meta.varibad.fused_step import FusedStep
 from sb3_meta.varibad.vae import VariBADVAE
 
 
@@ -127,8 +133,13 @@ class VariBADPolicy(RecurrentTrialPolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
-        # Rebuilt without the VAE, which has its own optimiser (the encoder joins only if the RL loss reaches it).
-        self.optimizer = self.optimizer_class(self.rl_parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+        # Rebuilt without the VAE, which has its own optimiser (the encoder joins only if the RL loss reaches it); Adam
+        # in its fused form unless told otherwise: the same update in a third of the time of its loop over tensors.
+        kwargs = dict(self.optimizer_kwargs)
+        if self.optimizer_class is th.optim.Adam and not {"fused", "foreach"} & kwargs.keys():
+            kwargs["fused"] = True
+        self.optimizer = self.optimizer_class(self.rl_parameters(), lr=lr_schedule(1), **kwargs)  # type: ignore[call-arg]
+        self._fused_step: FusedStep | None = None
 
     def rl_parameters(self) -> Iterator[nn.Parameter]:
         """:return: the parameters the RL loss trains"""
@@ -176,12 +187,45 @@ class VariBADPolicy(RecurrentTrialPolicy):
         (arguments as ``encode``)"""
         return th.cat(self.vae.encoder.heads(self.encode(obs, state, episode_starts)[0]), dim=-1)
 
+    @contextmanager
+    def fused_steps(self) -> Iterator[None]:
+        """
+        Within this context, ``forward`` without autograd runs as a ``FusedStep`` of the weights at its entry: the
+        same function, about three times faster at collection sizes. For stretches in which the weights do not
+        change, such as a rollout (``VariBAD.collect_rollouts``).
+        """
+        self._fused_step = FusedStep(self) if FusedStep.supports(self) else None
+        try:
+            yield
+        finally:
+            self._fused_step = None
+
+    def forward(  # type: ignore[override]
+        self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor, deterministic: bool = False
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, RecurrentState]:
+        if self._fused_step is None or th.is_grad_enabled():
+            return super().forward(obs, state, episode_starts, deterministic)
+        return self._fused_step(obs, state, episode_starts, deterministic)
+
     def _latents(
         self, obs: th.Tensor, state: RecurrentState, episode_starts: th.Tensor
     ) -> tuple[th.Tensor, th.Tensor, RecurrentState]:
-        with th.set_grad_enabled(self.rl_loss_through_encoder and th.is_grad_enabled()):
-            hidden, state = self.encode(obs, state, episode_starts)
-            posterior = th.cat(self.vae.encoder.heads(hidden), dim=-1).flatten(0, 1)  # (n_seq * seq_len, 2 latent)
+        encoder, size = self.vae.encoder, self.layout.size
+        through_encoder = self.rl_loss_through_encoder and th.is_grad_enabled()
+        if obs.shape[-1] == size + encoder.hidden_size:
+            # Rollout samples with the encoder's state after each step (EncoderStateRolloutBuffer): no encoder pass.
+            if self.rl_loss_through_encoder:
+                raise ValueError("With rl_loss_through_encoder the encoder must run: pass trial observations alone")
+            hidden, obs = obs[..., size:], obs[..., :size]  # (n_seq, seq_len, hidden_size), trial observations
+            state = (hidden[:, -1][None].contiguous(),)
+        elif obs.shape[-1] == size:
+            with th.set_grad_enabled(through_encoder):
+                hidden, state = self.encode(obs, state, episode_starts)
+        else:
+            expected = f"{size} (trial observations) or {size + encoder.hidden_size} (with the encoder's states)"
+            raise ValueError(f"Observations of {obs.shape[-1]} features, expected {expected}")
+        with th.set_grad_enabled(through_encoder):
+            posterior = th.cat(encoder.heads(hidden), dim=-1).flatten(0, 1)  # (n_seq * seq_len, 2 latent)
         env_obs = obs[..., self.layout.obs].flatten(0, 1)
         features = th.cat(
             [

@@ -5,6 +5,11 @@ Each iteration collects a rollout (whole trials also go to the VAE's ``TrialBuff
 ``TrialRecurrentPPO`` with the posterior detached, then ``vae_updates`` VAE updates on ``vae_batch_trials`` trials
 each, with its own Adam optimiser, as the reference code orders them. Until ``vae_precollect_frames`` frames have been
 collected, no update runs: the first trials come from the untrained policy.
+
+Since the encoder changes only in the VAE updates, the PPO update reads the encoder's states recorded at collection
+(``EncoderStateRolloutBuffer``) instead of running the encoder on every minibatch: the same posteriors, as the
+reference code's policy update reads the latents it stored at collection. With ``rl_loss_through_encoder`` the encoder
+runs on the minibatches, whose gradient it needs. The rollout's steps run fused (``VariBADPolicy.fused_steps``).
 """
 
 from __future__ import annotations
@@ -14,14 +19,16 @@ from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TensorDict
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
-from sb3_meta.varibad.buffers import TrialBuffer, inner_end_steps
+from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer, TrialBuffer, inner_end_steps
 from sb3_meta.varibad.decoders import DEFAULT_CHUNK_PAIRS
 from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
 from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
@@ -121,6 +128,16 @@ class _TrialRecorder(BaseCallback):
             terminals = np.array(trial.inner_terminals) if len(trial.inner_terminals) == n_inner_ends else None
             self.buffer.add(observations, terminals)
             self.open_trials[index] = _OpenTrial([new_obs[index]], [])
+        return True
+
+
+class _EncoderStateRecorder(BaseCallback):
+    """Give the encoder's state after each collection step to the ``EncoderStateRolloutBuffer`` (before ``add``)."""
+
+    def _on_step(self) -> bool:
+        buffer = self.locals["rollout_buffer"]
+        if isinstance(buffer, EncoderStateRolloutBuffer):
+            buffer.add_encoder_state(self.locals["states"][0][-1])
         return True
 
 
@@ -238,15 +255,38 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self.vae_optimizer = th.optim.Adam(self.vae.parameters(), lr=self.vae_learning_rate)
+        if not self.policy.rl_loss_through_encoder:
+            # The PPO update reads the encoder's states of collection: the encoder changes only after it (train()).
+            buffer = self.rollout_buffer
+            self.rollout_buffer = EncoderStateRolloutBuffer(
+                buffer.buffer_size,
+                buffer.observation_space,
+                buffer.action_space,
+                state_shapes=buffer.state_shapes,
+                device=buffer.device,
+                gae_lambda=buffer.gae_lambda,
+                gamma=buffer.gamma,
+                n_envs=buffer.n_envs,
+                sequence_length=buffer.sequence_length,
+                hidden_size=self.vae.encoder.hidden_size,
+            )
+        # Fused: Adam's update in one kernel, a third of the time of its loop over tensors, the same result.
+        self.vae_optimizer = th.optim.Adam(self.vae.parameters(), lr=self.vae_learning_rate, fused=True)
         self.vae_buffer = TrialBuffer(self.policy.layout, self.vae_buffer_size)
         self._open_trials: list[_OpenTrial] = []
         self._vae_rng = np.random.default_rng(self.seed)
 
+    def collect_rollouts(
+        self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+    ) -> bool:
+        # The policy steps in its fused form, its weights merged once per rollout: they change only in train().
+        with self.policy.fused_steps():
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         callbacks = callback if isinstance(callback, list) else [callback]
-        recorder = _TrialRecorder(self.vae_buffer, self._open_trials)
-        return super()._init_callback([recorder, *(item for item in callbacks if item is not None)], progress_bar)
+        recorders = [_TrialRecorder(self.vae_buffer, self._open_trials), _EncoderStateRecorder()]
+        return super()._init_callback([*recorders, *(item for item in callbacks if item is not None)], progress_bar)
 
     def train(self) -> None:
         # The PPO update, then the VAE updates, then the normalisers' statistics: the old log-probabilities of the PPO
