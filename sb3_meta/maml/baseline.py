@@ -32,7 +32,9 @@ class LinearFeatureBaseline:
         """
         ones = mask.unsqueeze(-1).to(th.float64)
         obs = observations.to(th.float64) * ones
-        time_step = th.arange(obs.shape[1], dtype=th.float64).view(1, -1, 1, 1) * ones / self.time_scale
+        time_step = (
+            th.arange(obs.shape[1], dtype=th.float64, device=obs.device).view(1, -1, 1, 1) * ones / self.time_scale
+        )
         return th.cat([obs, obs * obs, time_step, time_step**2, time_step**3, ones], dim=-1)
 
     def fit(self, observations: th.Tensor, returns: th.Tensor, mask: th.Tensor) -> LinearFeatureBaseline:
@@ -48,7 +50,7 @@ class LinearFeatureBaseline:
         targets = (returns.to(th.float64) * mask).flatten(1, 2).unsqueeze(-1)
         gram = features.transpose(1, 2) @ features
         moment = features.transpose(1, 2) @ targets
-        identity = th.eye(gram.shape[-1], dtype=th.float64)
+        identity = th.eye(gram.shape[-1], dtype=th.float64, device=gram.device)
         reg_coeff = self.reg_coeff
         for _ in range(self.max_reg_increases + 1):
             cholesky, info = th.linalg.cholesky_ex(gram + reg_coeff * identity)
