@@ -1,26 +1,40 @@
 """Frames per second of VariBAD at the reference pointrobot settings, and where the time goes; prints a table.
 
-    python benchmarks/varibad.py [--rounds 8] [--threads 2 1] [--nn-gru]
+    python benchmarks/varibad.py [--rounds 8] [--threads 1] [--baseline REF] [--nn-gru] [--device cpu]
     python benchmarks/varibad.py --profile "subsampled 50 x 50" --threads 1
 
 SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 200 steps per update, 2 epochs of 8 minibatches,
 3 VAE updates of 15 trials per PPO update (the package defaults), with the full ELBO (15 x 301 x 300 decoder passes
 per VAE update) and with the ELBO subsampled 50 x 50. Every iteration updates (no pre-collection), so the figures are
-those of steady training. ``--nn-gru`` adds rows whose encoder runs torch's ``nn.GRU`` (the same weights) instead of
-sb3_meta's ``GRU``. Each row first learns one update untimed (start-up), then the rows of a thread count take turns
-for ``--rounds`` timed updates, so that a varying load on a shared machine hits them alike (two threads suffer most
-from other jobs on the cores). ``--profile ELBO`` runs that row alone
-(the first of ``--threads``) under cProfile instead and prints the functions that took the most time, with the time
-spent inside them and below.
+those of steady training.
+
+Each row runs in a process of its own: the code of this checkout, or with ``--baseline REF`` also the package as
+committed at the git ref ``REF`` (``git archive`` into a temporary folder, first on the worker's ``PYTHONPATH``), so
+that a change is measured against the code before it; ``x baseline`` is the ratio of a row's frames per second to the
+baseline row of the same ELBO and threads. ``--nn-gru`` adds rows whose encoder runs torch's ``nn.GRU`` (the same
+weights) instead of sb3_meta's ``GRU``. Each row first learns one update untimed (start-up), then the rows of a
+thread count take turns for ``--rounds`` timed updates, one process working at a time, so that a varying load on a
+shared machine hits them alike: quote the ratios of rows of one run, not absolute figures across runs.
+
+``--profile ELBO`` runs that row of this checkout alone (the first of ``--threads``) under cProfile instead and prints
+the functions that took the most time, with the time spent inside them and below.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import json
+import os
 import pstats
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 from collections import defaultdict
+from pathlib import Path
+from typing import NamedTuple
 
 import torch as th
 from torch import nn
@@ -31,6 +45,12 @@ from sb3_meta.varibad import VariBAD
 #: The rows' ELBO settings: all terms and decode steps, or 50 of each per trial (the reference's MuJoCo setting).
 ELBO_SUBSAMPLING: dict[str, dict[str, int]] = {"full": {}, "subsampled 50 x 50": {"elbo_terms": 50, "decode_steps": 50}}
 
+#: Frames of one update: 16 envs x 200 steps.
+FRAMES_PER_UPDATE = 16 * 200
+
+#: The time shares of the table, as ``TimedVariBAD`` names them.
+PHASES = ("collection", "PPO update and normalisers", "VAE updates")
+
 
 class TimedVariBAD(VariBAD):
     """VariBAD that accumulates the wall time of collection, PPO update and VAE updates."""
@@ -39,6 +59,7 @@ class TimedVariBAD(VariBAD):
         super()._setup_model()
         self.timings: dict[str, float] = defaultdict(float)
         self.n_vae_updates = 0
+        self._vae_time = 0.0
 
     def collect_rollouts(self, *args, **kwargs) -> bool:
         start = time.perf_counter()
@@ -60,79 +81,162 @@ class TimedVariBAD(VariBAD):
         self.timings["VAE updates"] += self._vae_time
 
 
-#: Frames of one update: 16 envs x 200 steps.
-FRAMES_PER_UPDATE = 16 * 200
+class Row(NamedTuple):
+    """A row of the table: the code that runs (``"current"`` or a git ref), ELBO setting, encoder GRU, threads."""
 
-#: A row: ELBO setting, encoder GRU ("sb3_meta" or "nn.GRU"), torch threads.
-Row = tuple[str, str, int]
+    code: str
+    elbo: str
+    encoder_gru: str
+    threads: int
 
 
-def build(elbo: str, encoder_gru: str = "sb3_meta") -> TimedVariBAD:
+def build(elbo: str, encoder_gru: str = "sb3_meta", device: str = "cpu") -> TimedVariBAD:
     """:return: the model of a row, after one untimed update"""
     env = make_meta_vec_env("sb3_meta/SparsePointNav-v0", n_envs=16, seed=0, episodes_per_trial=3)
-    model = TimedVariBAD("MlpVariBADPolicy", env, seed=0, vae_precollect_frames=0, **ELBO_SUBSAMPLING[elbo])
+    model = TimedVariBAD(
+        "MlpVariBADPolicy", env, seed=0, vae_precollect_frames=0, device=device, **ELBO_SUBSAMPLING[elbo]
+    )
     if encoder_gru == "nn.GRU":
         encoder = model.vae.encoder
-        torch_gru = nn.GRU(encoder.gru.input_size, encoder.hidden_size)
+        torch_gru = nn.GRU(encoder.gru.input_size, encoder.hidden_size).to(model.device)
         torch_gru.load_state_dict(encoder.gru.state_dict())
         encoder.gru = torch_gru
         model.vae_optimizer = th.optim.Adam(model.vae.parameters(), lr=model.vae_learning_rate)
-    model._vae_time = 0.0
     model.learn(FRAMES_PER_UPDATE)  # start-up, untimed
     model.timings.clear()
     model.n_vae_updates = 0
     return model
 
 
-def measure(rows: list[Row], rounds: int) -> dict[Row, tuple[float, TimedVariBAD]]:
-    """
-    Time one update of every row of a thread count in turn, ``rounds`` times.
+def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
+    """Build a row's model, then time one update per ``update`` line of stdin, answering a JSON line each."""
+    th.set_num_threads(threads)
+    model = build(elbo, encoder_gru, device)
+    print(json.dumps({"package": str(Path(sys.modules["sb3_meta"].__file__).parent)}), flush=True)
+    for line in sys.stdin:
+        if line.strip() != "update":
+            break
+        start = time.perf_counter()
+        model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
+        seconds = time.perf_counter() - start
+        report = {"seconds": seconds, "timings": dict(model.timings), "n_vae_updates": model.n_vae_updates}
+        print(json.dumps(report), flush=True)
+        model.timings.clear()
+        model.n_vae_updates = 0
 
-    :return: per row, the wall seconds of its timed updates and its model (with the time shares)
+
+def extract_package(ref: str, folder: str) -> None:
+    """Write the ``sb3_meta`` package as committed at git ref ``ref`` into ``folder``."""
+    repository = Path(__file__).resolve().parents[1]
+    archive = subprocess.Popen(["git", "-C", str(repository), "archive", ref, "sb3_meta"], stdout=subprocess.PIPE)
+    with tarfile.open(fileobj=archive.stdout, mode="r|") as tar:
+        tar.extractall(folder, filter="data")
+    if archive.wait() != 0:
+        raise SystemExit(f"git archive {ref} failed: is {ref!r} a commit of {repository}?")
+
+
+def start_worker(row: Row, device: str, baseline_folder: str | None) -> subprocess.Popen:
+    """:return: the worker process of ``row``, started (its model is built once it answers)"""
+    env = dict(os.environ)
+    if row.code != "current":
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [baseline_folder, env.get("PYTHONPATH")]))
+    command = [sys.executable, __file__, "--worker", row.elbo, row.encoder_gru, str(row.threads), "--device", device]
+    return subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+
+
+def read_answer(process: subprocess.Popen) -> dict:
+    line = process.stdout.readline()
+    if not line:
+        raise SystemExit(f"A worker ended early (exit status {process.wait()}): see its error above")
+    return json.loads(line)
+
+
+def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | None) -> dict[Row, dict]:
     """
-    results = {}
-    # Rows of one thread count at a time: resizing torch's thread pool at every turn would cost time of its own.
-    for threads in dict.fromkeys(row[2] for row in rows):
-        th.set_num_threads(threads)
-        models = {row: build(row[0], row[1]) for row in rows if row[2] == threads}
-        seconds = dict.fromkeys(models, 0.0)
-        for _ in range(rounds):
-            for row, model in models.items():
-                start = time.perf_counter()
-                model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
-                seconds[row] += time.perf_counter() - start
-        results.update({row: (seconds[row], model) for row, model in models.items()})
+    Time one update of every row of a thread count in turn, ``rounds`` times, each row in its own process.
+
+    :return: per row, the sums of its timed updates: wall seconds, time per phase, VAE updates, and its package
+    """
+    results: dict[Row, dict] = {}
+    for threads in dict.fromkeys(row.threads for row in rows):
+        workers = {row: start_worker(row, device, baseline_folder) for row in rows if row.threads == threads}
+        try:
+            totals = {row: {"seconds": 0.0, "timings": defaultdict(float), "n_vae_updates": 0} for row in workers}
+            for row, process in workers.items():
+                totals[row]["package"] = read_answer(process)["package"]
+            for _ in range(rounds):
+                for row, process in workers.items():
+                    process.stdin.write("update\n")
+                    process.stdin.flush()
+                    answer = read_answer(process)
+                    totals[row]["seconds"] += answer["seconds"]
+                    totals[row]["n_vae_updates"] += answer["n_vae_updates"]
+                    for phase, seconds in answer["timings"].items():
+                        totals[row]["timings"][phase] += seconds
+            results.update(totals)
+        finally:
+            for process in workers.values():
+                process.stdin.close()
+                process.wait()
     return results
+
+
+def print_table(results: dict[Row, dict], rounds: int) -> None:
+    print(f"{rounds} timed updates of {FRAMES_PER_UPDATE:,} frames per row; rows of a thread count take turns")
+    for row, total in results.items():
+        print(f"- {row.code}: sb3_meta from {total['package']}")
+    print(
+        "| code | ELBO | encoder GRU | torch threads | frames/s | x baseline | s / VAE update "
+        "| collection | PPO update | VAE updates |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    fps = {row: rounds * FRAMES_PER_UPDATE / total["seconds"] for row, total in results.items()}
+    for row, total in results.items():
+        baselines = [other for other in fps if other.code != "current" and other[1:] == row[1:]]
+        ratio = f"{fps[row] / fps[baselines[0]]:.2f}" if baselines else "-"
+        share = {phase: f"{100 * total['timings'][phase] / total['seconds']:.0f}%" for phase in PHASES}
+        per_update = total["timings"]["VAE updates"] / max(total["n_vae_updates"], 1)
+        print(
+            f"| {row.code} | {row.elbo} | {row.encoder_gru} | {row.threads} | {fps[row]:,.0f} | {ratio} | "
+            f"{per_update:.3f} | {' | '.join(share[phase] for phase in PHASES)} |"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=8, help="timed updates of 3,200 frames per row")
-    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="torch threads of each row")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1], help="torch threads of each row")
+    parser.add_argument("--baseline", metavar="REF", help="add rows running the package as committed at this git ref")
     parser.add_argument("--nn-gru", action="store_true", help="add rows with torch's nn.GRU in the encoder")
+    parser.add_argument("--device", default="cpu", help="torch device of the models (cpu, cuda)")
     parser.add_argument("--profile", choices=ELBO_SUBSAMPLING, help="profile this row instead of printing the table")
+    parser.add_argument("--worker", nargs=3, metavar=("ELBO", "GRU", "THREADS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.worker:
+        elbo, encoder_gru, threads = args.worker
+        worker(elbo, encoder_gru, int(threads), args.device)
+        return
     if args.profile:
         th.set_num_threads(args.threads[0])
-        model = build(args.profile)
+        model = build(args.profile, device=args.device)
         profiler = cProfile.Profile()
         profiler.runcall(model.learn, args.rounds * FRAMES_PER_UPDATE, reset_num_timesteps=False)
         pstats.Stats(profiler).sort_stats("cumulative").print_stats(40)
         return
+    codes = ["current"] + ([args.baseline] if args.baseline else [])
     encoders = ("sb3_meta", "nn.GRU") if args.nn_gru else ("sb3_meta",)
-    rows = [(elbo, encoder, threads) for threads in args.threads for elbo in ELBO_SUBSAMPLING for encoder in encoders]
-    results = measure(rows, args.rounds)
-    print(f"{args.rounds} timed updates of {FRAMES_PER_UPDATE:,} frames per row; rows of a thread count take turns")
-    print("| ELBO | encoder GRU | torch threads | frames/s | s / VAE update | collection | PPO update | VAE updates |")
-    print("|---|---|---|---|---|---|---|---|")
-    for (elbo, encoder_gru, threads), (seconds, model) in results.items():
-        share = {key: f"{100 * value / seconds:.0f}%" for key, value in model.timings.items()}
-        per_update = model.timings["VAE updates"] / max(model.n_vae_updates, 1)
-        fps = args.rounds * FRAMES_PER_UPDATE / seconds
-        print(
-            f"| {elbo} | {encoder_gru} | {threads} | {fps:,.0f} | {per_update:.3f} | "
-            f"{share['collection']} | {share['PPO update and normalisers']} | {share['VAE updates']} |"
-        )
+    rows = [
+        Row(code, elbo, encoder, threads)
+        for threads in args.threads
+        for elbo in ELBO_SUBSAMPLING
+        for encoder in encoders
+        for code in codes
+    ]
+    with tempfile.TemporaryDirectory(prefix="varibad-baseline-") as folder:
+        if args.baseline:
+            extract_package(args.baseline, folder)
+        results = measure(rows, args.rounds, args.device, folder if args.baseline else None)
+    print_table(results, args.rounds)
 
 
 if __name__ == "__main__":
