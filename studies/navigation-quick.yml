@@ -1,27 +1,29 @@
-# The quick navigation study: every algorithm and mode on a 2 x 2 grid (right and left: the two OOD pairs are the
-# opposite directions) with small budgets and smaller batches, one seed; it runs on 2 cores in about 3 minutes. Its
-# numbers show the pipeline, not the paper's results: for those run studies/navigation.yml.
+# The quick navigation study, the README's main job: on two neighbouring quarters of the circle (right and up; their
+# OOD pairs are right -> up and up -> right), RL² and VariBAD in context and with gradient adaptation, and MAML with
+# its inner-loop steps, one seed, in about 10 minutes on 2 cores. Budgets are small (6% of the paper's meta-training
+# for RL² and VariBAD, 3% for MAML, 10% of its adaptation) but each agent first learns its own split: RL² and VariBAD reach about -40 of the untrained
+# -100 in context on their split, MAML about -15 after its inner step (the oracle: -4). At that size it shows the
+# paper's single-task finding: the context methods score low in context on OOD tasks and clearly higher after
+# gradient adaptation, and MAML adapts. For the paper's numbers run studies/navigation.yml.
 name: navigation-quick
-description: Quick 2D navigation study (small budgets, 2 x 2 grid, one seed) to check the whole pipeline.
-train: {env: sb3_meta/PointNav-v0, splits: [right, left]}
+description: >-
+  Quick 2D navigation study: meta-train on the right and up quarters, adapt to the other (and the same) quarter, one
+  seed, small budgets.
+train: {env: sb3_meta/PointNav-v0, splits: [right, up]}
 algorithms:
   maml:
-    modes: [in_context, gradient, cmt]
+    modes: [gradient]
   rl2:
-    modes: [in_context, gradient, cmt]
+    modes: [in_context, gradient]
   varibad:
-    modes: [in_context, gradient, cmt]
+    modes: [in_context, gradient]
 seeds: [0]
-budgets: {meta_train: 8e4, adaptation: 4e4, multi_task: 4e4}
-n_evaluations: 5
-n_eval_trials: 4
+budgets: {meta_train: 3e5, adaptation: 2e5, multi_task: 2e5}
+n_evaluations: 10
+n_eval_trials: 10
 n_test_tasks: 1
 hyperparams:
-  rl2:
-    sb3_meta/PointNav-v0: {n_envs: 4, env_kwargs: {episodes_per_trial: 2}, n_steps: 400, batch_size: 400}
+  # The reference's MuJoCo-style ELBO (50 terms of 50 decoded steps per trial): 3 to 4 times faster than the full ELBO
+  # of the pointrobot preset.
   varibad:
-    sb3_meta/PointNav-v0:
-      {n_envs: 4, env_kwargs: {episodes_per_trial: 2}, n_steps: 200, batch_size: 200, vae_batch_trials: 4,
-       vae_updates: 1, elbo_terms: 20, decode_steps: 20, vae_precollect_frames: 1000}
-  maml:
-    sb3_meta/PointNav-v0: {n_envs: 20, meta_batch_size: 4, fast_batch_size: 5}
+    sb3_meta/PointNav-v0: {elbo_terms: 50, decode_steps: 50}

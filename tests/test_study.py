@@ -324,3 +324,19 @@ def test_registered_envs(env_id):
 def test_unknown_env_id_has_no_default_trials():
     with pytest.raises(ValueError, match=r"Unknown meta-env id 'sb3_meta/Nowhere-v0'; accepted: sb3_meta/PointNav-v0"):
         make_trial_env("sb3_meta/Nowhere-v0")
+
+
+def test_the_quick_study_is_the_single_task_finding_on_neighbouring_quarters():
+    # The README's main job: RL² and VariBAD in context and with GA, MAML with its inner steps, on right and up.
+    spec = StudySpec.from_yaml(REPO / "studies" / "navigation-quick.yml")
+    assert [c.split for c in spec.train] == ["right", "up"] and spec.test == spec.train
+    modes = {a.name: a.modes for a in spec.algorithms}
+    assert modes == {"maml": ("gradient",), "rl2": ("in_context", "gradient"), "varibad": ("in_context", "gradient")}
+    assert all((a.meta_train_budget, a.adaptation_budget) == (300_000, 200_000) for a in spec.algorithms)
+    assert spec.seeds == (0,) and (spec.n_evaluations, spec.n_eval_trials) == (10, 10)
+    # VariBAD with the subsampled ELBO (the reference's MuJoCo setting), for speed.
+    varibad = next(a for a in spec.algorithms if a.name == "varibad")
+    entry = varibad.hyperparams["sb3_meta/PointNav-v0"]
+    assert (entry["elbo_terms"], entry["decode_steps"]) == (50, 50)
+    kinds = Counter(job.kind for job in spec.jobs())
+    assert kinds == {"meta_train": 6, "expert": 6, "adapt": 4 * (1 + 2 + 2)}

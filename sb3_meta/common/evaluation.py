@@ -52,8 +52,8 @@ def standard_error(samples: np.ndarray) -> float:
 def common_random_numbers(env: VecEnv | None, seed: int | None) -> Iterator[None]:
     """
     Run an evaluation on fixed random numbers: ``env`` reseeded with ``seed`` (its tasks and start states are drawn
-    again from the same seeds at its next reset) and torch's generator seeded with ``seed`` for the block, then
-    restored, so that training's random stream is untouched. With ``seed=None`` it does nothing.
+    again from the same seeds at its next reset) and torch's generators (CPU and CUDA) seeded with ``seed`` for the
+    block, then restored, so that training's random stream is untouched. With ``seed=None`` it does nothing.
 
     :param env: the evaluation env (``None``: only torch's generator)
     :param seed: the evaluation seed
@@ -63,7 +63,9 @@ def common_random_numbers(env: VecEnv | None, seed: int | None) -> Iterator[None
         return
     if env is not None:
         env.seed(int(seed))
-    with th.random.fork_rng(devices=[]):
+    # Every CUDA device's generator too (manual_seed seeds them all), so that evaluations on a GPU repeat as well.
+    devices = list(range(th.cuda.device_count())) if th.cuda.is_available() else []
+    with th.random.fork_rng(devices=devices):
         th.manual_seed(int(seed))
         yield
 
