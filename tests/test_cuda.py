@@ -17,20 +17,13 @@ from sb3_meta.maml import MAML
 from sb3_meta.rl2 import RL2
 from sb3_meta.varibad import VariBAD
 from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
+from tests.test_varibad import SMALL as VARIBAD_SMALL
 
 NAV = "sb3_meta/PointNav-v0"
 DEVICES = [
     "cpu",
     pytest.param("cuda", marks=pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA GPU")),
 ]
-VARIBAD_SMALL = dict(
-    n_steps=50,
-    batch_size=100,
-    vae_batch_trials=4,
-    vae_updates=1,
-    vae_precollect_frames=0,
-    policy_kwargs=dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16)),
-)
 
 
 def trials(n_envs: int = 2, seed: int = 0):

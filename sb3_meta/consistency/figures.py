@@ -61,6 +61,17 @@ def text_colour(rgba: Sequence[float]) -> str:
     return "black" if luminance > 0.179 else "white"
 
 
+def shared_legend(figure: Any, axes: Any, max_columns: int) -> None:
+    """One legend below the panels with every label any of ``axes`` has, once each."""
+    handles: dict[str, Any] = {}
+    for panel_axes in np.ravel(axes):
+        for handle, label in zip(*panel_axes.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, handle)
+    if handles:
+        ncols = min(len(handles), max_columns)
+        figure.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=ncols, fontsize=7)
+
+
 def save(figure: Any, path: Path) -> list[Path]:
     """Write ``figure`` as ``path`` (PNG, ``DPI``) and as the PDF beside it; :return: both paths"""
     pdf = path.with_suffix(".pdf")
@@ -202,12 +213,7 @@ def curves_figure(
                 panel_axes.set_xlabel("frames", fontsize=7)
             if j == 0:
                 panel_axes.set_ylabel("return per episode", fontsize=7)
-    handles: dict[str, Any] = {}
-    for panel_axes in axes.flat:
-        for handle, label in zip(*panel_axes.get_legend_handles_labels(), strict=True):
-            handles.setdefault(label, handle)
-    if handles:
-        figure.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=len(handles), fontsize=7)
+    shared_legend(figure, axes, max_columns=6)
     if title:
         figure.suptitle(title, fontsize=10)
     save(figure, path)
@@ -277,13 +283,8 @@ def trajectories_figure(path: Path, panels: Sequence[Sequence[TrajectoryPanel]],
             panel_axes.set_aspect("equal")
             panel_axes.set_title(panel.title, fontsize=8)
             panel_axes.tick_params(labelsize=6)
-    handles: dict[str, Any] = {}
-    for panel_axes in axes.flat:
-        for handle, label in zip(*panel_axes.get_legend_handles_labels(), strict=True):
-            handles.setdefault(label, handle)
     # As many legend columns as fit the figure's width, and the title wrapped to it.
-    ncols = min(len(handles), max(2, 2 * n_columns))
-    figure.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=ncols, fontsize=7)
+    shared_legend(figure, axes, max_columns=max(2, 2 * n_columns))
     if title:
         figure.suptitle(textwrap.fill(title, width=int(28 * n_columns + 10)), fontsize=9)
     save(figure, path)
