@@ -48,6 +48,7 @@ INPUT_ERRORS = (ValueError, TypeError, OSError, AssertionError, NameError, Synta
 SCRIPT_HELP = {
     "train": "meta-train with rl-zoo's train script into LOGS/ALGO/ENV_N/ (rl-zoo's arguments: see --help)",
     "enjoy": "run a trained model with rl-zoo's enjoy script (rl-zoo's arguments: see --help)",
+    "record-video": "save a video of a trained model with rl-zoo's record_video script (navigation draws its frames)",
 }
 
 

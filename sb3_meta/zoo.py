@@ -18,6 +18,7 @@ my_ppo.yml``.
 from __future__ import annotations
 
 import os
+import runpy
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -36,8 +37,14 @@ import sb3_meta.envs  # noqa: F401  (registers the env ids)
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.registry import ALGORITHMS
 
+
 #: rl-zoo's scripts that run with the algorithms registered.
-SCRIPTS: dict[str, Callable[[], None]] = {"train": rl_zoo3.train.train, "enjoy": enjoy}
+def record_video() -> None:
+    """rl-zoo's ``record_video`` script, whose body runs only as ``__main__``: a video of a trained agent."""
+    runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
+
+
+SCRIPTS: dict[str, Callable[[], None]] = {"train": rl_zoo3.train.train, "enjoy": enjoy, "record-video": record_video}
 
 #: Rollout lengths per env and update of the context-based algorithms: the reference code uses 200 to 800 steps,
 #: one to two trials of navigation (3 x 100 steps) or MuJoCo (2 x 200 steps).
@@ -207,7 +214,7 @@ def run(script: str, argv: Sequence[str], prog: str | None = None) -> None:
     Run rl-zoo's ``train`` or ``enjoy`` script on ``argv``, with the algorithms registered. rl-zoo's scripts read
     ``sys.argv``: it is swapped for the call and restored after.
 
-    :param script: ``"train"`` or ``"enjoy"``
+    :param script: ``"train"``, ``"enjoy"`` or ``"record-video"``
     :param argv: the script's arguments, e.g. ``["--algo", "rl2", "--env", "sb3_meta/PointNav-v0"]``
     :param prog: the program name in the script's usage and help (default ``rl_zoo3 SCRIPT``)
     """

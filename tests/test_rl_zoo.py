@@ -183,3 +183,14 @@ def test_rl_zoo_trains_on_subprocess_envs(algo, tmp_path):
     zoo.run("train", [*train_arguments(algo, logs), "--vec-env", "subproc"])
     model = algorithm_class(algo).load(logs / algo / f"{NAV_NAME}_1" / f"{NAV_NAME}.zip")
     assert model.meta_env["env_id"] == NAV and model.num_timesteps > 0
+
+
+def test_record_video_of_a_navigation_agent(tmp_path):
+    # PointNav draws rgb_array frames, so rl-zoo's record_video saves an animation of a trained agent. rl-zoo's
+    # record_video reads only the command line's env kwargs (not the entry's), so the trials are given again.
+    logs = tmp_path / "logs"
+    zoo.run("train", train_arguments("rl2", logs))
+    videos = tmp_path / "videos"
+    options = ["-f", str(logs), "-n", "50", "-o", str(videos), "--env-kwargs", "episodes_per_trial:3"]
+    assert main(["record-video", "--algo", "rl2", "--env", NAV, *options]) == 0
+    assert [path.suffix for path in videos.glob("*")] == [".mp4"]
