@@ -36,7 +36,7 @@ def test_score_panels_share_one_diverging_scale(tmp_path):
     assert all(image.norm is images[0].norm for image in images)
     assert images[0].norm.vcenter == 0 and images[0].norm.vmin == -2.4 and images[0].norm.vmax == 2.4
     outlines = [patch for patch in figure.axes[0].patches if isinstance(patch, Rectangle)]
-    assert sorted(patch.get_xy() for patch in outlines) == [(-0.5, -0.5), (0.5, 0.5)]
+    assert sorted(patch.get_xy() for patch in outlines) == [(-0.46, -0.46), (0.54, 0.54)]
     texts = [text.get_text() for text in figure.axes[0].texts]
     assert "-1.50" in texts and "NaN" in texts
 

@@ -118,7 +118,10 @@ def heatmap_figure(
             text = _format(value) + str(panel.marks[i, j])
             panel_axes.text(j, i, text, ha="center", va="center", fontsize=7, color=colour)
         for i, j in diagonal:
-            panel_axes.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="black", linewidth=1.6))
+            # Inset a little, so that neighbouring diagonal cells keep separate outlines.
+            panel_axes.add_patch(
+                Rectangle((j - 0.46, i - 0.46), 0.92, 0.92, fill=False, edgecolor="gold", linewidth=2.2)
+            )
         panel_axes.set_xticks(range(len(columns)), columns, rotation=35, ha="right", fontsize=8)
         panel_axes.set_yticks(range(len(rows)), rows, fontsize=8)
         panel_axes.set_xlabel("test", fontsize=8)
@@ -129,7 +132,9 @@ def heatmap_figure(
     marker = 1.0
     bar.ax.axhline(marker, color="black", linewidth=1.2)
     if metric == "score":
-        bar.set_ticks(sorted({-norm.vmax, -1.0, 0.0, 1.0, norm.vmax}))
+        # The bound as a tick only where it does not crowd -1 and 1.
+        ticks = [-1.0, 0.0, 1.0] + ([-norm.vmax, norm.vmax] if norm.vmax > 1.25 else [])
+        bar.set_ticks(sorted(ticks), labels=[f"{tick:.3g}" for tick in sorted(ticks)])
     else:
         bar.set_ticks([1e-2, 1e-1, 1.0, 1e1, 1e2], labels=["0.01", "0.1", "1", "10", "100"])
     bar.ax.tick_params(labelsize=7)
