@@ -10,5 +10,5 @@ algorithms: [maml, rl2, varibad]
 seeds: [0, 1, 2]
 budgets: {meta_train: 2e7, adaptation: 1e7, multi_task: 2e7}
 n_evaluations: 20
-n_eval_trials: 10
+n_eval_trials: 20
 n_test_tasks: 2

@@ -6,5 +6,5 @@ algorithms: [maml, rl2, varibad]
 seeds: [0, 1, 2]
 budgets: {meta_train: 1e7, adaptation: 2e6, multi_task: 1e7}
 n_evaluations: 20
-n_eval_trials: 10
+n_eval_trials: 20
 n_test_tasks: 1
