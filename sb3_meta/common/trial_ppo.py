@@ -176,7 +176,7 @@ class TrialRecurrentPPO(RecurrentPPO):
         self.policy = self.policy.to(self.device)
         self.policy.set_action_mask(None if self.env is None else get_action_mask(self.env))
         self._last_states = self.policy.initial_state(self.n_envs)
-        self.rollout_buffer = TrialRolloutBuffer(
+        self.rollout_buffer = self._make_rollout_buffer(
             self.n_steps,
             self.observation_space,
             self.action_space,
@@ -192,6 +192,10 @@ class TrialRecurrentPPO(RecurrentPPO):
             if isinstance(self.clip_range_vf, float | int) and self.clip_range_vf <= 0:
                 raise ValueError(f"clip_range_vf must be positive or None, got {self.clip_range_vf!r}")
             self.clip_range_vf = FloatSchedule(self.clip_range_vf)
+
+    def _make_rollout_buffer(self, *args: Any, **kwargs: Any) -> TrialRolloutBuffer:
+        """The rollout buffer (``TrialRolloutBuffer``'s arguments); subclasses that store more override it."""
+        return TrialRolloutBuffer(*args, **kwargs)
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         # The same rule as the constructor's: trial envs as they are, gymnasium meta-envs in trials, errors otherwise.

@@ -26,6 +26,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule, TensorDict
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.common.buffers import TrialRolloutBuffer
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer, TrialBuffer, inner_end_steps
@@ -253,23 +254,14 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         """The VAE (encoder and decoders), held by the policy."""
         return self.policy.vae
 
+    def _make_rollout_buffer(self, *args: Any, **kwargs: Any) -> TrialRolloutBuffer:
+        if self.policy.rl_loss_through_encoder:
+            return super()._make_rollout_buffer(*args, **kwargs)
+        # The PPO update reads the encoder's states of collection: the encoder changes only after it (train()).
+        return EncoderStateRolloutBuffer(*args, hidden_size=self.vae.encoder.hidden_size, **kwargs)
+
     def _setup_model(self) -> None:
         super()._setup_model()
-        if not self.policy.rl_loss_through_encoder:
-            # The PPO update reads the encoder's states of collection: the encoder changes only after it (train()).
-            buffer = self.rollout_buffer
-            self.rollout_buffer = EncoderStateRolloutBuffer(
-                buffer.buffer_size,
-                buffer.observation_space,
-                buffer.action_space,
-                state_shapes=buffer.state_shapes,
-                device=buffer.device,
-                gae_lambda=buffer.gae_lambda,
-                gamma=buffer.gamma,
-                n_envs=buffer.n_envs,
-                sequence_length=buffer.sequence_length,
-                hidden_size=self.vae.encoder.hidden_size,
-            )
         # Fused: Adam's update in one kernel, a third of the time of its loop over tensors, the same result.
         self.vae_optimizer = th.optim.Adam(self.vae.parameters(), lr=self.vae_learning_rate, fused=True)
         self.vae_buffer = TrialBuffer(self.policy.layout, self.vae_buffer_size)
