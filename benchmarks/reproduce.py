@@ -4,9 +4,10 @@ reference preset (``zoo_configs/``) and compare, on fresh tasks of the training 
 trained one and a reference:
 
 - navigation: the oracle, a policy that knows the goal and walks straight to it (exact);
-- MuJoCo (HalfCheetahVel, AntDir...): experts, single-task recurrent PPO (RL² on one pinned task, trained from
-  scratch with RL²'s preset for ``--expert-frames``) on ``--expert-tasks`` tasks of the split, their peak return as
-  a study's expert baseline measures it; and standing still (zero actions), the return of doing nothing.
+- MuJoCo (HalfCheetahVel, AntDir...): experts, SB3's PPO trained from scratch on one pinned task for
+  ``--expert-frames`` (``PPO_EXPERT``; ``--expert-algo rl2``: RL² with its preset, a study's expert) on
+  ``--expert-tasks`` tasks of the split, their peak return as a study's expert baseline measures it; and standing
+  still (zero actions), the return of doing nothing.
 
 For RL² and VariBAD the table gives the return of each episode index of a trial (in-context adaptation); for MAML
 the return before and after its inner steps (its meta-test procedure). "Gap closed" is
@@ -24,6 +25,7 @@ finished ones are read back. One torch thread per process; ``--workers`` runs th
     python benchmarks/reproduce.py --workers 2 --plots docs/reproduction
     python benchmarks/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
     python benchmarks/reproduce.py --runs rl2:HalfCheetahVel-v0:[1,2] --expert-frames 1e6
+    python benchmarks/reproduce.py --runs rl2:AntDir-v0:both --references-only       # the experts alone, cached
     python benchmarks/reproduce.py --table runs/reproduce --plots docs/reproduction   # finished results only
 """
 
@@ -125,12 +127,68 @@ def still_return(env_id: str, split: str, n_tasks: int, seed: int) -> float:
     return float(totals.mean())
 
 
-def expert_return(env_id: str, split: str, frames: int, n_tasks: int, seed: int, out: Path) -> dict[str, Any]:
+#: The single-task PPO expert of the MuJoCo references: SB3's PPO with an MLP on one pinned task (Markov there, so no
+#: memory is needed) and normalised observations and rewards, the usual MuJoCo set-up of rl-baselines3-zoo; RL²'s
+#: recurrent preset, a study's expert, learns too slowly per frame to serve as a reference at these budgets.
+PPO_EXPERT = {
+    "n_steps": 512,
+    "batch_size": 256,
+    "n_epochs": 10,
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "policy_kwargs": {"log_std_init": -1.0, "net_arch": {"pi": [128, 128], "vf": [128, 128]}},
+}
+PPO_EXPERT_ENVS = 8
+
+
+def _ppo_expert_curve(env_id: str, task: list[float], frames: int, n_points: int, seed: int) -> Any:
+    """Train a PPO expert on one pinned task; its learning curve, evaluated on common random numbers."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_meta.common.curves import LearningCurve
+    from sb3_meta.common.evaluation import common_random_numbers, standard_error
+
+    env = VecNormalize(make_vec_env(env_id, n_envs=PPO_EXPERT_ENVS, seed=seed, env_kwargs={"task": task}))
+    eval_env = VecNormalize(make_vec_env(env_id, n_envs=10, env_kwargs={"task": task}), norm_reward=False)
+    model = PPO("MlpPolicy", env, seed=seed, **PPO_EXPERT)
+
+    def evaluate() -> tuple[float, float]:
+        eval_env.training, eval_env.obs_rms = False, env.obs_rms
+        with common_random_numbers(eval_env, seed + 10_000):
+            observations, totals = eval_env.reset(), np.zeros(eval_env.num_envs)
+            done = np.zeros(eval_env.num_envs, dtype=bool)
+            while not done.all():
+                actions, _ = model.predict(observations, deterministic=True)
+                observations, rewards, dones, _ = eval_env.step(actions)
+                totals += np.where(done, 0.0, rewards)
+                done |= dones
+        return float(totals.mean()), standard_error(totals)
+
+    frames_done, curve_frames, returns, stderrs = 0, [], [], []
+    every = max(1, frames // n_points)
+    while True:
+        value, stderr = evaluate()
+        curve_frames.append(frames_done), returns.append(value), stderrs.append(stderr)
+        if frames_done >= frames:
+            return LearningCurve(curve_frames, returns, stderrs)
+        model.learn(every, reset_num_timesteps=False)
+        frames_done = int(model.num_timesteps)
+
+
+def expert_return(
+    env_id: str, split: str, frames: int, n_tasks: int, seed: int, out: Path, algorithm: str = "ppo"
+) -> dict[str, Any]:
     """
-    Single-task experts: RL² with its preset, trained from scratch on each of ``n_tasks`` tasks of the split (a study's
-    expert baseline), and the peak of each one's smoothed evaluation curve; cached in ``out``.
+    Single-task experts trained from scratch on each of ``n_tasks`` tasks of the split, and the peak of each one's
+    smoothed evaluation curve (a study's ``R`` of its expert baseline); cached in ``out``.
+
+    :param algorithm: ``"ppo"``: ``PPO_EXPERT`` (the reference); ``"rl2"``: RL² with its preset (a study's expert)
     """
-    name = f"expert-{env_id.split('/')[-1]}-{split}-{frames:.0e}-{n_tasks}tasks-seed{seed}.json"
+    name = f"expert-{algorithm}-{env_id.split('/')[-1]}-{split}-{frames:.0e}-{n_tasks}tasks-seed{seed}.json"
     path = out / name
     if path.exists():
         return json.loads(path.read_text())
@@ -141,18 +199,28 @@ def expert_return(env_id: str, split: str, frames: int, n_tasks: int, seed: int,
     from sb3_meta.consistency.metrics import peak_return
     from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
 
-    hyperparams = load_zoo_hyperparams(ZOO_DIR / "rl2.yml", env_id)
     space = gym.make(env_id, split=split).unwrapped.task_space
     rng = np.random.default_rng(seed + 40_000)
     tasks, peaks, curves = [], [], []
-    for task in (np.asarray(space.sample(rng), dtype=np.float64) for _ in range(n_tasks)):
-        env = make_env(hyperparams, env_id, split, seed, task.tolist())
-        model = make_model("rl2", hyperparams, env, seed)
-        result = train_baseline("expert", model, env, frames, n_eval_trials=10, seed=seed)
-        tasks.append(task.tolist())
-        peaks.append(peak_return(result.curve))
-        curves.append(result.curve.to_dict())
-    expert = {"return": float(np.mean(peaks)), "peaks": peaks, "tasks": tasks, "frames": frames, "curves": curves}
+    for task in (np.asarray(space.sample(rng), dtype=np.float64).tolist() for _ in range(n_tasks)):
+        if algorithm == "ppo":
+            curve = _ppo_expert_curve(env_id, task, frames, 20, seed)
+        else:
+            hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{algorithm}.yml", env_id)
+            env = make_env(hyperparams, env_id, split, seed, task)
+            model = make_model(algorithm, hyperparams, env, seed)
+            curve = train_baseline("expert", model, env, frames, n_eval_trials=10, seed=seed).curve
+        tasks.append(task)
+        peaks.append(peak_return(curve))
+        curves.append(curve.to_dict())
+    expert = {
+        "algorithm": algorithm,
+        "return": float(np.mean(peaks)),
+        "peaks": peaks,
+        "tasks": tasks,
+        "frames": frames,
+        "curves": curves,
+    }
     write_json_atomic(path, expert)
     return expert
 
@@ -200,18 +268,19 @@ def _curve_callback(eval_env: Any, algorithm: str, every: int, n_trials: int, se
     return CurveCallback()
 
 
-def reference_of(run: Run, n_eval_trials: int, expert: tuple[int, int], out: Path) -> dict[str, Any]:
+def reference_of(run: Run, n_eval_trials: int, expert: tuple[int, int, str], out: Path) -> dict[str, Any]:
     """
     The reference of a run's env and split: the oracle on navigation; experts and standing still on MuJoCo.
 
-    :param expert: (frames, tasks) of the MuJoCo experts
+    :param expert: (frames, tasks, algorithm) of the MuJoCo experts
     """
     if run.env_id in NAVIGATION:
         return {"name": "oracle", "return": oracle_return(run.env_id, run.split, n_eval_trials, run.seed + 30_000)}
-    frames, n_tasks = expert
-    found = expert_return(run.env_id, run.split, frames, n_tasks, run.seed, out)
+    frames, n_tasks, algorithm = expert
+    found = expert_return(run.env_id, run.split, frames, n_tasks, run.seed, out, algorithm)
     still = still_return(run.env_id, run.split, n_eval_trials, run.seed + 30_000)
-    return {"name": f"expert ({n_tasks} tasks, {frames:.0e} frames)", "return": found["return"], "still": still}
+    name = f"{algorithm} expert ({n_tasks} tasks, {frames:.0e} frames)"
+    return {"name": name, "return": found["return"], "still": still}
 
 
 def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: bool = False) -> dict[str, Any]:
@@ -252,7 +321,7 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     }
 
 
-def _run_and_save(args: tuple[Run, Path, int, int, bool, tuple[int, int]]) -> dict[str, Any]:
+def _run_and_save(args: tuple[Run, Path, int, int, bool, tuple[int, int, str]]) -> dict[str, Any]:
     run, out, n_eval_trials, n_curve_points, progress_bar, expert = args
     path = out / f"{run.name}.json"
     if path.exists():
@@ -423,6 +492,12 @@ def main() -> None:
         help="print the Markdown table of the results in FOLDERs; run nothing",
     )
     parser.add_argument("--expert-tasks", type=int, default=3, help="tasks of the split given a MuJoCo expert")
+    parser.add_argument(
+        "--expert-algo", choices=("ppo", "rl2"), default="ppo", help="the MuJoCo experts: PPO_EXPERT or RL²'s preset"
+    )
+    parser.add_argument(
+        "--references-only", action="store_true", help="compute (and cache) the runs' references; train no run"
+    )
     args = parser.parse_args()
     if args.table:
         paths = sorted(
@@ -439,7 +514,11 @@ def main() -> None:
         runs = [_parse_run(text, frames, seed, overrides) for seed in args.seeds for text in args.runs]
     else:
         runs = [Run(a, e, s, frames or f, seed, overrides) for seed in args.seeds for a, e, s, f in DEFAULT_RUNS]
-    expert = (int(args.expert_frames), args.expert_tasks)
+    expert = (int(args.expert_frames), args.expert_tasks, args.expert_algo)
+    if args.references_only:
+        for run in runs:
+            print(run.env_id, run.split, reference_of(run, args.eval_trials, expert, args.out))
+        return
     jobs = [(run, args.out, args.eval_trials, args.curve_points, args.progress, expert) for run in runs]
     if args.workers > 1:
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
