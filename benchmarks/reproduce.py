@@ -183,8 +183,8 @@ def expert_return(
     env_id: str, split: str, frames: int, n_tasks: int, seed: int, out: Path, algorithm: str = "ppo"
 ) -> dict[str, Any]:
     """
-    Single-task experts trained from scratch on each of ``n_tasks`` tasks of the split, and the peak of each one's
-    smoothed evaluation curve (a study's ``R`` of its expert baseline); cached in ``out``.
+    Single-task experts trained from scratch on each of ``n_tasks`` tasks of the split (on each task of a finite split),
+    and the peak of each one's smoothed evaluation curve (a study's ``R`` of its expert baseline); cached in ``out``.
 
     :param algorithm: ``"ppo"``: ``PPO_EXPERT`` (the reference); ``"rl2"``: RL² with its preset (a study's expert)
     """
@@ -199,10 +199,14 @@ def expert_return(
     from sb3_meta.consistency.metrics import peak_return
     from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
 
+    from sb3_meta.envs.tasks import DiscreteChoice
+
     space = gym.make(env_id, split=split).unwrapped.task_space
     rng = np.random.default_rng(seed + 40_000)
+    # A finite split (running directions) gets one expert per task: draws could repeat one and miss the other.
+    draws = [[value] for value in space.values] if isinstance(space, DiscreteChoice) else None
     tasks, peaks, curves = [], [], []
-    for task in (np.asarray(space.sample(rng), dtype=np.float64).tolist() for _ in range(n_tasks)):
+    for task in draws or (np.asarray(space.sample(rng), dtype=np.float64).tolist() for _ in range(n_tasks)):
         if algorithm == "ppo":
             curve = _ppo_expert_curve(env_id, task, frames, 20, seed)
         else:
