@@ -4,8 +4,8 @@ registered (``sb3_meta.zoo``), so every rl-zoo flag works and the logs are rl-zo
 
     LOGS/ALGO/ENV_N/best_model.zip, evaluations.npz, ENV.zip (final model), ENV/config.yml, ENV/args.yml
 
-where ``ENV`` is the env id with ``/`` replaced by ``-``. ``adapt`` reads a model back from that layout; ``study`` and
-``report`` run and report consistency studies.
+where ``ENV`` is the env id with ``/`` replaced by ``-``. ``adapt`` reads a model back from that layout (``calibrate``
+first for ``adapt --mode auto``); ``study`` and ``report`` run and report consistency studies.
 
 An error in the input (a bad argument, an unknown env id, split or hyper-parameter, malformed YAML, a missing file)
 exits with status 2 and one line on stderr; ``sb3-meta --verbose COMMAND ...`` prints its traceback too.
@@ -37,7 +37,7 @@ from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.spec import StudySpec
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
-from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS
+from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE
 from sb3_meta.zoo import SCRIPTS, run, trained_run
 
 #: What a wrong input raises besides a bad argument (``UsageError``): rl-zoo's checks (``ValueError`` and asserts), the
@@ -79,8 +79,8 @@ def _algorithm_of(path: Path) -> str:
 
 def _logs_env(args: argparse.Namespace, env_id: str, hyperparams: dict[str, Any], task: Any) -> Any:
     """The test env of a model without a recorded env, from its rl-zoo run's config (trials and padding)."""
-    if task is None and args.mode == "gradient":
-        # Gradient adaptation needs one task: draw it from the test split, as a study does.
+    if task is None and args.mode in ("gradient", AUTO_MODE):
+        # Gradient (and auto) adaptation needs one task: draw it from the test split, as a study does.
         space = Condition(env_id, args.split).task_space()
         task = [float(x) for x in space.sample(np.random.default_rng(args.seed))]
     env_kwargs = hyperparams.get("env_kwargs") or {}
@@ -130,6 +130,29 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
         print(f"Wrote {args.output}")
     print(json.dumps({"frames": data["curve"]["frames"], "returns": data["curve"]["returns"]}))
     return data
+
+
+def calibrate(args: argparse.Namespace) -> dict[str, Any]:
+    """
+    Calibrate the OOD detector of ``adapt --mode auto`` on held-in tasks of the checkpoint's meta-training split
+    (``model.calibrate_ood``) and save the checkpoint with it, in place or to ``--output``.
+    """
+    path = Path(args.model)
+    if not path.is_file():
+        raise FileNotFoundError(f"No model file {path}")
+    model = algorithm_class(args.algo or _algorithm_of(path)).load(path)
+    calibration = model.calibrate_ood(
+        n_tasks=args.n_tasks,
+        max_trials=args.max_trials,
+        min_trials=args.min_trials,
+        false_alarm_rate=args.false_alarm_rate,
+        seed=args.seed,
+    )
+    output = Path(args.output or path)
+    model.save(output)
+    print(f"OOD threshold {calibration.threshold:.3f} on {args.n_tasks} held-in tasks of split {calibration.split!r}")
+    print(f"Wrote {output}")
+    return calibration.to_dict()
 
 
 def study(args: argparse.Namespace) -> Path | None:
@@ -182,10 +205,14 @@ def make_parser() -> argparse.ArgumentParser:
     )
     command.add_argument("model", help="a model zip, e.g. logs/rl2/sb3_meta-PointNav-v0_1/best_model.zip")
     command.add_argument("--split", required=True, help="the test split, e.g. right")
-    command.add_argument("--mode", required=True, choices=ADAPTATION_MODES)
+    command.add_argument(
+        "--mode", required=True, choices=ADAPT_OOD_MODES, help="auto needs a calibrated model (sb3-meta calibrate)"
+    )
     command.add_argument("--budget", required=True, type=_number, help="adaptation frames, e.g. 2e6")
     command.add_argument(
-        "--task", default=None, help="the test task for --mode gradient, e.g. [1.0,0.0] (default: drawn from the split)"
+        "--task",
+        default=None,
+        help="the test task for --mode gradient or auto, e.g. [1.0,0.0] (default: drawn from the split)",
     )
     command.add_argument("--algo", choices=algorithms, default=None, help="default: read from the checkpoint")
     command.add_argument("--env", default=None, help="the test env id (default: the meta-training env)")
@@ -197,6 +224,21 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("-o", "--output", default=None, help="write the AdaptationResult JSON here")
     command.add_argument("--progress", action="store_true")
     command.set_defaults(func=adapt)
+
+    command = commands.add_parser(
+        "calibrate",
+        help="calibrate the OOD detector of adapt --mode auto on held-in tasks, save it in the checkpoint",
+        parents=[verbose],
+    )
+    command.add_argument("model", help="a model zip, e.g. logs/rl2/sb3_meta-PointNav-v0_1/best_model.zip")
+    command.add_argument("--algo", choices=algorithms, default=None, help="default: read from the checkpoint")
+    command.add_argument("--n-tasks", type=int, default=20, help="held-in tasks of the meta-training split")
+    command.add_argument("--max-trials", type=int, default=5, help="interaction trials of the in-context phase")
+    command.add_argument("--min-trials", type=int, default=1, help="the first trial after which auto may switch")
+    command.add_argument("--false-alarm-rate", type=float, default=0.05, help="at least 1 / (n_tasks + 1)")
+    command.add_argument("--seed", type=int, default=0)
+    command.add_argument("-o", "--output", default=None, help="save the calibrated model here (default: in place)")
+    command.set_defaults(func=calibrate)
 
     command = commands.add_parser(
         "study", help="run a study spec (resumable), then write and print its report", parents=[verbose]

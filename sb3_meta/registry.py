@@ -26,6 +26,13 @@ SINGLE_TASK_MODES = ("in_context", "gradient")
 MULTI_TASK_MODES = ("cmt",)
 #: The paper's names of the modes: an algorithm's row is ``NAME-MODE`` (``RL²-GA``) unless its entry names it.
 MODE_NAMES = {"in_context": "default", "gradient": "GA", "cmt": "CMT"}
+#: The mode that adapts in context and switches to gradient adaptation when it detects an out-of-distribution task
+#: (``sb3_meta.adaptation.auto``; paper section 6). Every algorithm with both single-task modes has it. It is no study
+#: mode (not in ``ADAPTATION_MODES``): a study's jobs, baselines and report know the single- and multi-task modes only,
+#: and its meta-training jobs make no OOD calibration.
+AUTO_MODE = "auto"
+#: Every mode ``adapt_ood`` and ``sb3-meta adapt --mode`` accept.
+ADAPT_OOD_MODES = (*ADAPTATION_MODES, AUTO_MODE)
 
 
 @dataclass(frozen=True)

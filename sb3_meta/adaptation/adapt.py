@@ -9,6 +9,10 @@
   policy, MAML's inner-loop policy gradient from the meta-learned initialisation); the recurrent state still resets
   at every trial.
 - ``"cmt"``: continue the algorithm's own meta-training on the test split; evaluations use fresh test tasks.
+- ``"auto"``: in context first, for the interaction trials of the OOD detector calibrated on held-in tasks
+  (``sb3_meta.adaptation.auto``, ``model.calibrate_ood``); if it finds the task out of distribution, ``"gradient"``
+  for the rest of the budget, from the frame of the switch (``AdaptationResult.switch_frame``); if not, the flat
+  in-context curve. ``info["auto"]`` records the statistics, the threshold and the decision.
 
 The baselines of the consistency metrics are adaptations too: the "expert" is a freshly initialised model adapted
 with ``"gradient"`` on the test task, "scratch" meta-learning a fresh model adapted with ``"cmt"`` on the test split,
@@ -27,11 +31,13 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.adaptation.auto import calibration_of, detect
 from sb3_meta.adaptation.callbacks import AdaptationCallback, default_eval_seed
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import LearningCurve
 from sb3_meta.common.meta_algorithm import Adaptable
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
+from sb3_meta.registry import AUTO_MODE
 
 #: Evaluations over the budget when ``eval_freq`` is not given.
 DEFAULT_EVALUATIONS = 20
@@ -75,10 +81,10 @@ def adaptation_env(
     (``model.meta_env``: env id, split, trials, padding), with as many envs as the model trains on.
 
     :param model: a meta-trained model
-    :param mode: the adaptation mode: ``"gradient"`` pins the env to one task
+    :param mode: the adaptation mode: ``"gradient"`` and ``"auto"`` pin the env to one task
     :param split: the test split (``None``: the meta-training split)
-    :param task: the test task of ``"gradient"`` (``None``: one drawn from ``split`` with ``seed``); with another mode,
-        pins the env to it
+    :param task: the test task of ``"gradient"`` and ``"auto"`` (``None``: one drawn from ``split`` with ``seed``);
+        with another mode, pins the env to it
     :param env_id: the test env id (``None``: the meta-training env's); another body needs the same padding
     :param seed: seed of the envs and of the drawn task
     """
@@ -92,7 +98,7 @@ def adaptation_env(
     split = split or record["split"]
     options: dict[str, Any] = {"episodes_per_trial": record["episodes_per_trial"], "pad_to": record["pad_to"]}
     env = make_meta_vec_env(env_id, split=split, n_envs=model.n_envs, seed=seed, **options)
-    if mode == "gradient" and task is None:
+    if mode in ("gradient", AUTO_MODE) and task is None:
         # One task of the split, the same for a given seed, as a study draws its test tasks.
         task = env.get_attr("task_space", indices=[0])[0].sample(np.random.default_rng(seed))
     if task is not None:
@@ -125,13 +131,14 @@ def adapt_ood(
     :param model: an sb3-meta algorithm (RL2, VariBAD, MAML: ``Adaptable``), usually loaded from a meta-trained
         checkpoint
     :param env: the test env, with the model's spaces: pinned to one test task (``make_meta_vec_env(..., task=...)``)
-        for ``"gradient"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``; ``None``: built by
-        ``adaptation_env`` from ``split``, ``task`` and ``env_id``
-    :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
-    :param total_timesteps: the adaptation budget in frames
+        for ``"gradient"`` and ``"auto"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``;
+        ``None``: built by ``adaptation_env`` from ``split``, ``task`` and ``env_id``
+    :param mode: ``"in_context"``, ``"gradient"``, ``"cmt"`` or ``"auto"`` (needs ``model.calibrate_ood()`` first)
+    :param total_timesteps: the adaptation budget in frames (for ``"auto"``, the in-context trials included)
     :param eval_freq: frames between evaluations (``None``: ``DEFAULT_EVALUATIONS`` over the budget)
     :param n_eval_trials: trials (episodes for MAML) per evaluation
-    :param callback: extra callbacks for the adaptation's training
+    :param callback: extra callbacks for the adaptation's training (for ``"auto"``, of the gradient phase after the
+        switch)
     :param progress_bar: show a progress bar over the budget
     :param eval_env: env to evaluate on (``None``: one of ``env``'s tasks, seeded apart from it)
     :param split: without ``env``: the test split (``None``: the meta-training split)
@@ -143,6 +150,8 @@ def adapt_ood(
     :return: the curve and what it was run on
     """
     modes = model.adaptation_modes
+    if {"in_context", "gradient"} <= set(modes):
+        modes = (*modes, AUTO_MODE)
     if mode is None or total_timesteps is None:
         raise TypeError("adapt_ood needs a mode and total_timesteps, e.g. adapt_ood(model, env, 'gradient', 100_000)")
     if mode not in modes:
@@ -157,9 +166,11 @@ def adapt_ood(
         raise TypeError(f"adapt_ood needs a VecEnv (sb3_meta.envs.make_meta_vec_env), got {type(env).__name__}")
     check_adaptation_spaces(model, env)
     task = pinned_task(env)
-    if mode == "gradient" and task is None:
+    if mode == AUTO_MODE:
+        calibration_of(model)  # before any env is built or any trial run: the error names the call that makes one
+    if mode in ("gradient", AUTO_MODE) and task is None:
         raise ValueError(
-            "Gradient adaptation trains on a single test task: pin the env to it, e.g. "
+            f"{mode!r} adaptation trains on a single test task: pin the env to it, e.g. "
             "make_meta_vec_env(env_id, task=TASK, ...) or env.env_method('fix_task', TASK)"
         )
     if mode == "cmt" and task is not None:
@@ -176,6 +187,10 @@ def adapt_ood(
     check_adaptation_spaces(model, eval_env)
     eval_freq = eval_freq or max(1, total_timesteps // DEFAULT_EVALUATIONS)
 
+    if mode == AUTO_MODE:
+        return _adapt_auto(
+            model, env, total_timesteps, eval_freq, n_eval_trials, callback, progress_bar, eval_env, seed, eval_seed
+        )
     started = time.perf_counter()
     if mode != "in_context":
         model.prepare_adaptation(env, mode)
@@ -193,21 +208,105 @@ def adapt_ood(
         curve = adapter.curve
         episode_returns = adapter.episode_returns
         frames_used = int(adapter.frames[-1])
-    split = env.get_attr("split", indices=[0])[0]
+    return _result(
+        model, env, mode, total_timesteps, curve, episode_returns, seed, started, frames_used, eval_freq, eval_seed
+    )
+
+
+def _result(
+    model: Adaptable,
+    env: VecEnv,
+    mode: str,
+    total_timesteps: int,
+    curve: LearningCurve,
+    episode_returns: list[list[float]],
+    seed: int | None,
+    started: float,
+    frames_used: int,
+    eval_freq: int,
+    eval_seed: int,
+    **fields: Any,
+) -> AdaptationResult:
+    task = pinned_task(env)
+    info = {
+        "wall_time_s": time.perf_counter() - started,
+        "frames": frames_used,
+        "eval_freq": eval_freq,
+        "eval_seed": eval_seed,
+        **fields.pop("info", {}),
+    }
     return AdaptationResult(
         curve=curve,
         episode_returns=episode_returns,
         mode=mode,
         budget=int(total_timesteps),
         algorithm=type(model).__name__,
-        env_id=description["env_id"],
-        split=split,
+        env_id=describe_meta_vec_env(env)["env_id"],
+        split=env.get_attr("split", indices=[0])[0],
         task=None if task is None else [float(item) for item in task],
         seed=seed,
-        info={
-            "wall_time_s": time.perf_counter() - started,
-            "frames": frames_used,
-            "eval_freq": eval_freq,
-            "eval_seed": eval_seed,
-        },
+        info=info,
+        **fields,
+    )
+
+
+def _adapt_auto(
+    model: Adaptable,
+    env: VecEnv,
+    total_timesteps: int,
+    eval_freq: int,
+    n_eval_trials: int,
+    callback: BaseCallback | list[BaseCallback] | None,
+    progress_bar: bool,
+    eval_env: VecEnv,
+    seed: int | None,
+    eval_seed: int,
+) -> AdaptationResult:
+    """
+    ``mode="auto"``: the in-context phase (``sb3_meta.adaptation.auto.detect``), then, if the test switched and budget
+    is left, gradient adaptation for the rest of the budget, its curve shifted to start at the switch. Without a switch
+    the curve is the in-context one, flat over the budget.
+    """
+    started = time.perf_counter()
+    if seed is not None:
+        model.set_random_seed(seed)
+    detection = detect(model, env, seed=seed)
+    calibration = calibration_of(model)
+    value, per_episode, stderr = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
+    in_context = [float(item) for item in per_episode]
+    switch_frame = detection.frames if detection.switched else None
+    remaining = total_timesteps - detection.frames
+    if switch_frame is None or remaining < 1:
+        curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
+        episode_returns, frames_used = [in_context, in_context], min(detection.frames, int(total_timesteps))
+    else:
+        model.prepare_adaptation(env, "gradient")
+        adapter = AdaptationCallback(eval_env, eval_freq, n_eval_trials, meta_test=False, eval_seed=eval_seed)
+        callbacks = [adapter, *(callback if isinstance(callback, list) else [callback] if callback else [])]
+        model.adaptation_learn(remaining, callbacks, progress_bar, "gradient")
+        # The in-context evaluation at frame 0, then the gradient phase's evaluations from the switch on (its first
+        # evaluates the weights as the in-context phase left them, as gradient mode's first point does).
+        gradient = adapter.curve
+        stderrs = gradient.stderrs or tuple(0.0 for _ in gradient.returns)
+        curve = LearningCurve(
+            [0.0, *(switch_frame + frame for frame in gradient.frames)],
+            [value, *gradient.returns],
+            [stderr, *stderrs],
+        )
+        episode_returns = [in_context, *adapter.episode_returns]
+        frames_used = switch_frame + int(adapter.frames[-1])
+    return _result(
+        model,
+        env,
+        AUTO_MODE,
+        total_timesteps,
+        curve,
+        episode_returns,
+        seed,
+        started,
+        frames_used,
+        eval_freq,
+        eval_seed,
+        switch_frame=None if switch_frame is None else float(switch_frame),
+        info={"auto": detection.to_dict(calibration)},
     )

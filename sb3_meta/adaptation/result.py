@@ -18,14 +18,18 @@ class AdaptationResult:
     :param curve: evaluation return (mean return of an episode of a trial; of an episode for MAML) against frames of
         adaptation, from frame 0 to the budget; flat for in-context adaptation
     :param episode_returns: at each evaluation, the mean return of each episode index within the trial
-    :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
+    :param mode: ``"in_context"``, ``"gradient"``, ``"cmt"`` or ``"auto"``
     :param budget: the adaptation budget in frames
     :param algorithm: the algorithm's class name
     :param env_id: the env id adapted on
     :param split: the task split adapted on (its name, or the task space's repr)
     :param task: the single test task (``"gradient"``), or ``None``
     :param seed: the seed of the adaptation run
-    :param info: anything else worth keeping (wall time, frames actually used...)
+    :param info: anything else worth keeping (wall time, frames actually used...; for ``"auto"``, ``info["auto"]``:
+        ``switched``, ``switch_trial``, ``in_context_frames``, the per-trial ``statistics`` and their
+        ``statistic_names``, the ``running_statistic``, the ``threshold`` and the ``false_alarm_rate``)
+    :param switch_frame: ``"auto"`` only: the frame of the curve at which gradient adaptation started (``None``: it
+        did not switch, or another mode); a figure marks it on the curve
     """
 
     curve: LearningCurve
@@ -38,6 +42,7 @@ class AdaptationResult:
     task: list[float] | None = None
     seed: int | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    switch_frame: float | None = None
 
     @property
     def final_return(self) -> float:

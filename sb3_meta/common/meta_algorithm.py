@@ -1,6 +1,8 @@
 """
-What every sb3-meta algorithm adds to its SB3 base class: ``adapt_ood`` with the hooks it runs through, and loading
-that refuses a checkpoint of another algorithm; ``Adaptable``, the contract that ``adapt_ood`` relies on.
+What every sb3-meta algorithm adds to its SB3 base class: ``adapt_ood`` with the hooks it runs through, the OOD
+calibration of ``mode="auto"`` (``calibrate_ood``, saved with the checkpoint), and loading that refuses a checkpoint of
+another algorithm; ``Adaptable``, the contract that ``adapt_ood`` relies on; ``record_trials``, the interaction trials
+from which RL² and VariBAD compute their OOD statistics (``ood_statistics``).
 
 ``class RL2(MetaAlgorithmMixin, TrialRecurrentPPO)``: the mixin comes first so that its methods run before SB3's.
 The hooks' defaults fit the algorithms trained on trials by SB3's ``learn`` (RL², VariBAD); MAML overrides them.
@@ -10,26 +12,133 @@ from __future__ import annotations
 
 import io
 import pathlib
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.common.evaluation import Evaluation, evaluate_meta, standard_error
+from sb3_meta.common.evaluation import Evaluation, common_random_numbers, evaluate_meta, standard_error
 from sb3_meta.common.files import check_zip
-from sb3_meta.envs import describe_meta_vec_env
+from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env
 from sb3_meta.registry import ADAPTATION_MODES
 
 if TYPE_CHECKING:
     from sb3_meta.adaptation import AdaptationResult
+    from sb3_meta.adaptation.auto import OODCalibration
 
 #: Key of the algorithm's class name in a saved checkpoint's data.
 ALGORITHM_KEY = "meta_algorithm"
 #: Key of the env a model was meta-trained on (``meta_env_record``) in a saved checkpoint's data.
 ENV_KEY = "meta_training_env"
+#: Key of the OOD calibration of ``mode="auto"`` (``calibrate_ood``) in a saved checkpoint's data.
+CALIBRATION_KEY = "meta_ood_calibration"
+
+
+class OODStatistics(NamedTuple):
+    """
+    Per-trial OOD statistics of a model on one task (``ood_statistics``), each oriented so that larger is more
+    surprising for a model meta-trained on another distribution.
+
+    :param values: ``(n_trials, n_statistics)``, in the order of the algorithm's ``ood_statistic_names``
+    :param frames: ``(n_trials,)`` env steps each trial took
+    """
+
+    values: np.ndarray
+    frames: np.ndarray
+
+
+class TrialRecord(NamedTuple):
+    """
+    One trial per env of a trial VecEnv (``record_trials``), as the policy acted in it.
+
+    :param observations: per trial, ``(steps + 1, obs_dim)`` trial observations from the first to the terminal one
+    :param inner_terminals: per trial, ``(n_inner_ends, obs_dim)`` the trial observations that ended its inner episodes
+    :param rewards: per trial, ``(steps,)`` the raw rewards
+    :param values: per trial, ``(steps,)`` the critic's value before each step (in the units of the RL loss's rewards)
+    :param episode_returns: ``(n_trials, episodes_per_trial)`` the return of each inner episode
+    """
+
+    observations: list[np.ndarray]
+    inner_terminals: list[np.ndarray]
+    rewards: list[np.ndarray]
+    values: list[np.ndarray]
+    episode_returns: np.ndarray
+
+
+def discounted_return_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """
+    ``G[t] = sum_k gamma^k rewards[t + k]`` over the rest of one trial (no bootstrap: the trial ends).
+
+    :param rewards: ``(steps,)``
+    :param gamma: the discount factor
+    """
+    returns = np.zeros(len(rewards))
+    running = 0.0
+    for step in range(len(rewards) - 1, -1, -1):
+        running = rewards[step] + gamma * running
+        returns[step] = running
+    return returns
+
+
+def record_trials(model: Any, env: VecEnv, n_trials: int, seed: int | None = None) -> TrialRecord:
+    """
+    Run ``n_trials`` trials on the tasks of ``env`` (one in each of ``n_trials`` new envs like it, stepped together)
+    with the policy's stochastic actions, as it acts when it collects experience, and record them. The weights are
+    not changed. Sampled rather than deterministic actions: on a deterministic env (navigation starts at the origin) the
+    trials of one task would otherwise all be the same trial.
+
+    :param model: an RL² or VariBAD model (a ``RecurrentTrialPolicy`` whose ``forward`` gives the values)
+    :param env: a trial env made by ``make_meta_vec_env``, usually pinned to one task
+    :param n_trials: trials to run
+    :param seed: run on common random numbers (``sb3_meta.common.evaluation.common_random_numbers``): the same trials
+        at every call
+    """
+    if not isinstance(n_trials, int | np.integer) or n_trials < 1:
+        raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
+    policy = model.policy
+    policy.set_training_mode(False)
+    trial_env = make_meta_vec_env(**describe_meta_vec_env(env), n_envs=int(n_trials), seed=seed)
+    low, high = trial_env.action_space.low, trial_env.action_space.high
+    inner_terminals: list[list[np.ndarray]] = [[] for _ in range(n_trials)]
+    rewards: list[list[float]] = [[] for _ in range(n_trials)]
+    values: list[list[float]] = [[] for _ in range(n_trials)]
+    episode_returns: list[list[float]] = [[] for _ in range(n_trials)]
+    with common_random_numbers(trial_env, seed), th.no_grad():
+        obs = trial_env.reset()
+        observations: list[list[np.ndarray]] = [[item] for item in obs]
+        state = policy.initial_state(n_trials)
+        starts = th.ones(n_trials, device=policy.device)
+        running = np.ones(n_trials, dtype=bool)
+        while running.any():
+            actions, value, _, state = policy.forward(
+                th.as_tensor(obs, dtype=th.float32, device=policy.device), state, starts
+            )
+            obs, reward, dones, infos = trial_env.step(np.clip(actions.cpu().numpy(), low, high))
+            for index in np.flatnonzero(running):
+                rewards[index].append(float(reward[index]))
+                values[index].append(float(value[index, 0]))
+                if "inner_terminal_observation" in infos[index]:
+                    inner_terminals[index].append(np.asarray(infos[index]["inner_terminal_observation"]))
+                if dones[index]:
+                    observations[index].append(np.asarray(infos[index]["terminal_observation"]))
+                    episode_returns[index] = list(infos[index]["trial_episode_returns"])
+                    running[index] = False
+                else:
+                    observations[index].append(obs[index])
+            starts = th.as_tensor(dones, dtype=th.float32, device=policy.device)
+    trial_env.close()
+    obs_size = trial_env.observation_space.shape[0]
+    return TrialRecord(
+        [np.array(trial) for trial in observations],
+        [np.array(ends).reshape(len(ends), obs_size) for ends in inner_terminals],
+        [np.array(trial) for trial in rewards],
+        [np.array(trial) for trial in values],
+        np.array(episode_returns),
+    )
 
 
 def meta_env_record(env: VecEnv) -> dict[str, Any] | None:
@@ -65,8 +174,15 @@ class Adaptable(Protocol):
     action_space: spaces.Space
     n_envs: int
 
+    ood_statistic_names: ClassVar[tuple[str, ...]]
+
     @property
     def meta_env(self) -> dict[str, Any] | None: ...
+
+    @property
+    def ood_calibration(self) -> dict[str, Any] | None: ...
+
+    def ood_statistics(self, env: VecEnv, n_trials: int, seed: int | None = None) -> OODStatistics: ...
 
     def set_random_seed(self, seed: int | None = None) -> None: ...
 
@@ -86,10 +202,16 @@ class MetaAlgorithmMixin:
     Mixin for sb3-meta algorithms.
 
     ``adaptation_modes`` are the modes ``adapt_ood`` accepts: those of the algorithm's entry in ``sb3_meta.registry``
-    (every mode, for each algorithm so far; a test holds the two equal).
+    (every mode, for each algorithm so far; a test holds the two equal), and ``"auto"`` (``sb3_meta.adaptation.auto``),
+    which switches from the first to the second of the single-task modes.
+
+    Each algorithm defines its OOD statistics for ``mode="auto"``: ``ood_statistic_names`` and ``ood_statistics(env,
+    n_trials, seed)``, which runs ``n_trials`` interaction trials on the (pinned) task of ``env`` with the weights
+    frozen and returns an ``OODStatistics``.
     """
 
     adaptation_modes: ClassVar[tuple[str, ...]] = ADAPTATION_MODES
+    ood_statistic_names: ClassVar[tuple[str, ...]]
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -98,6 +220,7 @@ class MetaAlgorithmMixin:
         setattr(self, ALGORITHM_KEY, type(self).__name__)
         env = getattr(self, "env", None)
         setattr(self, ENV_KEY, None if env is None else meta_env_record(env))
+        setattr(self, CALIBRATION_KEY, None)
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         # A model made without an env records the first env it trains on.
@@ -109,6 +232,29 @@ class MetaAlgorithmMixin:
     def meta_env(self) -> dict[str, Any] | None:
         """The env this model was meta-trained on (``meta_env_record``), saved with its checkpoint."""
         return getattr(self, ENV_KEY, None)
+
+    @property
+    def ood_calibration(self) -> dict[str, Any] | None:
+        """
+        The calibration of ``mode="auto"``'s detector on held-in tasks (``calibrate_ood``; a JSON-safe record, read
+        by ``sb3_meta.adaptation.auto.OODCalibration.from_dict``), saved with the checkpoint; ``None`` until made.
+        """
+        return getattr(self, CALIBRATION_KEY, None)
+
+    def set_ood_calibration(self, calibration: OODCalibration | None) -> None:
+        """Store a calibration of ``mode="auto"`` (or remove it with ``None``): ``save()`` writes it with the model."""
+        setattr(self, CALIBRATION_KEY, None if calibration is None else calibration.to_dict())
+
+    def calibrate_ood(self, **kwargs: Any) -> OODCalibration:
+        """
+        Calibrate ``mode="auto"``'s OOD detector on held-in tasks of the meta-training split and store it on the model
+        (saved with it); see ``sb3_meta.adaptation.auto.calibrate`` for the arguments (``n_tasks``, ``max_trials``,
+        ``min_trials``, ``false_alarm_rate``, ``seed``).
+        """
+        # Imported here, as adapt_ood: adaptation builds on the algorithms, not the other way round.
+        from sb3_meta.adaptation.auto import calibrate
+
+        return calibrate(self, **kwargs)  # type: ignore[arg-type]
 
     def adapt_ood(
         self,
@@ -130,7 +276,8 @@ class MetaAlgorithmMixin:
 
         :param env: the env to adapt on: a single test task for ``"gradient"``, the test split for ``"cmt"``
             (``None``: built from the checkpoint's env and ``split``, ``task``, ``env_id``)
-        :param mode: ``"in_context"``, ``"gradient"`` or ``"cmt"``
+        :param mode: ``"in_context"``, ``"gradient"``, ``"cmt"`` or ``"auto"`` (in context, switching to gradient
+            adaptation when the detector calibrated by ``calibrate_ood`` finds the task out of distribution)
         :param total_timesteps: the adaptation budget in frames
         :param eval_freq: frames between evaluations (``None``: 20 evaluations over the budget)
         :param n_eval_trials: trials (episodes for MAML) per evaluation

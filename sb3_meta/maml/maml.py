@@ -28,7 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.conjugate_gradient import conjugate_gradient
 from sb3_meta.common.evaluation import Evaluation, common_random_numbers, standard_error
-from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
+from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin, OODStatistics
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
 from sb3_meta.maml.baseline import LinearFeatureBaseline
 from sb3_meta.maml.losses import TaskSamples, inner_update
@@ -96,6 +96,7 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     policy_aliases: ClassVar[dict[str, type[ActorCriticPolicy]]] = {"MlpPolicy": MlpPolicy}
     #: the TRPO problem of a meta-iteration: surrogate, meta-gradient and KL Hessian-vector products
     meta_objective_class: ClassVar[type[MetaObjective]] = MetaObjective
+    ood_statistic_names: ClassVar[tuple[str, ...]] = ("negative_post_adaptation_return",)
     policy: ActorCriticPolicy
 
     def __init__(
@@ -483,6 +484,31 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         value = float(np.mean(np.concatenate(per_task)))
         units = per_task[0] if len(per_task) == 1 else np.array([returns.mean() for returns in per_task])
         return Evaluation(value, np.array([value]), standard_error(units))
+
+    def ood_statistics(self, env: VecEnv, n_trials: int, seed: int | None = None) -> OODStatistics:
+        """
+        MAML's OOD statistic over ``n_trials`` trials on the task ``env`` is pinned to: per trial, its meta-test (the
+        ``num_inner_steps`` inner steps from the current weights, then ``fast_batch_size`` deterministic episodes of
+        the adapted policy), and the negative return of those episodes. A trial's frames count its inner steps'
+        episodes as long as the evaluation's.
+        """
+        if not isinstance(n_trials, int | np.integer) or n_trials < 1:
+            raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
+        rng = np.random.default_rng(seed)
+        task_env = make_meta_vec_env(
+            **describe_meta_vec_env(env), n_envs=self.fast_batch_size, seed=int(rng.integers(2**31))
+        )
+        values, frames = [], []
+        for _ in range(n_trials):
+            with common_random_numbers(task_env, int(rng.integers(2**31))):
+                adapted = self.adapt(task_env, n_steps=self.num_inner_steps)
+                returns, lengths = evaluate_policy(
+                    adapted, task_env, task_env.num_envs, deterministic=True, return_episode_rewards=True
+                )
+            values.append([-float(np.mean(returns))])
+            frames.append((self.num_inner_steps + 1) * int(np.sum(lengths)))
+        task_env.close()
+        return OODStatistics(np.array(values), np.array(frames))
 
     def _inner_step_env(self, env: VecEnv) -> VecEnv:
         """

@@ -4,10 +4,17 @@ from __future__ import annotations
 
 from typing import ClassVar, TypeVar
 
+import numpy as np
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
+from sb3_meta.common.meta_algorithm import (
+    MetaAlgorithmMixin,
+    OODStatistics,
+    discounted_return_to_go,
+    record_trials,
+)
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 from sb3_meta.rl2.policies import MlpRL2Policy, RL2Policy
 
@@ -39,7 +46,25 @@ class RL2(MetaAlgorithmMixin, TrialRecurrentPPO):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpRL2Policy": MlpRL2Policy}
+    ood_statistic_names: ClassVar[tuple[str, ...]] = ("negative_return", "value_error")
     policy: RL2Policy
+
+    def ood_statistics(self, env: VecEnv, n_trials: int, seed: int | None = None) -> OODStatistics:
+        """
+        RL²'s OOD statistics of ``n_trials`` interaction trials on the tasks of ``env`` (``record_trials``): the
+        negative mean episode return, and the value-prediction error, the mean absolute difference between the
+        critic's value and the discounted return-to-go of the trial, in the units the critic learnt (rewards divided
+        by the reward normaliser's deviation, frozen here, and clipped as in training).
+        """
+        record = record_trials(self, env, n_trials, seed)
+        errors = []
+        for rewards, values in zip(record.rewards, record.values, strict=True):
+            if self.reward_scaler is not None:
+                scaler = self.reward_scaler
+                rewards = np.clip(rewards / np.sqrt(scaler.var + scaler.epsilon), -scaler.clip, scaler.clip)
+            errors.append(float(np.abs(values - discounted_return_to_go(rewards, self.gamma)).mean()))
+        statistics = np.stack([-record.episode_returns.mean(axis=1), np.array(errors)], axis=1)
+        return OODStatistics(statistics, np.array([len(rewards) for rewards in record.rewards]))
 
     def learn(
         self: SelfRL2,

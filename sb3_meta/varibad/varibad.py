@@ -27,9 +27,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.buffers import TrialRolloutBuffer
-from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin
+from sb3_meta.common.evaluation import common_random_numbers
+from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin, OODStatistics, record_trials
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
-from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer, TrialBuffer, inner_end_steps
+from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer, TrialBatch, TrialBuffer, inner_end_steps
 from sb3_meta.varibad.decoders import DEFAULT_CHUNK_PAIRS
 from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
 from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
@@ -171,6 +172,7 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpVariBADPolicy": MlpVariBADPolicy}
+    ood_statistic_names: ClassVar[tuple[str, ...]] = ("reward_reconstruction", "posterior_kl")
     policy: VariBADPolicy
 
     def __init__(
@@ -325,6 +327,34 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         for key, log in logs.items():
             self.logger.record(f"vae/{key}", float(np.mean(log)))
         self.logger.record("vae/buffer_trials", len(self.vae_buffer))
+
+    def ood_statistics(self, env: VecEnv, n_trials: int, seed: int | None = None) -> OODStatistics:
+        """
+        VariBAD's belief surprise over ``n_trials`` interaction trials on the tasks of ``env`` (``record_trials``):
+        per trial, the ELBO's reward reconstruction error and the KL between consecutive posteriors (its KL term), as
+        a VAE update computes them (the same ELBO terms and decode steps, subsampled alike), decoded from the
+        posterior means.
+        """
+        record = record_trials(self, env, n_trials, seed)
+        layout, rows = self.policy.layout, []
+        with th.no_grad(), common_random_numbers(None, seed):
+            for observations, terminals in zip(record.observations, record.inner_terminals, strict=True):
+                # As _TrialRecorder: the inner episodes' last observations, if the env gave every one of them.
+                known = len(terminals) == len(inner_end_steps(observations, layout))
+                batch = TrialBatch.from_trial_observations(
+                    [observations], layout, self.device, [terminals if known else None]
+                )
+                elbo_index, decode_index = sample_elbo_indices(batch.lengths, self.elbo_terms, self.decode_steps)
+                noise = th.zeros(batch.obs.shape[0], 1, self.vae.encoder.latent_dim, device=self.device)
+                terms = self.vae.elbo(
+                    batch,
+                    elbo_index=elbo_index,
+                    decode_index=decode_index,
+                    noise=noise,
+                    chunk_pairs=self.elbo_chunk_pairs,
+                )
+                rows.append([terms.reward_reconstruction.item(), terms.kl.item()])
+        return OODStatistics(np.array(rows), np.array([len(rewards) for rewards in record.rewards]))
 
     def learn(
         self: SelfVariBAD,
