@@ -1,0 +1,268 @@
+"""
+Does ``ExplorationReset`` (``sb3_meta.adaptation.exploration``) make gradient adaptation find a sparse reward that it
+misses without it? The paper's failure case: sparse navigation meta-trained on one quarter of the goal circle and
+adapted, by gradient (GA), to goals of the opposite quarter, where the meta-trained policy never walks.
+
+Each algorithm (RL², VariBAD, MAML) is meta-trained on ``--train-split`` with its preset (``zoo_configs/``; VariBAD
+with the 50 x 50 ELBO of ``studies/navigation-quick.yml``) and its best checkpoint is kept under ``--out``. On each
+of ``--tasks`` goals of ``--test-split`` it is then adapted with GA for ``--adapt-frames`` frames twice, without and
+with the option, and an expert (``train_baseline("expert", ...)``: the same algorithm from scratch on that goal, the
+same budget) gives the consistency score's baseline. With the option: the policy's log-std reset to its initial value
+for every algorithm, and for RL² and VariBAD the entropy coefficient raised to ``--ent-coef`` for the first
+``--warmup-frames`` frames (MAML's inner step has no entropy term).
+
+The table gives, per algorithm and arm:
+
+- ``reached (training)``: the fraction of goals on which the adapting agent got any positive reward in a training
+  step of the adaptation (the sparse reward is positive only within the goal's radius: it reached the goal);
+- ``reached (evaluation)``: the fraction on which any evaluation of the adaptation curve (deterministic actions)
+  had a positive return;
+- ``score``: the mean consistency score over goals (``sb3_meta.consistency.metrics.consistency_score``), over the
+  goals whose expert learnt something (the others' score is undefined: ``n/a`` counts them);
+- ``std``: the policy's mean action standard deviation at the start of the adaptation.
+
+Every result is written under ``--out`` as it finishes (checkpoints, adaptations, experts): a rerun reads them back.
+One torch thread.
+
+    python benchmarks/exploration.py --out runs/exploration
+    python benchmarks/exploration.py --out runs/exploration --algorithms rl2 --tasks 5 --adapt-frames 4e5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood, init_return, train_baseline
+from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
+from sb3_meta.adaptation.exploration import ExplorationReset
+from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.consistency.metrics import consistency_score
+from sb3_meta.consistency.zoo import algorithm_class, load_zoo_hyperparams, make_env, make_model
+from sb3_meta.envs import make_meta_vec_env
+
+ZOO_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
+ENV_ID = "sb3_meta/SparsePointNav-v0"
+ALGORITHMS = ("rl2", "varibad", "maml")
+#: Changes to the presets: VariBAD's ELBO of 50 terms of 50 decoded steps, 3 to 4 times faster than the full one
+#: (``studies/navigation-quick.yml``).
+OVERRIDES: dict[str, dict[str, Any]] = {"varibad": {"elbo_terms": 50, "decode_steps": 50}}
+#: Meta-training frames: what fits the benchmark in about an hour of a shared core (the paper's: 2e7 each).
+DEFAULT_META_FRAMES = {"rl2": 400_000, "varibad": 300_000, "maml": 400_000}
+#: Display names.
+NAMES = {"rl2": "RL²", "varibad": "VariBAD", "maml": "MAML"}
+
+
+class RewardSeen(BaseCallback):
+    """
+    Whether any training step of the run got a positive reward (on sparse navigation: the agent reached the goal).
+
+    It reads the step's rewards as the training loops expose them to callbacks, before any scaling: ``rewards`` in
+    SB3's (and ``TrialRecurrentPPO``'s) ``collect_rollouts``, ``reward`` in MAML's episode collection.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen = False
+
+    def _on_step(self) -> bool:
+        rewards = self.locals["rewards"] if "rewards" in self.locals else self.locals["reward"]
+        self.seen = self.seen or bool(np.any(np.asarray(rewards) > 0))
+        return True
+
+
+class StartStd(BaseCallback):
+    """The policy's mean action standard deviation when training starts (after the callbacks before it acted)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.value = float("nan")
+
+    def _on_training_start(self) -> None:
+        self.value = float(self.model.policy.log_std.detach().exp().mean())
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def hyperparams(algorithm: str) -> dict[str, Any]:
+    """The algorithm's preset for sparse navigation, with ``OVERRIDES``."""
+    entry = load_zoo_hyperparams(ZOO_DIR / f"{algorithm}.yml", ENV_ID)
+    return {**entry, **OVERRIDES.get(algorithm, {})}
+
+
+def meta_trained(algorithm: str, args: argparse.Namespace) -> Path:
+    """Meta-train ``algorithm`` on the train split (unless its checkpoint exists) and return the best checkpoint."""
+    checkpoint = args.out / f"{algorithm}-{args.train_split}-{args.meta_frames[algorithm]:.0e}-seed{args.seed}.zip"
+    if checkpoint.exists():
+        return checkpoint
+    entry = hyperparams(algorithm)
+    started = time.perf_counter()
+    env = make_env(entry, ENV_ID, args.train_split, args.seed)
+    eval_env = make_env(entry, ENV_ID, args.train_split, args.seed + EVAL_SEED_OFFSET)
+    model = make_model(algorithm, entry, env, args.seed)
+    folder = args.out / f".train-{algorithm}"
+    frames = int(args.meta_frames[algorithm])
+    callback = BestModelCallback(
+        eval_env, max(1, frames // 5), folder, n_eval_trials=args.eval_trials, eval_seed=args.seed + EVAL_SEED_OFFSET
+    )
+    model.learn(frames, callback=callback)
+    (folder / "best_model.zip").replace(checkpoint)
+    print(
+        f"{NAMES[algorithm]} meta-trained on {args.train_split}: {frames} frames in {time.perf_counter() - started:.0f}"
+        f" s, best return {callback.best_return:.2f} at {callback.best_frame} (untrained {callback.returns[0]:.2f})",
+        flush=True,
+    )
+    return checkpoint
+
+
+def test_tasks(args: argparse.Namespace) -> list[np.ndarray]:
+    """``--tasks`` goals drawn from the test split with the run's seed."""
+    task_space = make_meta_vec_env(ENV_ID, split=args.test_split).get_attr("task_space", indices=[0])[0]
+    rng = np.random.default_rng(args.seed)
+    return [task_space.sample(rng) for _ in range(args.tasks)]
+
+
+def exploration_reset(algorithm: str, args: argparse.Namespace) -> ExplorationReset:
+    """The option as measured: the log-std reset, and the entropy warm-up where the algorithm has an entropy term."""
+    if algorithm == "maml":
+        return ExplorationReset()
+    return ExplorationReset(ent_coef=args.ent_coef, warmup_timesteps=int(args.warmup_frames))
+
+
+def run(algorithm: str, arm: str, task: np.ndarray, index: int, checkpoint: Path, args: argparse.Namespace) -> dict:
+    """
+    One run on one goal, cached under ``--out``: ``arm`` is ``"expert"``, ``"ga"`` (GA without the option) or
+    ``"ga+reset"`` (with it).
+    """
+    path = args.out / f"{algorithm}-{arm}-task{index}-{args.adapt_frames:.0e}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    entry = hyperparams(algorithm)
+    seed = args.seed + index
+    env = make_env(entry, ENV_ID, args.test_split, seed, task=task)
+    options = {"eval_freq": max(1, int(args.adapt_frames) // args.evaluations), "n_eval_trials": args.eval_trials}
+    reward_seen, std_start = RewardSeen(), StartStd()
+    started = time.perf_counter()
+    if arm == "expert":
+        model = make_model(algorithm, entry, env, seed)
+        callbacks: list[BaseCallback] = [std_start, reward_seen]
+    else:
+        model = algorithm_class(algorithm).load(checkpoint, env=env)
+        callbacks = (
+            [std_start, reward_seen] if arm == "ga" else [exploration_reset(algorithm, args), std_start, reward_seen]
+        )
+    std_before = float(model.policy.log_std.detach().exp().mean())
+    if arm == "expert":
+        result = train_baseline("expert", model, env, int(args.adapt_frames), callback=callbacks, seed=seed, **options)
+    else:
+        result = adapt_ood(model, env, "gradient", int(args.adapt_frames), callback=callbacks, seed=seed, **options)
+    record = {
+        "result": result.to_dict(),
+        "reached_training": reward_seen.seen,
+        "reached_evaluation": any(value > 0 for point in result.episode_returns for value in point),
+        "std_before": std_before,
+        "std_start": std_start.value,
+        "wall_s": time.perf_counter() - started,
+    }
+    write_json_atomic(path, record)
+    print(
+        f"{NAMES[algorithm]:8s} {arm:9s} task {index} {np.round(task, 2)}: final {result.final_return:.2f}, reached "
+        f"{record['reached_training']}/{record['reached_evaluation']}, {record['wall_s']:.0f} s",
+        flush=True,
+    )
+    return record
+
+
+ARM_LABELS = {"expert": "expert (from scratch)", "ga": "GA", "ga+reset": "GA + ExplorationReset"}
+
+
+def table(records: dict[tuple[str, str, int], dict], args: argparse.Namespace) -> str:
+    """The markdown table of the measurements: one row per algorithm and arm, means over the goals."""
+    lines = [
+        f"Sparse navigation, meta-trained on {args.train_split}, GA on {args.tasks} goals of {args.test_split}, "
+        f"{args.adapt_frames:.0e} frames:",
+        "",
+        "| algorithm | adaptation | std at start | reached (training) | reached (evaluation) | final return | "
+        "score | score n/a |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for algorithm in args.algorithms:
+        experts = [AdaptationResult.from_dict(records[(algorithm, "expert", i)]["result"]) for i in range(args.tasks)]
+        for arm in ARM_LABELS:
+            runs = [records[(algorithm, arm, index)] for index in range(args.tasks)]
+            scores = [
+                consistency_score(AdaptationResult.from_dict(run["result"]).curve, expert.curve, init_return(expert))
+                for run, expert in zip(runs, experts, strict=True)
+            ]
+            defined = [score for score in scores if not np.isnan(score)]
+            cells = [
+                NAMES[algorithm],
+                ARM_LABELS[arm],
+                f"{np.mean([run['std_start'] for run in runs]):.2f}",
+                f"{np.mean([run['reached_training'] for run in runs]):.2f}",
+                f"{np.mean([run['reached_evaluation'] for run in runs]):.2f}",
+                f"{np.mean([run['result']['curve']['returns'][-1] for run in runs]):.2f}",
+                f"{np.mean(defined):.2f}" if defined else "n/a",
+                str(len(scores) - len(defined)),
+            ]
+            lines.append(f"| {' | '.join(cells)} |")
+    return "\n".join(lines)
+
+
+def parse_args() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--out", type=Path, required=True, help="folder of the checkpoints and results (cache)")
+    parser.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
+    parser.add_argument("--train-split", default="right", help="the meta-training quarter")
+    parser.add_argument("--test-split", default="left", help="the test quarter (the opposite one by default)")
+    parser.add_argument(
+        "--meta-frames",
+        nargs="+",
+        default=[],
+        metavar="ALGO=FRAMES",
+        help=f"meta-training frames, per algorithm (default: {DEFAULT_META_FRAMES})",
+    )
+    parser.add_argument("--adapt-frames", type=float, default=1e5, help="frames of each adaptation and expert")
+    parser.add_argument("--tasks", type=int, default=3, help="test goals")
+    parser.add_argument("--evaluations", type=int, default=5, help="evaluations along each adaptation curve")
+    parser.add_argument("--eval-trials", type=int, default=5, help="trials (MAML: episodes) per evaluation")
+    parser.add_argument("--ent-coef", type=float, default=0.01, help="entropy coefficient of the warm-up")
+    parser.add_argument("--warmup-frames", type=float, default=5e4, help="frames of the entropy warm-up")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    frames = dict(DEFAULT_META_FRAMES)
+    for item in args.meta_frames:
+        algorithm, _, value = item.partition("=")
+        if algorithm not in ALGORITHMS or not value:
+            parser.error(f"--meta-frames takes ALGO=FRAMES with ALGO one of {', '.join(ALGORITHMS)}, got {item!r}")
+        frames[algorithm] = int(float(value))
+    args.meta_frames = frames
+    return args
+
+
+def main() -> None:
+    th.set_num_threads(1)
+    args = parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    tasks = test_tasks(args)
+    records = {}
+    for algorithm in args.algorithms:
+        checkpoint = meta_trained(algorithm, args)
+        for index, task in enumerate(tasks):
+            for arm in ("expert", "ga", "ga+reset"):
+                records[(algorithm, arm, index)] = run(algorithm, arm, task, index, checkpoint, args)
+    print(table(records, args))
+
+
+if __name__ == "__main__":
+    main()
