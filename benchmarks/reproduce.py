@@ -193,6 +193,7 @@ def expert_return(
     if path.exists():
         return json.loads(path.read_text())
     import gymnasium as gym
+    import torch as th
 
     from sb3_meta.adaptation import train_baseline
     from sb3_meta.common.curves import write_json_atomic
@@ -201,6 +202,7 @@ def expert_return(
 
     from sb3_meta.envs.tasks import DiscreteChoice
 
+    th.set_num_threads(1)
     space = gym.make(env_id, split=split).unwrapped.task_space
     rng = np.random.default_rng(seed + 40_000)
     # A finite split (running directions) gets one expert per task: draws could repeat one and miss the other.
