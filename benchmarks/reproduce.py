@@ -199,7 +199,6 @@ def expert_return(
     from sb3_meta.common.curves import write_json_atomic
     from sb3_meta.consistency.metrics import peak_return
     from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
-
     from sb3_meta.envs.tasks import DiscreteChoice
 
     th.set_num_threads(1)
