@@ -263,13 +263,11 @@ def _adapt_auto(
     eval_seed: int,
 ) -> AdaptationResult:
     """
-    ``mode="auto"``: the in-context phase (``sb3_meta.adaptation.auto.detect``), then, if the test switched and budget
-    is left, gradient adaptation for the rest of the budget, its curve shifted to start at the switch. Without a switch
-    the curve is the in-context one, flat over the budget.
+    ``mode="auto"``: the in-context phase (``sb3_meta.adaptation.auto.detect``, its trials seeded apart: common random
+    numbers), then, if the test switched and budget is left, gradient adaptation for the rest of the budget, its curve
+    shifted to start at the switch. Without a switch the curve is the in-context one, flat over the budget.
     """
     started = time.perf_counter()
-    if seed is not None:
-        model.set_random_seed(seed)
     detection = detect(model, env, seed=seed)
     calibration = calibration_of(model)
     value, per_episode, stderr = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
@@ -280,7 +278,10 @@ def _adapt_auto(
         curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
         episode_returns, frames_used = [in_context, in_context], min(detection.frames, int(total_timesteps))
     else:
+        # Seeded as gradient mode is: from the switch on, the run is gradient mode's on a budget shorter by the switch.
         model.prepare_adaptation(env, "gradient")
+        if seed is not None:
+            model.set_random_seed(seed)
         adapter = AdaptationCallback(eval_env, eval_freq, n_eval_trials, meta_test=False, eval_seed=eval_seed)
         callbacks = [adapter, *(callback if isinstance(callback, list) else [callback] if callback else [])]
         model.adaptation_learn(remaining, callbacks, progress_bar, "gradient")
