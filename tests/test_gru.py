@@ -82,7 +82,7 @@ def test_without_autograd_runs_nn_gru(monkeypatch):
     inputs = th.randn(2, 6, 5)
     with th.no_grad():
         expected = reference(inputs)[0]
-        monkeypatch.setattr("sb3_meta.common.gru._GRURecurrence.apply", None)  # the fast path would fail
+        monkeypatch.setattr("sb3_meta.common.gru._GRULayer.apply", None)  # the fast path would fail
         th.testing.assert_close(fast(inputs)[0], expected)
 
 
@@ -94,3 +94,59 @@ def test_bad_state_shape_is_rejected():
 
 def test_make_rnn_builds_the_fast_gru():
     assert isinstance(make_rnn("gru", 5, 7), GRU)
+
+
+@pytest.mark.parametrize(
+    ("steps", "batch", "input_size", "hidden_size"), [(1, 1, 3, 4), (2, 5, 1, 3), (17, 2, 6, 9), (40, 15, 4, 16)]
+)
+def test_matches_nn_gru_over_shapes(steps, batch, input_size, hidden_size):
+    th.manual_seed(3)
+    reference = nn.GRU(input_size, hidden_size).double()
+    fast = GRU(input_size, hidden_size).double()
+    fast.load_state_dict(reference.state_dict())
+    inputs = th.randn(steps, batch, input_size, dtype=th.float64, requires_grad=True)
+    h0 = th.randn(1, batch, hidden_size, dtype=th.float64, requires_grad=True)
+    weights = (th.randn(steps, batch, hidden_size, dtype=th.float64), th.randn(1, batch, hidden_size, dtype=th.float64))
+    for result, expected in zip(
+        _outputs_and_gradients(fast, inputs, h0, weights),
+        _outputs_and_gradients(reference, inputs, h0, weights),
+        strict=True,
+    ):
+        th.testing.assert_close(result, expected)
+
+
+def test_state_resets_between_segments_match_nn_gru():
+    # A sequence cut at trial boundaries, each segment starting from a zero state (a reset) or from the state the
+    # segment before it ended in: the gradient flows through the carried states and stops at the resets.
+    reference, fast = _pair(1, False)
+    inputs = th.randn(12, 3, 5, dtype=th.float64, requires_grad=True)
+    segments = [(0, 4, True), (4, 5, False), (5, 9, True), (9, 12, False)]  # (start, stop, reset before it)
+    weights = th.randn(12, 3, 7, dtype=th.float64)
+
+    def gradients(rnn: nn.GRU) -> tuple[th.Tensor, ...]:
+        state, outputs = None, []
+        for start, stop, reset in segments:
+            output, state = rnn(inputs[start:stop], None if reset else state)
+            outputs.append(output)
+        loss = (th.cat(outputs) * weights).sum() + state.sum()
+        return th.cat(outputs), *th.autograd.grad(loss, [inputs, *rnn.parameters()])
+
+    for result, expected in zip(gradients(fast), gradients(reference), strict=True):
+        th.testing.assert_close(result, expected)
+
+
+@pytest.mark.parametrize("trainable", [("input",), ("weights",), ("h0", "weights")])
+def test_gradients_of_some_leaves_only(trainable):
+    # The fast path computes only the gradients autograd asks for; they equal nn.GRU's.
+    reference, fast = _pair(1, True)
+    inputs = th.randn(2, 6, 5, dtype=th.float64, requires_grad="input" in trainable)
+    h0 = th.randn(1, 2, 7, dtype=th.float64, requires_grad="h0" in trainable)
+    results = []
+    for rnn in (fast, reference):
+        rnn.requires_grad_("weights" in trainable)
+        leaves = [*([inputs] if "input" in trainable else []), *([h0] if "h0" in trainable else [])]
+        leaves += list(rnn.parameters()) if "weights" in trainable else []
+        output, h_n = rnn(inputs, h0)
+        results.append(th.autograd.grad(output.pow(2).sum() + h_n.sum(), leaves))
+    for result, expected in zip(*results, strict=True):
+        th.testing.assert_close(result, expected)

@@ -4,14 +4,18 @@ A GRU whose training is fast on CPU, with ``nn.GRU``'s parameters and arithmetic
 On CPU, PyTorch trains ``nn.GRU`` through autograd on the cell's operations at every step: the backward pass
 accumulates the recurrent weight gradient by one small matrix product per step and runs about twenty autograd nodes per
 step. ``GRU`` computes the same function as ``nn.GRU`` (PyTorch's gate equations, the reset gate applied to
-``W_hn h + b_hn``) with the recurrence in one ``torch.autograd.Function``:
+``W_hn h + b_hn``) with each layer in one ``torch.autograd.Function``:
 
-- the input projections of all steps are one matrix product (through ordinary autograd, so their gradients are one
-  matrix product each too);
+- the input projections of all steps are one matrix product, written with both biases into the workspace of the
+  gates that the loop then completes in place;
 - forward loops over time with one ``h @ W_hh^T`` product and four element-wise operations per step, keeping the gates;
 - backward first computes, for all steps at once, the local derivatives that do not depend on the incoming gradient,
-  then loops back over time with one element-wise product and one matrix product per step, and finally computes the
-  recurrent weight and bias gradients as one matrix product and one sum over all steps.
+  then loops back over time with one element-wise product (in place on those derivatives) and one matrix product per
+  step, and finally computes the gradients of the input, the weights and the biases as one matrix product or one sum
+  over all steps each.
+
+The workspaces are few (the gates in forward, the local derivatives in backward): on CPU, each workspace of several MiB
+is page-faulted in again at every call, the allocator having returned it to the system.
 
 The backward pass is not itself differentiable (no second-order gradients through the recurrence).
 
@@ -30,39 +34,51 @@ from torch.nn import functional as F
 from torch.nn.utils.rnn import PackedSequence
 
 
-class _GRURecurrence(th.autograd.Function):
+class _GRULayer(th.autograd.Function):
     """
-    The recurrence of one GRU layer, given the input projections of every step.
+    One GRU layer over a sequence: ``outputs[t] = (1 - z) * n + z * h`` with ``h = outputs[t - 1]`` (``h0`` at
+    ``t = 0``), ``gi = x[t] @ W_ih^T + b_ih``, ``gh = h @ W_hh^T + b_hh``, ``(r, z) = sigmoid(gi_rz + gh_rz)`` and
+    ``n = tanh(gi_n + r * gh_n)``, as ``nn.GRU`` computes it.
 
-    ``outputs[t] = (1 - z) * n + z * h`` with ``h = outputs[t - 1]`` (``h0`` at ``t = 0``), ``gh = h @ W_hh^T + b_hh``,
-    ``(r, z) = sigmoid(gi[t, :, :2H] + gh[:, :2H])`` and ``n = tanh(gi[t, :, 2H:] + r * gh[:, 2H:])``.
+    The gates of every step live in one ``(T, N, 4H)`` workspace ``[gi_n, gi_r + gh_r, gi_z + gh_z, gh_n]``: the
+    input projections of all steps (and both biases) are one matrix product into its first three quarters (``W_ih``'s
+    rows taken in the order n, r, z), and each step adds ``h @ W_hh^T`` in place to its last three quarters. In
+    backward, the gradients of every step are laid out ``[gi_n, r, z, gh_n, h]`` likewise, so that the gradient of
+    ``gi`` and the operand of each step's product are views, with no copy.
     """
 
     @staticmethod
     def forward(  # type: ignore[override]
         ctx,
-        input_gates: th.Tensor,  # (T, N, 3H): x @ W_ih^T + b_ih
+        features: th.Tensor,  # (T, N, I)
         h0: th.Tensor,  # (N, H)
+        weight_ih: th.Tensor,  # (3H, I)
         weight_hh: th.Tensor,  # (3H, H)
+        bias_ih: th.Tensor,  # (3H,)
         bias_hh: th.Tensor,  # (3H,)
     ) -> th.Tensor:
-        n_steps, batch, three_hidden = input_gates.shape
-        hidden_size = three_hidden // 3
-        # Each step adds h @ W_hh^T in place to [gi_r + b_hr, gi_z + b_hz, b_hn], prepared for all steps at once, which
-        # leaves the pre-activations of r and z and the whole of gh_n (kept for backward): one operation fewer per step.
-        preactivations = th.empty_like(input_gates)
-        gates_rz = slice(0, 2 * hidden_size)
-        th.add(input_gates[..., gates_rz], bias_hh[gates_rz], out=preactivations[..., gates_rz])
-        preactivations[..., 2 * hidden_size :] = bias_hh[2 * hidden_size :]
-        reset_update = input_gates.new_empty(n_steps, batch, 2 * hidden_size)  # (r, z) of every step
-        candidates = input_gates.new_empty(n_steps, batch, hidden_size)  # n of every step
-        outputs = input_gates.new_empty(n_steps, batch, hidden_size)
+        n_steps, batch, _ = features.shape
+        hidden_size = h0.shape[-1]
+        gate_n, gates_rz = slice(2 * hidden_size, None), slice(None, 2 * hidden_size)
+        gates = features.new_empty(n_steps, batch, 4 * hidden_size)
+        weight_nrz = th.cat([weight_ih[gate_n], weight_ih[gates_rz]])
+        bias_nrz = th.cat([bias_ih[gate_n], bias_ih[gates_rz] + bias_hh[gates_rz]])
+        th.addmm(
+            bias_nrz,
+            features.reshape(n_steps * batch, -1),
+            weight_nrz.t(),
+            out=gates.view(n_steps * batch, -1)[:, : 3 * hidden_size],
+        )
+        gates[..., 3 * hidden_size :] = bias_hh[gate_n]
+        reset_update = features.new_empty(n_steps, batch, 2 * hidden_size)  # (r, z) of every step
+        candidates = features.new_empty(n_steps, batch, hidden_size)  # n of every step
+        outputs = features.new_empty(n_steps, batch, hidden_size)
         # Views of every step made once: indexing or slicing inside the loop would cost about as much as an operation.
         steps = zip(
-            input_gates[..., 2 * hidden_size :].unbind(0),
-            preactivations.unbind(0),
-            preactivations[..., gates_rz].unbind(0),
-            preactivations[..., 2 * hidden_size :].unbind(0),
+            gates[..., :hidden_size].unbind(0),
+            gates[..., hidden_size:].unbind(0),
+            gates[..., hidden_size : 3 * hidden_size].unbind(0),
+            gates[..., 3 * hidden_size :].unbind(0),
             reset_update.unbind(0),
             reset_update[..., :hidden_size].unbind(0),
             reset_update[..., hidden_size:].unbind(0),
@@ -77,71 +93,75 @@ class _GRURecurrence(th.autograd.Function):
             th.sigmoid(preactivation_rz, out=rz)
             th.addcmul(gi_n, reset, hidden_n, out=candidate).tanh_()
             hidden = th.lerp(candidate, hidden, update, out=output)
-        ctx.save_for_backward(h0, weight_hh, preactivations, reset_update, candidates, outputs)
+        ctx.save_for_backward(features, h0, weight_nrz, weight_hh, gates, reset_update, candidates, outputs)
         return outputs
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_outputs: th.Tensor):  # type: ignore[override]
-        h0, weight_hh, preactivations, reset_update, candidates, outputs = ctx.saved_tensors
+        features, h0, weight_nrz, weight_hh, gates, reset_update, candidates, outputs = ctx.saved_tensors
         n_steps, batch, hidden_size = outputs.shape
         reset, update = reset_update[..., :hidden_size], reset_update[..., hidden_size:]
-        # The derivatives of a step's output by its gh, gate by gate, and by the state it starts from (z, the direct
-        # path), as factors of the output's gradient: none depends on that gradient, so they are computed for all
-        # steps at once (in place, a memory pass each) and the loop below only multiplies.
-        factors = outputs.new_empty(n_steps, batch, 4, hidden_size)
-        by_reset, by_update, by_candidate, by_state = factors.unbind(2)  # each (T, N, H)
-        by_state.copy_(update)
-        d_candidate = th.addcmul(outputs.new_ones(()), candidates, candidates, value=-1.0)  # 1 - n^2
-        d_candidate.addcmul_(d_candidate, update, value=-1.0)  # (1 - z)(1 - n^2): d output / d n's pre-activation
-        th.mul(d_candidate, reset, out=by_candidate)
-        th.mul(by_candidate, preactivations[..., 2 * hidden_size :], out=by_reset)
-        by_reset.addcmul_(by_reset, reset, value=-1.0)  # (1 - z)(1 - n^2) r (1 - r) gh_n
+        # The derivatives of a step's output by the pre-activations of its gates and by the state it starts from, as
+        # factors of the output's gradient, in the order [gi_n, r, z, gh_n, h]: none depends on that gradient, so they
+        # are computed for all steps at once (a memory pass each, with torch's fused activation derivatives) and the
+        # loop below only multiplies.
+        factors = outputs.new_empty(n_steps, batch, 5, hidden_size)
+        by_input_n, by_reset, by_update, by_hidden_n, by_state = factors.unbind(2)  # each (T, N, H)
+        th.sub(outputs.new_ones(()), update, out=by_input_n)
+        th.ops.aten.tanh_backward(by_input_n, candidates, grad_input=by_input_n)  # (1 - z)(1 - n^2)
+        th.mul(by_input_n, reset, out=by_hidden_n)
+        th.mul(by_input_n, gates[..., 3 * hidden_size :], out=by_reset)
+        th.ops.aten.sigmoid_backward(by_reset, reset, grad_input=by_reset)  # (1 - z)(1 - n^2) gh_n r (1 - r)
         th.sub(outputs[:-1], candidates[1:], out=by_update[1:])
         th.sub(h0, candidates[0], out=by_update[0])
-        by_update.mul_(update)
-        by_update.addcmul_(by_update, update, value=-1.0)  # (h - n) z (1 - z)
+        th.ops.aten.sigmoid_backward(by_update, update, grad_input=by_update)  # (h - n) z (1 - z)
+        by_state.copy_(update)
         # [dgh_t, dh_t * z_t] @ [W_hh; I] is the gradient of the state a step starts from: one product per step.
         weight_and_identity = th.cat([weight_hh, th.eye(hidden_size, dtype=weight_hh.dtype, device=weight_hh.device)])
         grad_outputs = grad_outputs.contiguous()
         grad_hidden = th.empty_like(outputs)  # the total gradient of each step's output
         grad_hidden[-1] = grad_outputs[-1]
-        products = th.empty_like(factors)  # (dgh_t by gate, dh_t * z_t) of every step
-        flat_products = products.view(n_steps, batch, 4 * hidden_size).unbind(0)
+        # Each step multiplies its factors by its output's gradient in place, which leaves the gradients of its gates
+        # and (times z) of its state, (dgi_n, dr, dz, dgh_n, dh * z): no second workspace of that size to allocate.
+        products = factors
+        grad_recurrent = products[:, :, 1:].flatten(2)  # (T, N, 4H) views, rows 5H apart
         # Step t writes products[t] from grad_hidden[t], then grad_hidden[t - 1] from grad_outputs[t - 1]; as in
         # forward, the views of every step are made once.
         steps = zip(
             grad_hidden.unsqueeze(2).unbind(0)[:0:-1],
-            factors.unbind(0)[:0:-1],
             products.unbind(0)[:0:-1],
-            flat_products[:0:-1],
+            grad_recurrent.unbind(0)[:0:-1],
             grad_outputs.unbind(0)[-2::-1],
             grad_hidden.unbind(0)[-2::-1],
             strict=True,
         )
-        for grad, factor, product, flat_product, grad_output_before, grad_before in steps:
-            th.mul(grad, factor, out=product)
-            th.addmm(grad_output_before, flat_product, weight_and_identity, out=grad_before)
-        th.mul(grad_hidden[0].unsqueeze(1), factors[0], out=products[0])
-        grad_hidden_gates = products.view(n_steps * batch, 4 * hidden_size)[:, : 3 * hidden_size]  # a (T N, 3H) view
-        grad_input_gates = grad_h0 = grad_weight = grad_bias = None
+        for grad, product, recurrent, grad_output_before, grad_before in steps:
+            product.mul_(grad)
+            th.addmm(grad_output_before, recurrent, weight_and_identity, out=grad_before)
+        products[0].mul_(grad_hidden[0].unsqueeze(1))
+        flat = products.view(n_steps * batch, 5 * hidden_size)
+        grad_hidden_gates = flat[:, hidden_size : 4 * hidden_size]  # (T N, 3H) views: dgh in W_hh's order r, z, n
+        grad_input_gates = flat[:, : 3 * hidden_size]  # and dgi in the order n, r, z
+        grad_features = grad_h0 = grad_weight_ih = grad_weight_hh = grad_bias_ih = grad_bias_hh = None
         if ctx.needs_input_grad[0]:
-            # gi enters r and z as gh does, and n without the reset gate.
-            grad_input_gates = outputs.new_empty(n_steps, batch, 3 * hidden_size)
-            grad_input_gates[..., : 2 * hidden_size] = products[:, :, :2].reshape(n_steps, batch, 2 * hidden_size)
-            th.mul(grad_hidden, d_candidate, out=grad_input_gates[..., 2 * hidden_size :])
+            grad_features = (grad_input_gates @ weight_nrz).view_as(features)
         if ctx.needs_input_grad[1]:
-            grad_h0 = flat_products[0] @ weight_and_identity
+            grad_h0 = grad_recurrent[0] @ weight_and_identity
         if ctx.needs_input_grad[2]:
+            grad_nrz = grad_input_gates.t() @ features.reshape(n_steps * batch, -1)
+            grad_weight_ih = th.cat([grad_nrz[hidden_size:], grad_nrz[:hidden_size]])
+        if ctx.needs_input_grad[3]:
             # dW_hh = sum_t dgh_t^T h_{t-1}, with h_{-1} = h0: the first step's part apart, so that no copy is needed.
-            grad_weight = th.addmm(
+            grad_weight_hh = th.addmm(
                 grad_hidden_gates[:batch].t() @ h0,
                 grad_hidden_gates[batch:].t(),
                 outputs[:-1].reshape(-1, hidden_size),
             )
-        if ctx.needs_input_grad[3]:
-            grad_bias = grad_hidden_gates.sum(dim=0)
-        return grad_input_gates, grad_h0, grad_weight, grad_bias
+        if ctx.needs_input_grad[4] or ctx.needs_input_grad[5]:
+            grad_bias_hh = grad_hidden_gates.sum(dim=0)
+            grad_bias_ih = th.cat([grad_bias_hh[: 2 * hidden_size], grad_input_gates[:, :hidden_size].sum(dim=0)])
+        return grad_features, grad_h0, grad_weight_ih, grad_weight_hh, grad_bias_ih, grad_bias_hh
 
 
 class GRU(nn.GRU):
@@ -182,9 +202,7 @@ class GRU(nn.GRU):
             weight_ih, weight_hh, bias_ih, bias_hh = (
                 getattr(self, f"{name}_l{layer}") for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
             )
-            n_steps = features.shape[0]
-            input_gates = th.addmm(bias_ih, features.reshape(n_steps * batch, -1), weight_ih.t())
-            features = _GRURecurrence.apply(input_gates.view(n_steps, batch, -1), hx[layer], weight_hh, bias_hh)
+            features = _GRULayer.apply(features, hx[layer], weight_ih, weight_hh, bias_ih, bias_hh)
             finals.append(features[-1])
         output = features.transpose(0, 1) if self.batch_first else features
         return output, th.stack(finals)
