@@ -14,7 +14,9 @@ that a change is measured against the code before it; ``x baseline`` is the rati
 baseline row of the same ELBO and threads. ``--nn-gru`` adds rows whose encoder runs torch's ``nn.GRU`` (the same
 weights) instead of sb3_meta's ``GRU``. Each row first learns one update untimed (start-up), then the rows of a
 thread count take turns for ``--rounds`` timed updates, one process working at a time, so that a varying load on a
-shared machine hits them alike: quote the ratios of rows of one run, not absolute figures across runs.
+shared machine hits them alike: quote the ratios of rows of one run, not absolute figures across runs. Frames per CPU
+second (the worker process's CPU time, all its threads) vary less than wall-clock rates where other jobs take turns on
+the cores.
 
 ``--profile ELBO`` runs that row of this checkout alone (the first of ``--threads``) under cProfile instead and prints
 the functions that took the most time, with the time spent inside them and below.
@@ -116,10 +118,15 @@ def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
     for line in sys.stdin:
         if line.strip() != "update":
             break
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
-        seconds = time.perf_counter() - start
-        report = {"seconds": seconds, "timings": dict(model.timings), "n_vae_updates": model.n_vae_updates}
+        seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
+        report = {
+            "seconds": seconds,
+            "cpu_seconds": cpu_seconds,
+            "timings": dict(model.timings),
+            "n_vae_updates": model.n_vae_updates,
+        }
         print(json.dumps(report), flush=True)
         model.timings.clear()
         model.n_vae_updates = 0
@@ -155,13 +162,17 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
     """
     Time one update of every row of a thread count in turn, ``rounds`` times, each row in its own process.
 
-    :return: per row, the sums of its timed updates: wall seconds, time per phase, VAE updates, and its package
+    :return: per row, the sums of its timed updates: wall seconds, CPU seconds of its process, time per phase, VAE
+        updates, and its package
     """
     results: dict[Row, dict] = {}
     for threads in dict.fromkeys(row.threads for row in rows):
         workers = {row: start_worker(row, device, baseline_folder) for row in rows if row.threads == threads}
         try:
-            totals = {row: {"seconds": 0.0, "timings": defaultdict(float), "n_vae_updates": 0} for row in workers}
+            totals = {
+                row: {"seconds": 0.0, "cpu_seconds": 0.0, "timings": defaultdict(float), "n_vae_updates": 0}
+                for row in workers
+            }
             for row, process in workers.items():
                 totals[row]["package"] = read_answer(process)["package"]
             for _ in range(rounds):
@@ -170,6 +181,7 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
                     process.stdin.flush()
                     answer = read_answer(process)
                     totals[row]["seconds"] += answer["seconds"]
+                    totals[row]["cpu_seconds"] += answer["cpu_seconds"]
                     totals[row]["n_vae_updates"] += answer["n_vae_updates"]
                     for phase, seconds in answer["timings"].items():
                         totals[row]["timings"][phase] += seconds
@@ -186,19 +198,21 @@ def print_table(results: dict[Row, dict], rounds: int) -> None:
     for row, total in results.items():
         print(f"- {row.code}: sb3_meta from {total['package']}")
     print(
-        "| code | ELBO | encoder GRU | torch threads | frames/s | x baseline | s / VAE update "
-        "| collection | PPO update | VAE updates |"
+        "| code | ELBO | encoder GRU | torch threads | frames/s | x baseline | frames / CPU s | x baseline (CPU) "
+        "| s / VAE update | collection | PPO update | VAE updates |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     fps = {row: rounds * FRAMES_PER_UPDATE / total["seconds"] for row, total in results.items()}
+    cpu_fps = {row: rounds * FRAMES_PER_UPDATE / total["cpu_seconds"] for row, total in results.items()}
     for row, total in results.items():
         baselines = [other for other in fps if other.code != "current" and other[1:] == row[1:]]
         ratio = f"{fps[row] / fps[baselines[0]]:.2f}" if baselines else "-"
+        cpu_ratio = f"{cpu_fps[row] / cpu_fps[baselines[0]]:.2f}" if baselines else "-"
         share = {phase: f"{100 * total['timings'][phase] / total['seconds']:.0f}%" for phase in PHASES}
         per_update = total["timings"]["VAE updates"] / max(total["n_vae_updates"], 1)
         print(
             f"| {row.code} | {row.elbo} | {row.encoder_gru} | {row.threads} | {fps[row]:,.0f} | {ratio} | "
-            f"{per_update:.3f} | {' | '.join(share[phase] for phase in PHASES)} |"
+            f"{cpu_fps[row]:,.0f} | {cpu_ratio} | {per_update:.3f} | {' | '.join(share[phase] for phase in PHASES)} |"
         )
 
 
