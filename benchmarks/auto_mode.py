@@ -80,6 +80,10 @@ def run_algorithm(algorithm: str, args: argparse.Namespace) -> dict[str, Any]:
             env = make_env(hyperparams, ENV_ID, split, args.seed, task)
             detections[split != args.train].append(detect(model, env, seed=args.seed + 2000 + index))
 
+    if args.verbose:
+        for ood, found in detections.items():
+            trials = [d.switch_trial for d in found]
+            print(f"  {algorithm} {'OOD' if ood else 'ID'} switch trials: {trials}", flush=True)
     scores: dict[bool, dict[str, list[float]]] = {False: {m: [] for m in MODES}, True: {m: [] for m in MODES}}
     options = {"eval_freq": max(1, args.budget // args.evaluations), "n_eval_trials": args.eval_trials}
     for offset, split in enumerate([args.train, *others]):

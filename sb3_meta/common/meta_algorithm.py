@@ -182,6 +182,8 @@ class Adaptable(Protocol):
     @property
     def ood_calibration(self) -> dict[str, Any] | None: ...
 
+    def set_ood_calibration(self, calibration: OODCalibration | None) -> None: ...
+
     def ood_statistics(self, env: VecEnv, n_trials: int, seed: int | None = None) -> OODStatistics: ...
 
     def set_random_seed(self, seed: int | None = None) -> None: ...
@@ -245,16 +247,30 @@ class MetaAlgorithmMixin:
         """Store a calibration of ``mode="auto"`` (or remove it with ``None``): ``save()`` writes it with the model."""
         setattr(self, CALIBRATION_KEY, None if calibration is None else calibration.to_dict())
 
-    def calibrate_ood(self, **kwargs: Any) -> OODCalibration:
+    def calibrate_ood(
+        self,
+        n_tasks: int = 20,
+        max_trials: int = 5,
+        min_trials: int = 1,
+        false_alarm_rate: float = 0.05,
+        seed: int | None = 0,
+        env: VecEnv | None = None,
+    ) -> OODCalibration:
         """
         Calibrate ``mode="auto"``'s OOD detector on held-in tasks of the meta-training split and store it on the model
-        (saved with it); see ``sb3_meta.adaptation.auto.calibrate`` for the arguments (``n_tasks``, ``max_trials``,
-        ``min_trials``, ``false_alarm_rate``, ``seed``).
+        (``save()`` keeps it); see ``sb3_meta.adaptation.auto.calibrate``.
+
+        :param n_tasks: held-in tasks, drawn from the meta-training split
+        :param max_trials: interaction trials per task, the length of the in-context phase
+        :param min_trials: the first trial after which the test may switch
+        :param false_alarm_rate: the largest probability of a switch on a held-in task; at least ``1 / (n_tasks + 1)``
+        :param seed: seed of the task draws and the trials
+        :param env: an env of the held-in split (``None``: the meta-training env the checkpoint records)
         """
         # Imported here, as adapt_ood: adaptation builds on the algorithms, not the other way round.
         from sb3_meta.adaptation.auto import calibrate
 
-        return calibrate(self, **kwargs)  # type: ignore[arg-type]
+        return calibrate(self, n_tasks, max_trials, min_trials, false_alarm_rate, seed, env)  # type: ignore[arg-type]
 
     def adapt_ood(
         self,
