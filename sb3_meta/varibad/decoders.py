@@ -80,14 +80,15 @@ class _PairwiseSquaredError(th.autograd.Function):
                 hidden, grad_inputs = views[n]  # (n * D, size) each
                 pre = hidden[0].view(n, n_decode, -1)  # (n, D, H)
                 latent = latent_part[trial, start:stop, None]  # (n, 1, H)
+                # The first layer's ReLU(latent half + step half), added and rectified in one memory pass.
                 if decode_index is None:
-                    th.add(latent, trial_steps, out=pre)
+                    th.ops.aten._add_relu.out(latent, trial_steps, out=pre)
                     target = trial_targets  # (D, K), the same for every latent
                 else:
                     steps = decode_index[trial, start:stop].reshape(-1)  # (n * D,)
-                    th.index_select(trial_steps, 0, steps, out=hidden[0]).view_as(pre).add_(latent)
+                    gathered = th.index_select(trial_steps, 0, steps, out=hidden[0]).view_as(pre)
+                    th.ops.aten._add_relu.out(gathered, latent, out=pre)
                     target = trial_targets.index_select(0, steps).view(n, n_decode, -1)  # (n, D, K)
-                th.relu_(hidden[0])
                 for layer in range(len(transposed) - 1):
                     th.relu_(
                         th.addmm(weights_and_biases[layer][1], hidden[layer], transposed[layer], out=hidden[layer + 1])
