@@ -158,6 +158,8 @@ def adapt_ood(
         raise ValueError(f"Unknown adaptation mode {mode!r} for {type(model).__name__}; accepted: {', '.join(modes)}")
     if not isinstance(total_timesteps, int | np.integer) or total_timesteps < 1:
         raise ValueError(f"total_timesteps must be a positive integer, got {total_timesteps!r}")
+    if mode == AUTO_MODE:
+        calibration_of(model)  # before any env is built or any trial run: the error names the call that makes one
     if env is None:
         env = adaptation_env(model, mode, split, task, env_id, seed)
     elif any(option is not None for option in (split, task, env_id)):
@@ -166,8 +168,6 @@ def adapt_ood(
         raise TypeError(f"adapt_ood needs a VecEnv (sb3_meta.envs.make_meta_vec_env), got {type(env).__name__}")
     check_adaptation_spaces(model, env)
     task = pinned_task(env)
-    if mode == AUTO_MODE:
-        calibration_of(model)  # before any env is built or any trial run: the error names the call that makes one
     if mode in ("gradient", AUTO_MODE) and task is None:
         raise ValueError(
             f"{mode!r} adaptation trains on a single test task: pin the env to it, e.g. "
