@@ -1,7 +1,8 @@
 """
 The report's figures, drawn for print: heatmaps of score and rate (a panel per method, one colour scale for all
-panels, the in-distribution diagonal outlined) and adaptation curves (mean over seeds with their spread, against the
-baseline and the in-context level). Each is written as a 150 dpi PNG and a PDF beside it.
+panels, the in-distribution diagonal outlined), adaptation curves (mean over seeds with their spread, against the
+baseline and the in-context level), and score and rate against a measure of distribution shift (a point per pair, a
+colour per method). Each is written as a 150 dpi PNG and a PDF beside it.
 
 Colour scales: the score diverges at 0 (no gain over the untrained policy) with 1 (as good as the baseline) marked
 on the colour bar; the rate is on a log scale centred on 1 (as fast as the baseline) over its range [0.01, 100].
@@ -331,5 +332,68 @@ def profile_figure(
     axes.legend(fontsize=7)
     if title:
         axes.set_title(title, fontsize=9)
+    save(figure, path)
+    return figure
+
+
+@dataclass(frozen=True)
+class ShiftSeries:
+    """One method's pairs in a shift panel: the shift and the metric of each pair, and its legend label."""
+
+    method: str
+    label: str
+    shift: np.ndarray
+    metric: np.ndarray
+
+
+@dataclass(frozen=True)
+class ShiftPanel:
+    """One metric against one shift measure, a series per method."""
+
+    shift_label: str
+    metric: str
+    series: Sequence[ShiftSeries]
+
+
+def shift_figure(
+    path: Path, panels: Sequence[Sequence[ShiftPanel]], methods: Sequence[str], title: str | None = None
+) -> Any:
+    """
+    Draw score and rate against distribution shift, a panel per metric (rows) and shift measure (columns), a point
+    per pair and a colour per method (the same in every panel); write them (``save``). Score axes mark 0 (no gain
+    over the untrained policy) and 1 (the baseline's level); rate axes are on a log scale about 1 over
+    ``RATE_RANGE``.
+
+    :param path: the PNG to write (the PDF goes beside it)
+    :param panels: ``panels[i][j]`` for metric ``i`` and shift measure ``j``
+    :param methods: every method of the figure, in the order of their colours
+    :param title: the figure's title
+    :return: the figure
+    """
+    from matplotlib.figure import Figure
+
+    n_rows, n_columns = len(panels), len(panels[0])
+    figure = Figure(figsize=(3.6 * n_columns + 0.4, 2.8 * n_rows + 0.8), layout="constrained")
+    axes = figure.subplots(n_rows, n_columns, squeeze=False)
+    for i, row in enumerate(panels):
+        for j, panel in enumerate(row):
+            panel_axes = axes[i, j]
+            for series in panel.series:
+                colour = f"C{list(methods).index(series.method)}"
+                panel_axes.scatter(series.shift, series.metric, s=18, color=colour, alpha=0.8, label=series.label)
+            if panel.metric == "rate":
+                panel_axes.set_yscale("log")
+                panel_axes.set_ylim(*RATE_RANGE)
+                panel_axes.axhline(1.0, color="0.6", linewidth=0.8)
+            else:
+                panel_axes.axhline(0.0, color="0.6", linewidth=0.8)
+                panel_axes.axhline(1.0, color="0.6", linewidth=0.8, linestyle="--")
+            panel_axes.set_xlabel(panel.shift_label, fontsize=7)
+            panel_axes.set_ylabel(f"consistency {panel.metric}", fontsize=7)
+            panel_axes.tick_params(labelsize=6)
+            if panel.series:
+                panel_axes.legend(fontsize=6)
+    if title:
+        figure.suptitle(textwrap.fill(title, width=int(50 * n_columns + 10)), fontsize=9)
     save(figure, path)
     return figure

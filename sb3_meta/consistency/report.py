@@ -33,11 +33,19 @@ Files written under the study folder (``report/`` by default)::
     summary.md            the summary tables, per setting (single-task, multi-task)
     summary.csv           the same numbers, one row per algorithm x mode x metric
     pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init, flags,
-                          meta_learnt_nothing
+                          meta_learnt_nothing, and the shift measures (``SHIFT_MEASURES``)
+    learned-shift.json    the learned shifts computed so far (``learned_shifts``), read again by the next report
     heatmaps/SETTING-METRIC.png (.pdf)   a panel per method on one colour scale (``sb3_meta.consistency.figures``)
     heatmaps/METRIC-ALGORITHM-MODE.png (.pdf)   one method
     curves/ALGORITHM-MODE.png (.pdf)   adaptation curves of every pair with their baselines and the in-context level
     trajectories/ALGORITHM.png (.pdf)  navigation: paths to a test goal in context, adapted, and the expert's
+    shift/ALGORITHM.png (.pdf)   score and rate of each OOD pair against its task-space and learned shift, a colour
+                                 per mode, with Spearman's rank correlations (also a table of summary.md)
+
+Distribution shift (the paper's finding 3; ``sb3_meta.consistency.shift`` gives the measures): every pair gets the
+task-space shift between its train and test splits and, where the study meta-trained VariBAD on its train split, the
+learned shift of that VariBAD (the same seed's), whatever the pair's algorithm; summary.md correlates each method's
+score and rate with them over its OOD pairs.
 """
 
 from __future__ import annotations
@@ -55,18 +63,22 @@ from typing import Any
 
 import numpy as np
 
+from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.consistency.aggregates import Improvement, aggregate, performance_profile, probability_of_improvement
 from sb3_meta.consistency.figures import (
     CurvePanel,
     CurveSet,
     HeatmapPanel,
+    ShiftPanel,
+    ShiftSeries,
     TrajectoryPanel,
     curves_figure,
     heatmap_figure,
     profile_figure,
+    shift_figure,
     trajectories_figure,
 )
-from sb3_meta.consistency.jobs import Condition, Job, ResultStore
+from sb3_meta.consistency.jobs import Condition, Job, ResultStore, job_env
 from sb3_meta.consistency.metrics import (
     LearningCurve,
     consistency_rate,
@@ -76,12 +88,27 @@ from sb3_meta.consistency.metrics import (
     peak_return,
 )
 from sb3_meta.consistency.paper import budget_comparison, paper_domain, paper_score
+from sb3_meta.consistency.shift import ELBO_TRIALS, Correlation, ELBOShift, elbo_shifts, spearman, task_shift
+from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs.tasks import Arc
 from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
 
 METRICS = ("score", "rate")
 #: Flags of a pair (``metrics.never_above_init``, ``metrics.fast_without_gain``): columns of ``pairs.csv``.
 FLAGS = ("never_above_init", "fast_without_gain")
+#: The shift measures of a pair (``sb3_meta.consistency.shift``), columns of ``pairs.csv``, with their axis labels:
+#: the task-space ones of ``TaskShift`` and the learned ones of ``ELBOShift``.
+SHIFT_MEASURES = {
+    "shift_wasserstein": "task-space W1",
+    "shift_normalised": "task-space W1 / diameter of the domain",
+    "shift_outside_support": "fraction of test tasks outside the train split",
+    "shift_elbo_ratio": "VariBAD's negative ELBO, test / train trials",
+    "shift_reward_error_ratio": "VariBAD's reward error, test / train trials",
+}
+#: The measures the report plots and correlates with score and rate: one of task space, one learned.
+PLOTTED_SHIFTS = ("shift_normalised", "shift_elbo_ratio")
+#: The algorithm whose meta-trained belief model gives the learned shift.
+LEARNED_SHIFT_ALGORITHM = "varibad"
 
 
 def method_name(algorithm: str, mode: str) -> str:
@@ -189,6 +216,197 @@ def meta_trainings_that_learnt_nothing(records: Sequence[tuple[Job, dict[str, An
         it (their result's ``learnt_nothing``, from ``BestModelCallback.learnt_nothing``)
     """
     return [job for job, result in records if job.kind == "meta_train" and result.get("learnt_nothing", False)]
+
+
+def pair_shifts(
+    values: Sequence[PairValue],
+    records: Sequence[tuple[Job, dict[str, Any]]],
+    store: ResultStore,
+    cache: Path | None = None,
+    learned: bool = True,
+    n_trials: int = ELBO_TRIALS,
+) -> dict[tuple[Condition, Condition, int], dict[str, float]]:
+    """
+    The shift measures (``SHIFT_MEASURES``) of every pair value's train -> test pair and seed: the task-space shift
+    (``shift.task_shift``) and the learned one (``shift.elbo_shifts``) of the study's VariBAD meta-trained on the
+    train split with that seed; NaN where a measure is undefined (conditions of different envs) or missing (no
+    VariBAD checkpoint of that split and seed).
+
+    :param values: the pair values
+    :param records: (job, result) of the study
+    :param store: the study's result store (its checkpoints)
+    :param cache: a JSON file keeping the learned shifts between reports (``None``: none kept)
+    :param learned: compute the learned shift (``False``: its columns are NaN)
+    :param n_trials: trials per split of the learned shift
+    """
+    pairs = {(v.train, v.test) for v in values}
+    tasks = {pair: task_shift(*pair) for pair in pairs}
+    elbo = (
+        learned_shifts(records, store, sorted({test for _, test in pairs}, key=str), cache, n_trials) if learned else {}
+    )
+    shifts = {}
+    for v in values:
+        learnt = elbo.get((v.train, v.test, v.seed))
+        shifts[v.train, v.test, v.seed] = {
+            "shift_wasserstein": tasks[v.train, v.test].wasserstein,
+            "shift_normalised": tasks[v.train, v.test].normalised,
+            "shift_outside_support": tasks[v.train, v.test].outside_support,
+            "shift_elbo_ratio": math.nan if learnt is None else learnt.elbo_ratio,
+            "shift_reward_error_ratio": math.nan if learnt is None else learnt.reward_error_ratio,
+        }
+    return shifts
+
+
+def learned_shifts(
+    records: Sequence[tuple[Job, dict[str, Any]]],
+    store: ResultStore,
+    test: Sequence[Condition],
+    cache: Path | None = None,
+    n_trials: int = ELBO_TRIALS,
+) -> dict[tuple[Condition, Condition, int], ELBOShift]:
+    """
+    The learned shift from each VariBAD meta-training of the study with a checkpoint to each test condition
+    (``shift.elbo_shifts``), its trials on the meta-training's evaluation seed (``seed + EVAL_SEED_OFFSET``) and envs
+    made as its own (``jobs.job_env``). A meta-training with no checkpoint gives none.
+
+    :param records: (job, result) of the study
+    :param store: the study's result store
+    :param test: the test conditions
+    :param cache: a JSON file of the values computed before (per meta-training, test condition and ``n_trials``):
+        read, completed and written back; ``None``: none
+    :param n_trials: trials per split
+    :return: per (train condition, test condition, seed), the ``ELBOShift``
+    """
+    known = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
+    shifts: dict[tuple[Condition, Condition, int], ELBOShift] = {}
+    for job, _ in records:
+        if job.kind != "meta_train" or job.algorithm != LEARNED_SHIFT_ALGORITHM:
+            continue
+        checkpoint = store.checkpoint(job.name)
+        if not checkpoint.exists():
+            continue
+        assert job.train is not None
+        entry = known.get(job.name)
+        if entry is None or entry["n_trials"] != n_trials:
+            entry = known[job.name] = {"n_trials": n_trials, "tests": {}}
+        missing = [condition for condition in test if _condition_key(condition) not in entry["tests"]]
+        if missing:
+            # On the CPU whatever the machine: a report's values do not depend on where it is written.
+            model = algorithm_class(job.algorithm).load(checkpoint, device="cpu")
+            seed = job.seed + EVAL_SEED_OFFSET
+            train_env = job_env(job, job.train, seed)
+            test_envs = [job_env(job, condition, seed) for condition in missing]
+            for condition, shift in zip(missing, elbo_shifts(model, train_env, test_envs, n_trials, seed), strict=True):
+                entry["tests"][_condition_key(condition)] = shift._asdict()
+            for env in (train_env, *test_envs):
+                env.close()
+        for condition in test:
+            shifts[job.train, condition, job.seed] = ELBOShift(**entry["tests"][_condition_key(condition)])
+    if cache is not None:
+        cache.write_text(json.dumps(known, indent=1))
+    return shifts
+
+
+def _condition_key(condition: Condition) -> str:
+    return f"{condition.env_id} {condition.split}"
+
+
+@dataclass(frozen=True)
+class ShiftCorrelation:
+    """Spearman's rank correlation of a method's metric with a shift measure over its OOD pairs (``shift_points``)."""
+
+    algorithm: str
+    mode: str
+    measure: str
+    metric: str
+    correlation: Correlation
+
+
+def shift_points(
+    values: Sequence[PairValue],
+    shifts: dict[tuple[Condition, Condition, int], dict[str, float]],
+    metric: str,
+    measure: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Per OOD pair of ``values`` (one method's), its shift and metric, each the mean over seeds where defined (the
+    metric as the means take it: ``PairValue.averaged``).
+
+    :param values: one method's pair values
+    :param shifts: the shift measures per pair and seed (``pair_shifts``)
+    :param metric: ``"score"`` or ``"rate"``
+    :param measure: a key of ``SHIFT_MEASURES``
+    :return: the shifts and the metrics, one per pair, in the order of the pairs' text
+    """
+    cells: dict[tuple[Condition, Condition], list[PairValue]] = defaultdict(list)
+    for value in values:
+        if value.ood:
+            cells[value.train, value.test].append(value)
+    pairs = sorted(cells, key=str)
+    shift = [_nanmean([shifts[v.train, v.test, v.seed][measure] for v in cells[pair]]) for pair in pairs]
+    metrics = [_nanmean([v.averaged(metric) for v in cells[pair]]) for pair in pairs]
+    return np.array(shift, dtype=np.float64), np.array(metrics, dtype=np.float64)
+
+
+def shift_correlations(
+    values: Sequence[PairValue],
+    shifts: dict[tuple[Condition, Condition, int], dict[str, float]],
+    order: Sequence[tuple[str, str]],
+    measures: Sequence[str] = PLOTTED_SHIFTS,
+) -> list[ShiftCorrelation]:
+    """
+    The paper's finding 3 as numbers: per method, measure and metric, Spearman's rank correlation over its OOD pairs
+    (``shift.spearman``; no rate for in-context adaptation).
+
+    :param values: the pair values
+    :param shifts: the shift measures (``pair_shifts``)
+    :param order: (algorithm, mode) in the order of the rows
+    :param measures: keys of ``SHIFT_MEASURES``
+    """
+    rows = []
+    for algorithm, mode in order:
+        selected = [v for v in values if (v.algorithm, v.mode) == (algorithm, mode)]
+        for measure in measures:
+            for metric in METRICS:
+                if metric == "rate" and mode == "in_context":
+                    continue
+                correlation = spearman(*shift_points(selected, shifts, metric, measure))
+                rows.append(ShiftCorrelation(algorithm, mode, measure, metric, correlation))
+    return rows
+
+
+def _correlation_cell(correlation: Correlation | None) -> str:
+    if correlation is None:
+        return "n/a | n/a | 0"
+    return f"{_format(correlation.rho)} | {_format(correlation.p_value)} | {correlation.n}"
+
+
+def shift_markdown(correlations: Sequence[ShiftCorrelation]) -> list[str]:
+    """:return: the Markdown section of the rank correlations of score and rate with shift (``shift_correlations``)"""
+    if not correlations:
+        return []
+    lines = [
+        "## Score and rate against distribution shift (the paper's finding 3)",
+        "",
+        "Spearman's rank correlation of each method's score and rate with a shift measure over its OOD pairs (each "
+        "pair's mean over seeds), its two-sided p-value, and n, the pairs where both are defined (NaN: fewer than "
+        "3, or no ranks to correlate). Negative: the larger the shift, the lower the score or rate. Shift measures: "
+        + "; ".join(
+            f"`{measure}`, {SHIFT_MEASURES[measure]}" for measure in dict.fromkeys(c.measure for c in correlations)
+        )
+        + " (`pairs.csv` has every measure per pair and seed).",
+        "",
+        "| method | shift measure | rho, score | p | n | rho, rate | p | n |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    cells = {(c.algorithm, c.mode, c.measure, c.metric): c.correlation for c in correlations}
+    for algorithm, mode, measure in dict.fromkeys((c.algorithm, c.mode, c.measure) for c in correlations):
+        score, rate = (cells.get((algorithm, mode, measure, metric)) for metric in METRICS)
+        lines.append(
+            f"| {method_name(algorithm, mode)} | `{measure}` | {_correlation_cell(score)} | {_correlation_cell(rate)} |"
+        )
+    lines.append("")
+    return lines
 
 
 @dataclass(frozen=True)
@@ -415,6 +633,42 @@ def _curve_panels(records: list[tuple[Job, dict]], algorithm: str, mode: str, la
     ]
 
 
+def _shift_panels(
+    values: Sequence[PairValue],
+    shifts: dict[tuple[Condition, Condition, int], dict[str, float]],
+    algorithm: str,
+    modes: Sequence[str],
+) -> list[list[ShiftPanel]]:
+    """
+    Score (top) and rate (bottom) against each plotted shift measure with a defined value (columns), a series per
+    mode labelled with its rank correlation; no panel when no measure is defined (no OOD pair of the same env, no
+    VariBAD checkpoint).
+    """
+    selected = {mode: [v for v in values if (v.algorithm, v.mode) == (algorithm, mode)] for mode in modes}
+    measures = [
+        measure
+        for measure in PLOTTED_SHIFTS
+        if any(
+            not math.isnan(shifts[v.train, v.test, v.seed][measure]) for vs in selected.values() for v in vs if v.ood
+        )
+    ]
+    panels = []
+    for metric in METRICS:
+        row = []
+        for measure in measures:
+            series = []
+            for mode in modes:
+                if metric == "rate" and mode == "in_context":
+                    continue
+                shift, metrics = shift_points(selected[mode], shifts, metric, measure)
+                correlation = spearman(shift, metrics)
+                label = f"{method_name(algorithm, mode)}: rho {_format(correlation.rho)}, n {correlation.n}"
+                series.append(ShiftSeries(method_name(algorithm, mode), label, shift, metrics))
+            row.append(ShiftPanel(SHIFT_MEASURES[measure], metric, series))
+        panels.append(row)
+    return panels if measures else []
+
+
 def _arc(condition: Condition) -> tuple[float, float] | None:
     space = condition.task_space()
     return (space.low, space.high) if isinstance(space, Arc) else None
@@ -454,7 +708,12 @@ def _trajectory_panels(records: list[tuple[Job, dict]], algorithm: str, layout: 
     return panels
 
 
-def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, paper_rows_only: bool = True) -> Path:
+def write_report(
+    root: str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    paper_rows_only: bool = True,
+    learned_shift: bool = True,
+) -> Path:
     """
     Write the report of a study folder.
 
@@ -462,6 +721,9 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
     :param out: where to write (``None``: ``ROOT/report``)
     :param paper_rows_only: tables, heatmaps and curves show only the paper's rows, leaving out the registry's
         ``non_paper_modes`` (MAML-frozen); ``pairs.csv`` has every pair either way
+    :param learned_shift: compute the learned shift from the study's VariBAD checkpoints (``pair_shifts``; a few
+        seconds per meta-training and test split, kept in ``learned-shift.json`` for the next report); ``False``: its
+        columns are NaN
     :return: the report folder (its ``index.html`` links the rest)
     """
     root = Path(root)
@@ -501,7 +763,10 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
         for algorithm in dict.fromkeys(algorithm for algorithm, _ in order)
         if ood[algorithm, "gradient"] and ood[algorithm, "in_context"]
     ]
+    shifts = pair_shifts(values, records, store, out / "learned-shift.json", learned_shift)
+    correlations = shift_correlations(values, shifts, order)
     markdown = summary_markdown(study["name"], rows, untrained, domain, comparison, improvements)
+    markdown += "\n".join(shift_markdown(correlations))
     (out / "summary.md").write_text(markdown)
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high", "iqm", "iqm_low", "iqm_high"]
     columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
@@ -516,11 +781,19 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
     with open(out / "pairs.csv", "w", newline="") as file:
         writer = csv.writer(file)
         header = ["method", "algorithm", "mode", "train_env", "train_split", "test_env", "test_split"]
-        writer.writerow([*header, *values_columns])
+        writer.writerow([*header, *values_columns, *SHIFT_MEASURES])
         for v in sorted(values, key=lambda v: (v.algorithm, v.mode, str(v.train), str(v.test), v.seed)):
             method = [method_name(v.algorithm, v.mode), v.algorithm, v.mode]
             conditions = [v.train.env_id, v.train.split, v.test.env_id, v.test.split]
-            writer.writerow([*method, *conditions, *(getattr(v, column) for column in values_columns)])
+            pair_shift = shifts[v.train, v.test, v.seed]
+            writer.writerow(
+                [
+                    *method,
+                    *conditions,
+                    *(getattr(v, column) for column in values_columns),
+                    *(pair_shift[measure] for measure in SHIFT_MEASURES),
+                ]
+            )
 
     row_labels = [c.label(with_env) for c in train]
     column_labels = [c.label(with_env) for c in test]
@@ -565,6 +838,15 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike | None = None, 
             title = f"Performance profiles of the score, {setting} setting"
             profile_figure(out / name, thresholds, profiles, "score", title)
             images[f"{setting} score"].append((name, title))
+    for algorithm in dict.fromkeys(algorithm for algorithm, _ in order):
+        modes = [mode for name, mode in order if name == algorithm]
+        shift_panels = _shift_panels(values, shifts, algorithm, modes)
+        if shift_panels:
+            (out / "shift").mkdir(exist_ok=True)
+            name = f"shift/{algorithm}.png"
+            title = f"{algorithm_entry(algorithm).display_name}: score and rate of each OOD pair against shift"
+            shift_figure(out / name, shift_panels, [method_name(algorithm, mode) for mode in modes], title)
+            images["distribution shift"].append((name, title))
     for (setting, metric), setting_panels in panels.items():
         name = f"heatmaps/{setting}-{metric}.png"
         title = f"Consistency {metric}, {setting} setting (outlined: in distribution)"

@@ -1,0 +1,370 @@
+"""
+Distribution shift between a train split and a test split, measured without adapting (the paper's finding 3: the
+smaller the shift, the better and faster adaptation; its conclusion asks for a measure of it).
+
+Task-space shift: the 1-Wasserstein distance between the uniform task distributions ``P`` (train) and ``Q`` (test)
+of two splits, with the Euclidean distance between task vectors (a goal velocity, a running direction, a goal
+``(x, y)`` on the plane)::
+
+    W1(P, Q) = min over couplings of P and Q of  E ||x - y||
+             = integral_0^1 |F_P^-1(u) - F_Q^-1(u)| du                 # scalar tasks (Interval, DiscreteChoice)
+    normalised = W1(P, Q) / D                                           # D: diameter of the env's named splits
+    outside_support = Q(test task not in the train split)
+
+- Scalar tasks: exact. The quantile functions of a uniform interval (linear) and of a uniform choice (steps) are
+  piecewise linear in ``u``; on each piece the difference is linear, and ``|.|`` of a linear function from ``p`` to
+  ``q`` has the mean ``(|p| + |q|) / 2``, or ``(p^2 + q^2) / (2 (|p| + |q|))`` when it changes sign. Equal-width
+  intervals give the distance between their midpoints.
+- Arcs of goals (navigation): the exact W1 between ``n`` equally weighted goals at the arcs' quantiles (angles
+  ``low + (i + 1/2) (high - low) / n``), by optimal assignment (an optimal coupling of two uniform n-point measures is
+  a permutation). Each discretisation lies within ``L / (4 n)`` of its arc of length ``L`` in W1, so the value is
+  within ``(L_P + L_Q) / (4 n)`` of the continuous one: 0.003 for two quarters at ``ARC_QUANTILES = 256``. For two
+  quarters the distance of the means is a lower bound that a reflection attains: ``W1 = 4 / pi`` between neighbouring
+  quarters and ``4 sqrt(2) / pi`` between opposite ones.
+- ``D`` is the largest distance between two tasks of the union of the env's named splits (``MetaEnv.splits``): 2 on
+  the goal circle, 6 for the velocities ``[-3, 3]``, 2 for the directions ``{-1, 1}``. Normalised values lie in
+  ``[0, 1]`` for splits within that range, 1 meaning every task moved as far as the domain allows, so that domains
+  can be set side by side; within one domain the normalisation is a constant factor and leaves ranks unchanged.
+- ``outside_support``: exact for a discrete test split, on the ``n`` quantiles of a continuous one (within ``1 / n``).
+- Conditions of different envs (another body, another reward: cheetah to ant, velocity to direction): the tasks'
+  numbers do not measure that shift, and all three are NaN.
+
+Learned shift: how well the belief model of a VariBAD meta-trained on the train split explains trials of the test
+split, relative to trials of its own split. Both sets of trials are collected by the meta-trained agent itself (its
+stochastic actions, as in meta-training), on common random numbers::
+
+    elbo_ratio         = mean negative ELBO of test trials / mean negative ELBO of train trials
+    reward_error_ratio = the same ratio of the reward-reconstruction terms
+
+with the ELBO the model minimised (its KL weight, state-loss weight and ELBO subsampling, the subsample and latent
+noise drawn from a fixed seed). 1: the test tasks are as well explained as the training tasks; larger: the model's
+beliefs do not cover them. Unlike the task-space distance it also measures shifts across envs with the same spaces.
+
+``spearman`` gives the rank correlation of a metric with a shift measure over pairs, leaving out undefined values.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import scipy.stats
+import torch as th
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist, pdist
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_meta.common.evaluation import common_random_numbers
+from sb3_meta.consistency.jobs import Condition
+from sb3_meta.envs import Arc, DiscreteChoice, Interval, TaskSpace, unwrapped_meta_env
+from sb3_meta.envs.wrappers import TrialObsLayout
+from sb3_meta.varibad import TrialBatch, VariBAD
+from sb3_meta.varibad.buffers import inner_end_steps
+from sb3_meta.varibad.vae import ELBOTerms, sample_elbo_indices
+
+#: Goals per arc in the discretised W1 between arcs (``ARC_QUANTILES x ARC_QUANTILES`` assignment, a few ms).
+ARC_QUANTILES = 256
+#: Trials per split of the learned shift: 10 is the studies' smallest evaluation (``n_eval_trials``).
+ELBO_TRIALS = 10
+
+
+def _mean_abs_linear(start: float, end: float) -> float:
+    """The mean of ``|f|`` over ``[0, 1]`` for ``f`` linear from ``start`` to ``end``."""
+    if start * end >= 0:
+        return (abs(start) + abs(end)) / 2
+    return (start * start + end * end) / (2 * (abs(start) + abs(end)))
+
+
+def _quantile_pieces(space: TaskSpace) -> list[tuple[float, float, float, float]]:
+    """The quantile function of a scalar task space as linear pieces ``(u_start, u_end, value_start, value_end)``."""
+    if isinstance(space, Interval):
+        return [(0.0, 1.0, space.low, space.high)]
+    if isinstance(space, DiscreteChoice):
+        values, count = sorted(space.values), len(space.values)
+        return [(index / count, (index + 1) / count, value, value) for index, value in enumerate(values)]
+    raise ValueError(f"{space!r} is not a scalar task space; accepted: Interval, DiscreteChoice")
+
+
+def _quantile_on(pieces: list[tuple[float, float, float, float]], start: float, end: float) -> tuple[float, float]:
+    """The values at ``start`` and ``end`` of the piece that holds ``[start, end]`` (limits from inside)."""
+    middle = (start + end) / 2
+    u_start, u_end, value_start, value_end = next(piece for piece in pieces if piece[0] <= middle <= piece[1])
+    slope = (value_end - value_start) / (u_end - u_start)
+    return value_start + slope * (start - u_start), value_start + slope * (end - u_start)
+
+
+def scalar_wasserstein(train: TaskSpace, test: TaskSpace) -> float:
+    """
+    Exact ``W1`` between two scalar task spaces: ``integral_0^1 |F_P^-1(u) - F_Q^-1(u)| du``, piece by piece.
+
+    :param train: an ``Interval`` or ``DiscreteChoice``
+    :param test: an ``Interval`` or ``DiscreteChoice``
+    """
+    train_pieces, test_pieces = _quantile_pieces(train), _quantile_pieces(test)
+    edges = sorted({edge for piece in train_pieces + test_pieces for edge in piece[:2]})
+    total = 0.0
+    for start, end in itertools.pairwise(edges):
+        train_start, train_end = _quantile_on(train_pieces, start, end)
+        test_start, test_end = _quantile_on(test_pieces, start, end)
+        total += (end - start) * _mean_abs_linear(train_start - test_start, train_end - test_end)
+    return total
+
+
+def arc_quantiles(space: Arc, n_points: int = ARC_QUANTILES) -> np.ndarray:
+    """:return: ``(n_points, 2)`` the goals at the arc's quantiles, angles ``low + (i + 1/2) (high - low) / n``"""
+    if n_points < 1:
+        raise ValueError(f"n_points must be at least 1, got {n_points}")
+    angles = space.low + (np.arange(n_points) + 0.5) * (space.high - space.low) / n_points
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def wasserstein(train: TaskSpace, test: TaskSpace, n_points: int = ARC_QUANTILES) -> float:
+    """
+    ``W1`` between the task distributions of two splits (the module docstring gives the formulas and accuracy).
+
+    :param train: the train split's task space
+    :param test: the test split's task space, of the same kind (both scalar, or both arcs)
+    :param n_points: goals per arc in the discretised W1 between arcs
+    """
+    if isinstance(train, Arc) and isinstance(test, Arc):
+        costs = cdist(arc_quantiles(train, n_points), arc_quantiles(test, n_points))
+        rows, columns = linear_sum_assignment(costs)
+        return float(costs[rows, columns].mean())
+    if isinstance(train, Arc) or isinstance(test, Arc):
+        raise ValueError(f"No common task space for {train!r} and {test!r}: W1 needs two arcs or two scalar spaces")
+    return scalar_wasserstein(train, test)
+
+
+def outside_support(train: TaskSpace, test: TaskSpace, n_points: int = ARC_QUANTILES) -> float:
+    """
+    The fraction of the test split's tasks outside the train split: exact for a ``DiscreteChoice`` test split, on its
+    ``n_points`` quantiles otherwise.
+
+    :param train: the train split's task space
+    :param test: the test split's task space
+    :param n_points: quantiles of a continuous test split
+    """
+    if isinstance(test, DiscreteChoice):
+        tasks = np.array(test.values)[:, None]
+    elif isinstance(test, Arc):
+        tasks = arc_quantiles(test, n_points)
+    elif isinstance(test, Interval):
+        tasks = (test.low + (np.arange(n_points) + 0.5) * (test.high - test.low) / n_points)[:, None]
+    else:
+        raise ValueError(f"Unknown task space {test!r}; accepted: Interval, Arc, DiscreteChoice")
+    return float(np.mean([not train.contains(task) for task in tasks]))
+
+
+def diameter(spaces: Sequence[TaskSpace], n_points: int = ARC_QUANTILES) -> float:
+    """
+    The largest distance between two tasks of the union of ``spaces``: exact for scalar spaces, over ``n_points + 1``
+    goals per arc (its ends included) for arcs.
+
+    :param spaces: task spaces of one kind
+    :param n_points: intervals of the grid of each arc
+    """
+    if all(isinstance(space, Arc) for space in spaces):
+        angles = [np.linspace(space.low, space.high, n_points + 1) for space in spaces]
+        goals = np.concatenate([np.stack([np.cos(a), np.sin(a)], axis=1) for a in angles])
+        return float(pdist(goals).max())
+    ends = [value for space in spaces for piece in _quantile_pieces(space) for value in piece[2:]]
+    return max(ends) - min(ends)
+
+
+@functools.cache
+def _named_splits(env_id: str) -> tuple[TaskSpace, ...]:
+    env = gym.make(env_id)
+    splits = tuple(unwrapped_meta_env(env).splits.values())
+    env.close()
+    return splits
+
+
+class TaskShift(NamedTuple):
+    """The task-space shift of a train -> test pair (module docstring); NaN across envs."""
+
+    wasserstein: float
+    normalised: float
+    outside_support: float
+
+
+def task_shift(train: Condition, test: Condition) -> TaskShift:
+    """
+    The task-space shift from a train condition to a test condition: ``W1``, ``W1`` over the diameter of the env's
+    named splits, and the fraction of test tasks outside the train split.
+
+    :param train: the meta-training condition
+    :param test: the test condition
+    :return: the three values; NaN when the conditions are of different envs
+    """
+    if train.env_id != test.env_id:
+        return TaskShift(math.nan, math.nan, math.nan)
+    train_space, test_space = train.task_space(), test.task_space()
+    distance = wasserstein(train_space, test_space)
+    return TaskShift(
+        distance, distance / diameter(_named_splits(train.env_id)), outside_support(train_space, test_space)
+    )
+
+
+Trial = tuple[np.ndarray, np.ndarray | None]
+
+
+def collect_trials(
+    model: Any, env: VecEnv, n_trials: int = ELBO_TRIALS, seed: int | None = None, deterministic: bool = False
+) -> list[Trial]:
+    """
+    Run a model for ``n_trials`` trials and keep each as VariBAD's VAE stores it (``TrialBuffer.add``): its trial
+    observations from the first to the terminal one, and those that ended its inner episodes. Env ``i`` of ``n`` runs
+    ``(n_trials + i) // n`` trials, as ``evaluate_meta``.
+
+    :param model: an object with ``predict(observation, state, episode_start, deterministic)`` (RL², VariBAD)
+    :param env: a VecEnv of trials
+    :param n_trials: number of trials
+    :param seed: run on common random numbers (``common_random_numbers``): the same trials at every call
+    :param deterministic: use deterministic actions (``False``: the policy's samples, as in meta-training)
+    :return: per trial, ``(steps + 1, trial_obs_size)`` trial observations and ``(n_inner_ends, trial_obs_size)``
+        inner terminal observations (``None`` where the env gives none)
+    """
+    if not isinstance(n_trials, int | np.integer) or n_trials < 1:
+        raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
+    layout = TrialObsLayout.from_spaces(env.observation_space, env.action_space)
+    n_envs = env.num_envs
+    targets = np.array([(n_trials + index) // n_envs for index in range(n_envs)])
+    trials: list[list[Trial]] = [[] for _ in range(n_envs)]
+    with common_random_numbers(env, seed):
+        observations = env.reset()
+        open_trials = [[observation.copy()] for observation in observations]
+        inner_ends: list[list[np.ndarray]] = [[] for _ in range(n_envs)]
+        states, starts = None, np.ones(n_envs, dtype=bool)
+        while any(len(done) < target for done, target in zip(trials, targets, strict=True)):
+            actions, states = model.predict(
+                observations, state=states, episode_start=starts, deterministic=deterministic
+            )
+            observations, _, starts, infos = env.step(actions)
+            for index, info in enumerate(infos):
+                if not starts[index]:
+                    open_trials[index].append(observations[index].copy())
+                    if "inner_terminal_observation" in info:
+                        inner_ends[index].append(np.asarray(info["inner_terminal_observation"]))
+                    continue
+                if len(trials[index]) < targets[index]:
+                    trial = np.stack([*open_trials[index], np.asarray(info["terminal_observation"])])
+                    # Every inner end has its terminal, or the env gives none: then those steps are not decoded.
+                    complete = len(inner_ends[index]) == len(inner_end_steps(trial, layout))
+                    trials[index].append((trial, np.array(inner_ends[index]) if complete else None))
+                open_trials[index], inner_ends[index] = [observations[index].copy()], []
+    return [trial for env_trials in trials for trial in env_trials]
+
+
+def negative_elbo(model: VariBAD, trials: Sequence[Trial], seed: int = 0) -> ELBOTerms:
+    """
+    The negative ELBO of trials under a VariBAD's VAE, as its VAE update computes it (its KL weight, state-loss weight
+    and ELBO subsampling), with the subsample and the latent noise drawn from ``seed``; no gradient.
+
+    :param model: the VariBAD model
+    :param trials: trials as ``collect_trials`` gives them
+    :param seed: seed of the ELBO subsample and the latent samples
+    :return: the terms, summed over ELBO terms and decode steps, averaged over trials
+    """
+    observations, terminals = zip(*trials, strict=True)
+    batch = TrialBatch.from_trial_observations(observations, model.policy.layout, model.device, terminals)
+    generator = th.Generator(device=model.device).manual_seed(seed)
+    elbo_index, decode_index = sample_elbo_indices(batch.lengths, model.elbo_terms, model.decode_steps, generator)
+    latent_dim = model.vae.encoder.latent_dim
+    noise = th.randn(batch.obs.shape[0], len(trials), latent_dim, generator=generator, device=model.device)
+    was_training = model.vae.training
+    model.vae.eval()
+    with th.no_grad():
+        terms = model.vae.elbo(
+            batch,
+            kl_weight=model.kl_weight,
+            state_loss_coef=model.state_loss_coef,
+            elbo_index=elbo_index,
+            decode_index=decode_index,
+            noise=noise,
+            chunk_pairs=model.elbo_chunk_pairs,
+        )
+    model.vae.train(was_training)
+    return terms
+
+
+class ELBOShift(NamedTuple):
+    """
+    The learned shift of a train -> test pair: the mean negative ELBO and reward-reconstruction term of a
+    meta-trained VariBAD on trials of each split.
+    """
+
+    train_loss: float
+    test_loss: float
+    train_reward_error: float
+    test_reward_error: float
+
+    @property
+    def elbo_ratio(self) -> float:
+        """Test over train negative ELBO: 1 when the test tasks are as well explained as the training tasks."""
+        return self.test_loss / self.train_loss
+
+    @property
+    def reward_error_ratio(self) -> float:
+        """Test over train reward-reconstruction error."""
+        return self.test_reward_error / self.train_reward_error
+
+
+def elbo_shifts(
+    model: VariBAD,
+    train_env: VecEnv,
+    test_envs: Sequence[VecEnv],
+    n_trials: int = ELBO_TRIALS,
+    seed: int = 0,
+) -> list[ELBOShift]:
+    """
+    The learned shift (module docstring) to each test split: the meta-trained agent runs ``n_trials`` trials on the
+    train split and on each test split, on common random numbers from ``seed``, and its VAE scores them
+    (``negative_elbo``). A test env equal to the train env gives ratios of exactly 1.
+
+    :param model: a VariBAD meta-trained on the train split
+    :param train_env: a VecEnv of trials of the train split
+    :param test_envs: VecEnvs of trials of the test splits (the model's observation and action spaces)
+    :param n_trials: trials per split
+    :param seed: seed of the trials and of the ELBO's samples
+    :return: one ``ELBOShift`` per test env
+    """
+    train = negative_elbo(model, collect_trials(model, train_env, n_trials, seed), seed)
+    shifts = []
+    for test_env in test_envs:
+        test = negative_elbo(model, collect_trials(model, test_env, n_trials, seed), seed)
+        losses = (train.loss, test.loss, train.reward_reconstruction, test.reward_reconstruction)
+        shifts.append(ELBOShift(*(float(loss) for loss in losses)))
+    return shifts
+
+
+class Correlation(NamedTuple):
+    """Spearman's rank correlation ``rho`` with its two-sided p-value over the ``n`` pairs where both are defined."""
+
+    rho: float
+    p_value: float
+    n: int
+
+
+def spearman(shift: Sequence[float], metric: Sequence[float]) -> Correlation:
+    """
+    Spearman's rank correlation of a metric with a shift measure, over the pairs where both are defined (not NaN).
+
+    :param shift: the shift of each pair
+    :param metric: the metric of each pair (score or rate)
+    :return: ``rho``, its p-value and ``n``; NaN ``rho`` and p-value with fewer than 3 defined pairs or when either
+        side is constant over them (no ranks to correlate)
+    """
+    x, y = np.asarray(shift, dtype=np.float64), np.asarray(metric, dtype=np.float64)
+    if x.shape != y.shape:
+        raise ValueError(f"shift and metric need one value per pair, got shapes {x.shape} and {y.shape}")
+    defined = ~(np.isnan(x) | np.isnan(y))
+    x, y, n = x[defined], y[defined], int(defined.sum())
+    if n < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return Correlation(math.nan, math.nan, n)
+    result = scipy.stats.spearmanr(x, y)
+    return Correlation(float(result.statistic), float(result.pvalue), n)
