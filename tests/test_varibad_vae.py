@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
+from torch import nn
 from torch.distributions import Normal, kl_divergence
 from torch.nn import functional as F
 
@@ -223,3 +224,32 @@ def test_trial_buffer_fifo_and_sampling():
         buffer.add(np.zeros((4, 6)))
     with pytest.raises(ValueError, match="capacity must be a positive integer, got 0"):
         TrialBuffer(LAYOUT, capacity=0)
+
+
+@pytest.mark.parametrize("subsample", [None, (20, 15)])
+def test_elbo_at_reference_sizes_matches_nn_gru_encoder(subsample):
+    # The default (reference) sizes, GRU 128 and decoder 64, 32, over trials of several chunks: the ELBO and every
+    # gradient equal those of the same VAE whose encoder runs torch's nn.GRU, within float32 rounding.
+    th.manual_seed(0)
+    rng = np.random.default_rng(0)
+    batch = TrialBatch.from_trial_observations(
+        [random_trial(rng, steps, inner_ends=(20,)) for steps in (60, 45, 60)], LAYOUT
+    )
+    vae = VariBADVAE(LAYOUT.obs_dim, LAYOUT.action_dim, decode_state=True)
+    noise = th.randn(batch.obs.shape[0], batch.obs.shape[1], vae.encoder.latent_dim)
+    elbo_index = decode_index = None
+    if subsample is not None:
+        elbo_index, decode_index = sample_elbo_indices(
+            batch.lengths, *subsample, generator=th.Generator().manual_seed(1)
+        )
+    results = []
+    for gru in (vae.encoder.gru, nn.GRU(vae.encoder.gru.input_size, vae.encoder.hidden_size)):
+        gru.load_state_dict(vae.encoder.gru.state_dict())
+        vae.encoder.gru = gru
+        terms = vae.elbo(batch, elbo_index=elbo_index, decode_index=decode_index, noise=noise, chunk_pairs=512)
+        results.append((terms, th.autograd.grad(terms.loss, list(vae.parameters()))))
+    (terms, grads), (expected_terms, expected_grads) = results
+    for value, expected in zip(terms, expected_terms, strict=True):
+        th.testing.assert_close(value, expected, rtol=1e-5, atol=1e-5)
+    for (name, _), grad, expected in zip(vae.named_parameters(), grads, expected_grads, strict=True):
+        th.testing.assert_close(grad, expected, rtol=1e-4, atol=1e-5, msg=lambda msg, name=name: f"{name}: {msg}")

@@ -63,12 +63,8 @@ class _GRULayer(th.autograd.Function):
         gates = features.new_empty(n_steps, batch, 4 * hidden_size)
         weight_nrz = th.cat([weight_ih[gate_n], weight_ih[gates_rz]])
         bias_nrz = th.cat([bias_ih[gate_n], bias_ih[gates_rz] + bias_hh[gates_rz]])
-        th.addmm(
-            bias_nrz,
-            features.reshape(n_steps * batch, -1),
-            weight_nrz.t(),
-            out=gates.view(n_steps * batch, -1)[:, : 3 * hidden_size],
-        )
+        flat_features = features.reshape(n_steps * batch, -1)  # (T N, I), kept for backward: at most one copy
+        th.addmm(bias_nrz, flat_features, weight_nrz.t(), out=gates.view(n_steps * batch, -1)[:, : 3 * hidden_size])
         gates[..., 3 * hidden_size :] = bias_hh[gate_n]
         reset_update = features.new_empty(n_steps, batch, 2 * hidden_size)  # (r, z) of every step
         candidates = features.new_empty(n_steps, batch, hidden_size)  # n of every step
@@ -93,13 +89,13 @@ class _GRULayer(th.autograd.Function):
             th.sigmoid(preactivation_rz, out=rz)
             th.addcmul(gi_n, reset, hidden_n, out=candidate).tanh_()
             hidden = th.lerp(candidate, hidden, update, out=output)
-        ctx.save_for_backward(features, h0, weight_nrz, weight_hh, gates, reset_update, candidates, outputs)
+        ctx.save_for_backward(flat_features, h0, weight_nrz, weight_hh, gates, reset_update, candidates, outputs)
         return outputs
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_outputs: th.Tensor):  # type: ignore[override]
-        features, h0, weight_nrz, weight_hh, gates, reset_update, candidates, outputs = ctx.saved_tensors
+        flat_features, h0, weight_nrz, weight_hh, gates, reset_update, candidates, outputs = ctx.saved_tensors
         n_steps, batch, hidden_size = outputs.shape
         reset, update = reset_update[..., :hidden_size], reset_update[..., hidden_size:]
         # The derivatives of a step's output by the pre-activations of its gates and by the state it starts from, as
@@ -145,11 +141,11 @@ class _GRULayer(th.autograd.Function):
         grad_input_gates = flat[:, : 3 * hidden_size]  # and dgi in the order n, r, z
         grad_features = grad_h0 = grad_weight_ih = grad_weight_hh = grad_bias_ih = grad_bias_hh = None
         if ctx.needs_input_grad[0]:
-            grad_features = (grad_input_gates @ weight_nrz).view_as(features)
+            grad_features = (grad_input_gates @ weight_nrz).view(n_steps, batch, -1)
         if ctx.needs_input_grad[1]:
             grad_h0 = grad_recurrent[0] @ weight_and_identity
         if ctx.needs_input_grad[2]:
-            grad_nrz = grad_input_gates.t() @ features.reshape(n_steps * batch, -1)
+            grad_nrz = grad_input_gates.t() @ flat_features
             grad_weight_ih = th.cat([grad_nrz[hidden_size:], grad_nrz[:hidden_size]])
         if ctx.needs_input_grad[3]:
             # dW_hh = sum_t dgh_t^T h_{t-1}, with h_{-1} = h0: the first step's part apart, so that no copy is needed.
