@@ -127,7 +127,9 @@ def test_auto_without_calibration_names_the_call():
 def test_auto_needs_a_pinned_task_and_a_calibration_of_its_algorithm():
     model = small_model("rl2")
     model.calibrate_ood(n_tasks=2, max_trials=1, false_alarm_rate=0.4, seed=0)
-    with pytest.raises(ValueError, match="'auto' adaptation trains on a single test task"):
+    with pytest.raises(
+        ValueError, match="mode='auto' switches to gradient adaptation, which trains on a single test task"
+    ):
         model.adapt_ood(nav_env("rl2", split="up"), AUTO_MODE, 1000)
     other = small_model("varibad")
     other.set_ood_calibration(OODCalibration.from_dict(model.ood_calibration))

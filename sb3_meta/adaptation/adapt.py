@@ -169,8 +169,13 @@ def adapt_ood(
     check_adaptation_spaces(model, env)
     task = pinned_task(env)
     if mode in ("gradient", AUTO_MODE) and task is None:
+        what = (
+            "Gradient adaptation trains"
+            if mode == "gradient"
+            else "mode='auto' switches to gradient adaptation, which trains"
+        )
         raise ValueError(
-            f"{mode!r} adaptation trains on a single test task: pin the env to it, e.g. "
+            f"{what} on a single test task: pin the env to it, e.g. "
             "make_meta_vec_env(env_id, task=TASK, ...) or env.env_method('fix_task', TASK)"
         )
     if mode == "cmt" and task is not None:
