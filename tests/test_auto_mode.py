@@ -9,8 +9,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_meta import RL2
-from sb3_meta.adaptation import AdaptationResult, CalibrateOODCallback, OODCalibration, adapt_ood
+from sb3_meta.adaptation import AdaptationResult, CalibrateOODCallback, OODCalibration, adapt_ood, detect
 from sb3_meta.adaptation.auto import (
     SCALE_FLOOR,
     conformal_threshold,
@@ -20,8 +19,11 @@ from sb3_meta.adaptation.auto import (
 )
 from sb3_meta.cli import main
 from sb3_meta.common.meta_algorithm import discounted_return_to_go
+from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
+from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import ADAPT_OOD_MODES, ADAPTATION_MODES, AUTO_MODE
-from tests.test_adaptation import SMALL, nav_env, small_model, tensors
+from tests.test_adaptation import NAV, SMALL, nav_env, small_model, tensors
+from tests.test_study import ZOO
 
 ALGORITHMS = ["rl2", "varibad", "maml"]
 
@@ -213,14 +215,18 @@ def test_cli_calibrate_then_adapt_auto(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_trained_rl2_does_not_switch_held_in_and_switches_out_of_distribution():
+    # The RL² row of benchmarks/auto_mode.py (seed 0, 1e5 frames of meta-training on the right quarter, 19 held-in
+    # tasks, 3 trials, false-alarm rate 0.05): its in-distribution tasks and its left-quarter tasks.
     th.set_num_threads(1)
-    env = nav_env("rl2", n_envs=16, split="right")
-    model = RL2("MlpRL2Policy", env, seed=0, n_steps=200, batch_size=800, n_epochs=2)
-    model.learn(60_000)
-    model.calibrate_ood(n_tasks=20, max_trials=3, false_alarm_rate=0.05, seed=0)
-    held_in = [[np.cos(angle), np.sin(angle)] for angle in (-0.5, 0.0, 0.5)]
-    for task in held_in:
-        result = model.adapt_ood(nav_env("rl2", task=task), AUTO_MODE, 600, n_eval_trials=2, seed=1)
-        assert not result.info["auto"]["switched"], task
-    result = model.adapt_ood(nav_env("rl2", task=[-1.0, 0.0]), AUTO_MODE, 600, n_eval_trials=2, seed=1)
-    assert result.info["auto"]["switched"] and result.info["auto"]["switch_trial"] <= 2
+    hyperparams = load_zoo_hyperparams(ZOO / "rl2.yml", NAV)
+    model = make_model("rl2", hyperparams, make_env(hyperparams, NAV, "right", 0), 0)
+    model.learn(100_000)
+    model.calibrate_ood(n_tasks=19, max_trials=3, false_alarm_rate=0.05, seed=0)
+    for split, tasks_seed, switches in [("right", 1000, False), ("left", 1002, True)]:
+        space = make_meta_vec_env(NAV, split=split, n_envs=1).get_attr("task_space", indices=[0])[0]
+        rng = np.random.default_rng(tasks_seed)
+        for index in range(3):
+            env = make_env(hyperparams, NAV, split, 0, [float(x) for x in space.sample(rng)])
+            detection = detect(model, env, seed=2000 + index)
+            assert detection.switched == switches, (split, index, detection.running, detection.threshold)
+            assert not switches or detection.switch_trial <= 2
