@@ -19,19 +19,24 @@ The table gives, per algorithm and arm:
   had a positive return;
 - ``score``: the mean consistency score over goals (``sb3_meta.consistency.metrics.consistency_score``), over the
   goals whose expert learnt something (the others' score is undefined: ``n/a`` counts them);
-- ``std``: the policy's mean action standard deviation at the start of the adaptation.
+- ``std at start``: the policy's mean action standard deviation when the adaptation's training starts (after the
+  reset);
+- ``goals``: the goals on which all three arms have finished (``--table`` prints unfinished benchmarks too).
 
 Every result is written under ``--out`` as it finishes (checkpoints, adaptations, experts): a rerun reads them back.
-One torch thread.
+One torch thread per process; ``--workers`` runs that many in parallel processes (meta-trainings first, then the
+adaptations and experts).
 
-    python benchmarks/exploration.py --out runs/exploration
+    python benchmarks/exploration.py --out runs/exploration --workers 2
     python benchmarks/exploration.py --out runs/exploration --algorithms rl2 --tasks 5 --adapt-frames 4e5
+    python benchmarks/exploration.py --out runs/exploration --table      # the finished runs only
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import time
 from pathlib import Path
 from typing import Any
@@ -54,8 +59,8 @@ ALGORITHMS = ("rl2", "varibad", "maml")
 #: Changes to the presets: VariBAD's ELBO of 50 terms of 50 decoded steps, 3 to 4 times faster than the full one
 #: (``studies/navigation-quick.yml``).
 OVERRIDES: dict[str, dict[str, Any]] = {"varibad": {"elbo_terms": 50, "decode_steps": 50}}
-#: Meta-training frames: what fits the benchmark in about an hour of a shared core (the paper's: 2e7 each).
-DEFAULT_META_FRAMES = {"rl2": 400_000, "varibad": 300_000, "maml": 400_000}
+#: Meta-training frames: what fitted the benchmark on the shared cores here (the paper's: 2e7 each).
+DEFAULT_META_FRAMES = {"rl2": 200_000, "varibad": 120_000, "maml": 400_000}
 #: Display names.
 NAMES = {"rl2": "RL²", "varibad": "VariBAD", "maml": "MAML"}
 
@@ -100,7 +105,7 @@ def hyperparams(algorithm: str) -> dict[str, Any]:
 
 def meta_trained(algorithm: str, args: argparse.Namespace) -> Path:
     """Meta-train ``algorithm`` on the train split (unless its checkpoint exists) and return the best checkpoint."""
-    checkpoint = args.out / f"{algorithm}-{args.train_split}-{args.meta_frames[algorithm]:.0e}-seed{args.seed}.zip"
+    checkpoint = args.out / f"{algorithm}-{args.train_split}-{args.meta_frames[algorithm]:.2g}-seed{args.seed}.zip"
     if checkpoint.exists():
         return checkpoint
     entry = hyperparams(algorithm)
@@ -123,7 +128,7 @@ def meta_trained(algorithm: str, args: argparse.Namespace) -> Path:
     return checkpoint
 
 
-def test_tasks(args: argparse.Namespace) -> list[np.ndarray]:
+def ood_goals(args: argparse.Namespace) -> list[np.ndarray]:
     """``--tasks`` goals drawn from the test split with the run's seed."""
     task_space = make_meta_vec_env(ENV_ID, split=args.test_split).get_attr("task_space", indices=[0])[0]
     rng = np.random.default_rng(args.seed)
@@ -137,12 +142,17 @@ def exploration_reset(algorithm: str, args: argparse.Namespace) -> ExplorationRe
     return ExplorationReset(ent_coef=args.ent_coef, warmup_timesteps=int(args.warmup_frames))
 
 
-def run(algorithm: str, arm: str, task: np.ndarray, index: int, checkpoint: Path, args: argparse.Namespace) -> dict:
+def result_path(algorithm: str, arm: str, index: int, args: argparse.Namespace) -> Path:
+    """Where the run of ``arm`` on goal ``index`` is cached (its key: algorithm, arm, goal and budget)."""
+    return args.out / f"{algorithm}-{arm}-task{index}-{args.adapt_frames:.0e}.json"
+
+
+def run(algorithm: str, arm: str, task: np.ndarray, index: int, args: argparse.Namespace) -> dict:
     """
     One run on one goal, cached under ``--out``: ``arm`` is ``"expert"``, ``"ga"`` (GA without the option) or
-    ``"ga+reset"`` (with it).
+    ``"ga+reset"`` (with it); adaptations start from the checkpoint of ``meta_trained``.
     """
-    path = args.out / f"{algorithm}-{arm}-task{index}-{args.adapt_frames:.0e}.json"
+    path = result_path(algorithm, arm, index, args)
     if path.exists():
         return json.loads(path.read_text())
     entry = hyperparams(algorithm)
@@ -155,7 +165,7 @@ def run(algorithm: str, arm: str, task: np.ndarray, index: int, checkpoint: Path
         model = make_model(algorithm, entry, env, seed)
         callbacks: list[BaseCallback] = [std_start, reward_seen]
     else:
-        model = algorithm_class(algorithm).load(checkpoint, env=env)
+        model = algorithm_class(algorithm).load(meta_trained(algorithm, args), env=env)
         callbacks = (
             [std_start, reward_seen] if arm == "ga" else [exploration_reset(algorithm, args), std_start, reward_seen]
         )
@@ -185,19 +195,25 @@ ARM_LABELS = {"expert": "expert (from scratch)", "ga": "GA", "ga+reset": "GA + E
 
 
 def table(records: dict[tuple[str, str, int], dict], args: argparse.Namespace) -> str:
-    """The markdown table of the measurements: one row per algorithm and arm, means over the goals."""
+    """
+    The markdown table of the measurements: one row per algorithm and arm, means over the goals on which all three
+    arms have finished (``goals``).
+    """
     lines = [
-        f"Sparse navigation, meta-trained on {args.train_split}, GA on {args.tasks} goals of {args.test_split}, "
+        f"Sparse navigation, meta-trained on {args.train_split}, GA on goals of {args.test_split}, "
         f"{args.adapt_frames:.0e} frames:",
         "",
-        "| algorithm | adaptation | std at start | reached (training) | reached (evaluation) | final return | "
+        "| algorithm | adaptation | goals | std at start | reached (training) | reached (evaluation) | final return | "
         "score | score n/a |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for algorithm in args.algorithms:
-        experts = [AdaptationResult.from_dict(records[(algorithm, "expert", i)]["result"]) for i in range(args.tasks)]
+        goals = [i for i in range(args.tasks) if all((algorithm, arm, i) in records for arm in ARM_LABELS)]
+        if not goals:
+            continue
+        experts = [AdaptationResult.from_dict(records[(algorithm, "expert", i)]["result"]) for i in goals]
         for arm in ARM_LABELS:
-            runs = [records[(algorithm, arm, index)] for index in range(args.tasks)]
+            runs = [records[(algorithm, arm, index)] for index in goals]
             scores = [
                 consistency_score(AdaptationResult.from_dict(run["result"]).curve, expert.curve, init_return(expert))
                 for run, expert in zip(runs, experts, strict=True)
@@ -206,6 +222,7 @@ def table(records: dict[tuple[str, str, int], dict], args: argparse.Namespace) -
             cells = [
                 NAMES[algorithm],
                 ARM_LABELS[arm],
+                str(len(goals)),
                 f"{np.mean([run['std_start'] for run in runs]):.2f}",
                 f"{np.mean([run['reached_training'] for run in runs]):.2f}",
                 f"{np.mean([run['reached_evaluation'] for run in runs]):.2f}",
@@ -232,13 +249,15 @@ def parse_args() -> argparse.Namespace:
         metavar="ALGO=FRAMES",
         help=f"meta-training frames, per algorithm (default: {DEFAULT_META_FRAMES})",
     )
-    parser.add_argument("--adapt-frames", type=float, default=1e5, help="frames of each adaptation and expert")
+    parser.add_argument("--adapt-frames", type=float, default=4e4, help="frames of each adaptation and expert")
     parser.add_argument("--tasks", type=int, default=3, help="test goals")
     parser.add_argument("--evaluations", type=int, default=5, help="evaluations along each adaptation curve")
     parser.add_argument("--eval-trials", type=int, default=5, help="trials (MAML: episodes) per evaluation")
     parser.add_argument("--ent-coef", type=float, default=0.01, help="entropy coefficient of the warm-up")
-    parser.add_argument("--warmup-frames", type=float, default=5e4, help="frames of the entropy warm-up")
+    parser.add_argument("--warmup-frames", type=float, default=2e4, help="frames of the entropy warm-up")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="runs in parallel, one process each")
+    parser.add_argument("--table", action="store_true", help="print the table of the finished runs only; run nothing")
     args = parser.parse_args()
     frames = dict(DEFAULT_META_FRAMES)
     for item in args.meta_frames:
@@ -254,14 +273,23 @@ def main() -> None:
     th.set_num_threads(1)
     args = parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    tasks = test_tasks(args)
-    records = {}
-    for algorithm in args.algorithms:
-        checkpoint = meta_trained(algorithm, args)
-        for index, task in enumerate(tasks):
-            for arm in ("expert", "ga", "ga+reset"):
-                records[(algorithm, arm, index)] = run(algorithm, arm, task, index, checkpoint, args)
-    print(table(records, args))
+    tasks = ood_goals(args)
+    jobs = [
+        (algorithm, arm, task, index, args)
+        for algorithm in args.algorithms
+        for index, task in enumerate(tasks)
+        for arm in ARM_LABELS
+    ]
+    if args.table:
+        paths = {(job[0], job[1], job[3]): result_path(job[0], job[1], job[3], args) for job in jobs}
+        print(table({key: json.loads(path.read_text()) for key, path in paths.items() if path.exists()}, args))
+        return
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(args.workers, initializer=th.set_num_threads, initargs=(1,)) as pool:
+        # Each algorithm's checkpoint first (in parallel), then every run on it.
+        pool.starmap(meta_trained, [(algorithm, args) for algorithm in args.algorithms], chunksize=1)
+        records = pool.starmap(run, jobs, chunksize=1)
+    print(table({(job[0], job[1], job[3]): record for job, record in zip(jobs, records, strict=True)}, args))
 
 
 if __name__ == "__main__":
