@@ -80,3 +80,23 @@ def test_trajectories_draw_the_arcs_the_goal_and_each_path(tmp_path):
     goal = next(line for line in figure.axes[0].get_lines() if line.get_label() == "goal")
     assert goal.get_xydata().tolist() == [[0.0, 1.0]]
     assert (tmp_path / "paths.pdf").exists()
+
+
+def test_shift_panels_give_each_method_one_colour(tmp_path):
+    from sb3_meta.consistency.figures import ShiftPanel, ShiftSeries, shift_figure
+
+    shift = np.array([0.64, 0.9, 0.64])
+    score = [
+        ShiftSeries("RL²-default", "RL²-default: rho -0.87, n 3", shift, np.array([0.2, 0.0, 0.3])),
+        ShiftSeries("RL²-GA", "RL²-GA: rho -0.87, n 3", shift, np.array([0.9, 0.4, 1.0])),
+    ]
+    rate = [ShiftSeries("RL²-GA", "RL²-GA: rho 0.87, n 3", shift, np.array([1.5, 3.0, 0.8]))]
+    panels = [[ShiftPanel("task-space W1", "score", score)], [ShiftPanel("task-space W1", "rate", rate)]]
+    figure = shift_figure(tmp_path / "shift.png", panels, ["RL²-default", "RL²-GA"], title="RL²")
+    score_axes, rate_axes = figure.axes
+    # RL²-GA has the same colour in both panels, though the rate panel has no in-context series before it.
+    assert np.array_equal(score_axes.collections[1].get_facecolor(), rate_axes.collections[0].get_facecolor())
+    assert rate_axes.get_yscale() == "log" and rate_axes.get_ylim() == pytest.approx((0.01, 100))
+    assert score_axes.get_xlabel() == "task-space W1" and rate_axes.get_ylabel() == "consistency rate"
+    assert [text.get_text() for text in score_axes.get_legend().get_texts()][1] == "RL²-GA: rho -0.87, n 3"
+    assert (tmp_path / "shift.pdf").exists()

@@ -247,3 +247,18 @@ def test_report_ignores_results_of_an_earlier_spec(tmp_path):
     rows = read_csv(write_report(tmp_path) / "pairs.csv")
     assert len(rows) == 4 and all(row["n_tasks"] == "1" for row in rows)
     assert "8 of 8 jobs have results" in (tmp_path / "report" / "index.html").read_text()
+
+
+def test_pairs_csv_has_the_shift_of_each_pair(study):
+    report = study[2]
+    for row in read_csv(report / "pairs.csv"):
+        # right <-> left: opposite quarters, W1 = 4 sqrt(2) / pi over the circle's diameter 2 (within 0.003).
+        expected = 0.0 if row["ood"] == "False" else 2 * math.sqrt(2) / math.pi
+        assert float(row["shift_normalised"]) == pytest.approx(expected, abs=0.003)
+        assert float(row["shift_outside_support"]) == (row["ood"] == "True")
+        assert row["shift_elbo_ratio"] == "nan"  # no VariBAD in the study
+    markdown = (report / "summary.md").read_text()
+    # Single-task right -> left is undefined (its expert learnt nothing): n = 1; two pairs of one shift: no ranks.
+    assert "| RL²-GA | `shift_normalised` | NaN | NaN | 1 | NaN | NaN | 1 |" in markdown
+    assert "| RL²-CMT | `shift_normalised` | NaN | NaN | 2 | NaN | NaN | 2 |" in markdown
+    assert (report / "shift" / "rl2.png").stat().st_size > 0
