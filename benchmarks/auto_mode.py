@@ -30,6 +30,7 @@ import numpy as np
 import torch as th
 
 from sb3_meta.adaptation import adapt_ood, detect, train_baseline
+from sb3_meta.consistency.figures import adaptation_figure
 from sb3_meta.consistency.metrics import consistency_score
 from sb3_meta.consistency.zoo import algorithm_class, load_zoo_hyperparams, make_env, make_model
 from sb3_meta.envs import NAVIGATION_SPLITS, make_meta_vec_env
@@ -93,12 +94,17 @@ def run_algorithm(algorithm: str, args: argparse.Namespace) -> dict[str, Any]:
             "expert", make_model(algorithm, hyperparams, env, args.seed), env, args.budget, seed=args.seed, **options
         )
         init = expert.curve.returns[0]
+        results = {}
         for mode in MODES:
             env = make_env(hyperparams, ENV_ID, split, args.seed, task)
             result = adapt_ood(load_copy(algorithm, checkpoint, env), env, mode, args.budget, seed=args.seed, **options)
             scores[split != args.train][mode].append(consistency_score(result.curve, expert.curve, init))
+            results[mode] = result
             if args.verbose:
                 print(f"  {algorithm} {args.train}->{split} {mode}: final {result.final_return:.1f}", flush=True)
+        if args.plots:
+            title = f"{algorithm}, {args.train} -> {split} (goal {task[0]:.2f}, {task[1]:.2f})"
+            adaptation_figure(args.plots / f"{algorithm}-{args.train}-{split}.png", results, expert, title)
     switch_trials = [d.switch_trial for d in detections[True] if d.switched]
     return {
         "algorithm": algorithm,
@@ -146,6 +152,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--plots", type=Path, help="draw each pair's curves (auto's switch marked) into this folder")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     rows = []

@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 from matplotlib.patches import Rectangle
 
+from sb3_meta.adaptation import AdaptationResult
+from sb3_meta.common.curves import LearningCurve
 from sb3_meta.consistency.figures import (
     CurvePanel,
     CurveSet,
     HeatmapPanel,
+    adaptation_figure,
     curves_figure,
     heatmap_figure,
     text_colour,
@@ -67,6 +70,24 @@ def test_curves_with_a_band_over_seeds(tmp_path):
     labels = [text.get_text() for text in figure.legends[0].get_texts()]
     assert labels == ["expert", "RL²-GA", "in context"]
     assert (tmp_path / "curves.pdf").exists()
+
+
+def _result(mode, returns, switch_frame=None, info=None):
+    curve = LearningCurve([0, 50, 100], returns, [1.0, 1.0, 1.0])
+    return AdaptationResult(curve, [], mode, 100, "RL2", switch_frame=switch_frame, info=info or {})
+
+
+def test_adaptation_figure_marks_the_switch_of_auto(tmp_path):
+    auto = _result("auto", [-30, -20, -10], switch_frame=20.0, info={"auto": {"switch_trial": 2}})
+    results = {"in_context": _result("in_context", [-30, -30, -30]), "auto": auto}
+    figure = adaptation_figure(tmp_path / "pair.png", results, _result("expert", [-40, -15, -5]), title="right → left")
+    axes = figure.axes[0]
+    labels = [text.get_text() for text in axes.get_legend().get_texts()]
+    assert labels == ["in_context", "auto", "auto: switch to GA (trial 2)", "expert"]
+    switch = [line for line in axes.lines if list(line.get_xdata()) == [20.0, 20.0]]
+    assert len(switch) == 1 and switch[0].get_linestyle() == ":"
+    assert len(axes.collections) == 3  # a standard-error band per curve
+    assert (tmp_path / "pair.pdf").exists()
 
 
 def test_trajectories_draw_the_arcs_the_goal_and_each_path(tmp_path):

@@ -1,7 +1,8 @@
 """
 The report's figures, drawn for print: heatmaps of score and rate (a panel per method, one colour scale for all
 panels, the in-distribution diagonal outlined), adaptation curves (mean over seeds with their spread, against the
-baseline and the in-context level), and score and rate against a measure of distribution shift (a point per pair, a
+baseline and the in-context level; ``adaptation_figure``: the curves of single ``adapt_ood`` results, an auto
+mode's switch marked), and score and rate against a measure of distribution shift (a point per pair, a
 colour per method). Each is written as a 150 dpi PNG and a PDF beside it.
 
 Colour scales: the score diverges at 0 (no gain over the untrained policy) with 1 (as good as the baseline) marked
@@ -16,9 +17,12 @@ import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sb3_meta.adaptation import AdaptationResult
 
 #: Resolution of the PNGs (the PDFs are vector graphics).
 DPI = 150
@@ -222,6 +226,59 @@ def curves_figure(
     shared_legend(figure, axes, max_columns=6)
     if title:
         figure.suptitle(title, fontsize=10)
+    save(figure, path)
+    return figure
+
+
+#: Colours of ``adaptation_figure``'s curves, by mode (the baseline's is dashed blue, as in ``curves_figure``).
+MODE_COLOURS = {"in_context": "tab:grey", "gradient": "tab:orange", "cmt": "tab:green", "auto": "tab:purple"}
+
+
+def adaptation_figure(
+    path: Path,
+    results: dict[str, AdaptationResult],
+    baseline: AdaptationResult | None = None,
+    title: str | None = None,
+) -> Any:
+    """
+    Draw adaptation curves of one task or split (``adapt_ood``'s results), each with its standard-error band, against
+    a baseline's; an ``auto`` result's switch to gradient adaptation is a dotted vertical line at its frame. Write them
+    (``save``).
+
+    :param path: the PNG to write (the PDF goes beside it)
+    :param results: label -> result (``"auto"``, ``"gradient"``...; a label that is a mode takes its colour)
+    :param baseline: the expert's or scratch's result, drawn dashed
+    :param title: the figure's title
+    :return: the figure
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(5.0, 3.2), layout="constrained")
+    axes = figure.subplots()
+    drawn = [(label, result, MODE_COLOURS.get(result.mode), "-") for label, result in results.items()]
+    if baseline is not None:
+        drawn.append(("expert" if baseline.mode == "expert" else baseline.mode, baseline, "tab:blue", "--"))
+    for label, result, colour, linestyle in drawn:
+        frames, returns = np.asarray(result.curve.frames), np.asarray(result.curve.returns)
+        (line,) = axes.plot(frames, returns, color=colour, linestyle=linestyle, linewidth=1.2, label=label)
+        if result.curve.stderrs:
+            stderrs = np.asarray(result.curve.stderrs)
+            axes.fill_between(frames, returns - stderrs, returns + stderrs, color=line.get_color(), alpha=0.15, lw=0)
+        if result.switch_frame is not None:
+            trial = result.info.get("auto", {}).get("switch_trial")
+            axes.axvline(
+                result.switch_frame,
+                color=line.get_color(),
+                linestyle=":",
+                linewidth=1.2,
+                label=f"{label}: switch to GA" + ("" if trial is None else f" (trial {trial})"),
+            )
+    axes.set_xlabel("frames of adaptation", fontsize=8)
+    axes.set_ylabel("return per episode", fontsize=8)
+    axes.tick_params(labelsize=7)
+    axes.legend(fontsize=7, frameon=False)
+    if title:
+        axes.set_title(title, fontsize=9)
     save(figure, path)
     return figure
 
