@@ -134,5 +134,10 @@ def test_maml_on_device(device, tmp_path):
     model.save(tmp_path / "maml.zip")
     loaded = MAML.load(tmp_path / "maml.zip", device=device)
     assert_on(loaded.policy, device)
+    for name, value in model.policy.state_dict().items():
+        assert th.equal(loaded.policy.state_dict()[name], value), name
     obs = np.zeros((1, 2), dtype=np.float32)
-    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    # The same weights; the products may still round apart by an ulp (the kernel can depend on memory alignment).
+    np.testing.assert_allclose(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0], rtol=1e-6, atol=1e-8
+    )
