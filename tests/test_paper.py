@@ -60,7 +60,11 @@ def test_the_summary_prints_the_papers_score_beside_each_row(tmp_path):
     report = write_report(tmp_path)
     markdown = (report / "summary.md").read_text()
     assert "paper's 2D navigation domain" in markdown and " paper's score |" in markdown
-    rows_of = {line.split(" | ")[0]: line for line in markdown.splitlines() if line.startswith("| ")}
+    rows_of: dict[str, str] = {}
+    for line in markdown.splitlines():
+        if line.startswith("| "):
+            # The first table (the scores); the shift correlations' table further down has a row per method too.
+            rows_of.setdefault(line.split(" | ")[0], line)
     assert rows_of["| RL²-GA"].endswith("| 0.52 |") and rows_of["| RL²-CMT"].endswith("| 0.84 |")
     rows = {(row["method"], row["metric"]): row["paper_score"] for row in read_csv(report / "summary.csv")}
     assert rows["MAML", "score"] == "0.8" and rows["MAML", "rate"] == ""
