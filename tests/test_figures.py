@@ -80,7 +80,9 @@ def _result(mode, returns, switch_frame=None, info=None):
 def test_adaptation_figure_marks_the_switch_of_auto(tmp_path):
     auto = _result("auto", [-30, -20, -10], switch_frame=20.0, info={"auto": {"switch_trial": 2}})
     results = {"in_context": _result("in_context", [-30, -30, -30]), "auto": auto}
-    figure = adaptation_figure(tmp_path / "pair.png", results, _result("expert", [-40, -15, -5]), title="right → left")
+    figure = adaptation_figure(
+        tmp_path / "pair.png", results, _result("gradient", [-40, -15, -5]), title="right → left"
+    )
     axes = figure.axes[0]
     labels = [text.get_text() for text in axes.get_legend().get_texts()]
     assert labels == ["in_context", "auto", "auto: switch to GA (trial 2)", "expert"]

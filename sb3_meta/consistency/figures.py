@@ -239,6 +239,7 @@ def adaptation_figure(
     results: dict[str, AdaptationResult],
     baseline: AdaptationResult | None = None,
     title: str | None = None,
+    baseline_label: str = "expert",
 ) -> Any:
     """
     Draw adaptation curves of one task or split (``adapt_ood``'s results), each with its standard-error band, against
@@ -249,6 +250,7 @@ def adaptation_figure(
     :param results: label -> result (``"auto"``, ``"gradient"``...; a label that is a mode takes its colour)
     :param baseline: the expert's or scratch's result, drawn dashed
     :param title: the figure's title
+    :param baseline_label: the baseline's name in the legend (``"expert"`` or ``"scratch"``)
     :return: the figure
     """
     from matplotlib.figure import Figure
@@ -257,7 +259,7 @@ def adaptation_figure(
     axes = figure.subplots()
     drawn = [(label, result, MODE_COLOURS.get(result.mode), "-") for label, result in results.items()]
     if baseline is not None:
-        drawn.append(("expert" if baseline.mode == "expert" else baseline.mode, baseline, "tab:blue", "--"))
+        drawn.append((baseline_label, baseline, "tab:blue", "--"))
     for label, result, colour, linestyle in drawn:
         frames, returns = np.asarray(result.curve.frames), np.asarray(result.curve.returns)
         (line,) = axes.plot(frames, returns, color=colour, linestyle=linestyle, linewidth=1.2, label=label)
