@@ -206,7 +206,8 @@ def test_resume_after_kill(tmp_path):
         " progress_bar=False)\n"
     )
     process = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, start_new_session=True)
-    deadline = time.monotonic() + 120
+    # A generous deadline: the loop ends at the 8th result, and a loaded machine can take minutes to start a pool.
+    deadline = time.monotonic() + 300
     while len(list(out.glob("results/*/*.json"))) < 8 and time.monotonic() < deadline:
         time.sleep(0.1)
     # The driver and its workers die at once, mid-run.
