@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from sb3_meta.common.meta_algorithm import record_trials
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.jobs import Condition, job_env
 from sb3_meta.consistency.report import SHIFT_MEASURES, write_report
 from sb3_meta.consistency.shift import (
-    collect_trials,
     diameter,
     elbo_shifts,
-    negative_elbo,
     outside_support,
     spearman,
     task_shift,
@@ -131,15 +130,24 @@ def trials_env(split, seed=100):
 
 def test_trials_and_their_elbo():
     model = VariBAD("MlpVariBADPolicy", trials_env("right", 0), seed=0, **SMALL_VARIBAD)
-    trials = collect_trials(model, trials_env("right"), n_trials=5, seed=3)
-    # Env 0 of 4 runs 2 trials, the others 1; each holds 200 steps and the observation that ended its first episode.
-    assert len(trials) == 5 and all(trial.shape == (201, 6) and ends.shape == (1, 6) for trial, ends in trials)
-    assert np.array_equal(trials[0][0][0, 2:], np.zeros(4))  # no previous action, reward or done at the start
-    again = collect_trials(model, trials_env("right"), n_trials=5, seed=3)
-    assert all(np.array_equal(a[0], b[0]) for a, b in zip(trials, again, strict=True))
-    first, second = negative_elbo(model, trials), negative_elbo(model, again)
+    record = record_trials(model, trials_env("right"), n_trials=5, seed=3)
+    # 5 trials of 200 steps, each with the observation that ended its first episode.
+    assert len(record.observations) == 5
+    assert all(trial.shape == (201, 6) and ends.shape == (1, 6) for trial, ends in zip(*record[:2], strict=True))
+    assert np.array_equal(record.observations[0][0, 2:], np.zeros(4))  # no previous action, reward or done yet
+    first = model.trial_elbo(record.observations, record.inner_terminals, seed=0)
+    second = model.trial_elbo(record.observations, record.inner_terminals, seed=0)
     assert float(first.loss) == float(second.loss) > 0
     assert float(first.loss) == pytest.approx(float(first.reward_reconstruction + first.kl), rel=1e-5)
+    assert float(model.trial_elbo(record.observations, record.inner_terminals, seed=1).loss) != float(first.loss)
+    means = model.trial_elbo(record.observations, record.inner_terminals, seed=0, posterior_means=True)
+    assert float(means.loss) != float(first.loss) and float(means.kl) == pytest.approx(float(first.kl))
+    # Without the inner terminal observations the steps that ended episodes are not decoded: another value.
+    unknown = model.trial_elbo(record.observations, [None] * 5, seed=0)
+    assert np.isfinite(float(unknown.loss)) and float(unknown.loss) != float(first.loss)
+    model.vae.train()
+    model.trial_elbo(record.observations, record.inner_terminals, seed=0)
+    assert model.vae.training  # the VAE's mode is restored
     same, other = elbo_shifts(model, trials_env("right"), [trials_env("right"), trials_env("left")], n_trials=4)
     assert same.elbo_ratio == 1.0 and same.reward_error_ratio == 1.0
     assert other.train_loss == same.train_loss and other.test_loss != same.test_loss
@@ -148,7 +156,8 @@ def test_trials_and_their_elbo():
 @pytest.mark.slow
 def test_learned_shift_grows_with_the_task_space_shift():
     # A VariBAD meta-trained briefly on "right" explains trials of "up" less well, and trials of "left" still less
-    # (seeds 0, 1, 2 at 4000 frames: up 3.2, 1.4, 1.6 and left 5.2, 6.0, 2.4 times the right trials' negative ELBO).
+    # (seeds 0, 1, 2 at 4000 frames: up 3.9, 3.3, 2.7 and left 5.0, 8.2, 2.5 times the right trials' negative ELBO;
+    # seed 2 does not yet tell the two apart).
     model = VariBAD("MlpVariBADPolicy", trials_env("right", 0), seed=0, **SMALL_VARIBAD)
     model.learn(4000)
     splits = ("right", "up", "left")

@@ -49,23 +49,20 @@ import functools
 import itertools
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
 import scipy.stats
-import torch as th
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist, pdist
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.common.evaluation import common_random_numbers
+from sb3_meta.common.meta_algorithm import record_trials
 from sb3_meta.consistency.jobs import Condition
 from sb3_meta.envs import Arc, DiscreteChoice, Interval, TaskSpace, unwrapped_meta_env
-from sb3_meta.envs.wrappers import TrialObsLayout
-from sb3_meta.varibad import TrialBatch, VariBAD
-from sb3_meta.varibad.buffers import inner_end_steps
-from sb3_meta.varibad.vae import ELBOTerms, sample_elbo_indices
+from sb3_meta.varibad import VariBAD
+from sb3_meta.varibad.vae import ELBOTerms
 
 #: Goals per arc in the discretised W1 between arcs (``ARC_QUANTILES x ARC_QUANTILES`` assignment, a few ms).
 ARC_QUANTILES = 256
@@ -210,88 +207,6 @@ def task_shift(train: Condition, test: Condition) -> TaskShift:
     )
 
 
-Trial = tuple[np.ndarray, np.ndarray | None]
-
-
-def collect_trials(
-    model: Any, env: VecEnv, n_trials: int = ELBO_TRIALS, seed: int | None = None, deterministic: bool = False
-) -> list[Trial]:
-    """
-    Run a model for ``n_trials`` trials and keep each as VariBAD's VAE stores it (``TrialBuffer.add``): its trial
-    observations from the first to the terminal one, and those that ended its inner episodes. Env ``i`` of ``n`` runs
-    ``(n_trials + i) // n`` trials, as ``evaluate_meta``.
-
-    :param model: an object with ``predict(observation, state, episode_start, deterministic)`` (RL², VariBAD)
-    :param env: a VecEnv of trials
-    :param n_trials: number of trials
-    :param seed: run on common random numbers (``common_random_numbers``): the same trials at every call
-    :param deterministic: use deterministic actions (``False``: the policy's samples, as in meta-training)
-    :return: per trial, ``(steps + 1, trial_obs_size)`` trial observations and ``(n_inner_ends, trial_obs_size)``
-        inner terminal observations (``None`` where the env gives none)
-    """
-    if not isinstance(n_trials, int | np.integer) or n_trials < 1:
-        raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
-    layout = TrialObsLayout.from_spaces(env.observation_space, env.action_space)
-    n_envs = env.num_envs
-    targets = np.array([(n_trials + index) // n_envs for index in range(n_envs)])
-    trials: list[list[Trial]] = [[] for _ in range(n_envs)]
-    with common_random_numbers(env, seed):
-        observations = env.reset()
-        open_trials = [[observation.copy()] for observation in observations]
-        inner_ends: list[list[np.ndarray]] = [[] for _ in range(n_envs)]
-        states, starts = None, np.ones(n_envs, dtype=bool)
-        while any(len(done) < target for done, target in zip(trials, targets, strict=True)):
-            actions, states = model.predict(
-                observations, state=states, episode_start=starts, deterministic=deterministic
-            )
-            observations, _, starts, infos = env.step(actions)
-            for index, info in enumerate(infos):
-                if not starts[index]:
-                    open_trials[index].append(observations[index].copy())
-                    if "inner_terminal_observation" in info:
-                        inner_ends[index].append(np.asarray(info["inner_terminal_observation"]))
-                    continue
-                if len(trials[index]) < targets[index]:
-                    trial = np.stack([*open_trials[index], np.asarray(info["terminal_observation"])])
-                    # Every inner end has its terminal, or the env gives none: then those steps are not decoded.
-                    complete = len(inner_ends[index]) == len(inner_end_steps(trial, layout))
-                    trials[index].append((trial, np.array(inner_ends[index]) if complete else None))
-                open_trials[index], inner_ends[index] = [observations[index].copy()], []
-    return [trial for env_trials in trials for trial in env_trials]
-
-
-def negative_elbo(model: VariBAD, trials: Sequence[Trial], seed: int = 0) -> ELBOTerms:
-    """
-    The negative ELBO of trials under a VariBAD's VAE, as its VAE update computes it (its KL weight, state-loss weight
-    and ELBO subsampling), with the subsample and the latent noise drawn from ``seed``; no gradient.
-
-    :param model: the VariBAD model
-    :param trials: trials as ``collect_trials`` gives them
-    :param seed: seed of the ELBO subsample and the latent samples
-    :return: the terms, summed over ELBO terms and decode steps, averaged over trials
-    """
-    observations, terminals = zip(*trials, strict=True)
-    batch = TrialBatch.from_trial_observations(observations, model.policy.layout, model.device, terminals)
-    generator = th.Generator(device=model.device).manual_seed(seed)
-    elbo_index, decode_index = sample_elbo_indices(batch.lengths, model.elbo_terms, model.decode_steps, generator)
-    latent_dim = model.vae.encoder.latent_dim
-    noise = th.randn(batch.obs.shape[0], len(trials), latent_dim, generator=generator, device=model.device)
-    was_training = model.vae.training
-    model.vae.eval()
-    with th.no_grad():
-        terms = model.vae.elbo(
-            batch,
-            kl_weight=model.kl_weight,
-            state_loss_coef=model.state_loss_coef,
-            elbo_index=elbo_index,
-            decode_index=decode_index,
-            noise=noise,
-            chunk_pairs=model.elbo_chunk_pairs,
-        )
-    model.vae.train(was_training)
-    return terms
-
-
 class ELBOShift(NamedTuple):
     """
     The learned shift of a train -> test pair: the mean negative ELBO and reward-reconstruction term of a
@@ -324,7 +239,7 @@ def elbo_shifts(
     """
     The learned shift (module docstring) to each test split: the meta-trained agent runs ``n_trials`` trials on the
     train split and on each test split, on common random numbers from ``seed``, and its VAE scores them
-    (``negative_elbo``). A test env equal to the train env gives ratios of exactly 1.
+    (``VariBAD.trial_elbo``). A test env equal to the train env gives ratios of exactly 1.
 
     :param model: a VariBAD meta-trained on the train split
     :param train_env: a VecEnv of trials of the train split
@@ -333,12 +248,17 @@ def elbo_shifts(
     :param seed: seed of the trials and of the ELBO's samples
     :return: one ``ELBOShift`` per test env
     """
-    train = negative_elbo(model, collect_trials(model, train_env, n_trials, seed), seed)
+
+    def loss(env: VecEnv) -> ELBOTerms:
+        record = record_trials(model, env, n_trials, seed)
+        return model.trial_elbo(record.observations, record.inner_terminals, seed=seed)
+
+    train = loss(train_env)
     shifts = []
     for test_env in test_envs:
-        test = negative_elbo(model, collect_trials(model, test_env, n_trials, seed), seed)
+        test = loss(test_env)
         losses = (train.loss, test.loss, train.reward_reconstruction, test.reward_reconstruction)
-        shifts.append(ELBOShift(*(float(loss) for loss in losses)))
+        shifts.append(ELBOShift(*(float(value) for value in losses)))
     return shifts
 
 

@@ -15,6 +15,7 @@ runs on the minibatches, whose gradient it needs. The rollout's steps run fused 
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
@@ -27,13 +28,12 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.buffers import TrialRolloutBuffer
-from sb3_meta.common.evaluation import common_random_numbers
 from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin, OODStatistics, record_trials
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer, TrialBatch, TrialBuffer, inner_end_steps
 from sb3_meta.varibad.decoders import DEFAULT_CHUNK_PAIRS
 from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
-from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
+from sb3_meta.varibad.vae import ELBOTerms, VariBADVAE, sample_elbo_indices
 
 SelfVariBAD = TypeVar("SelfVariBAD", bound="VariBAD")
 
@@ -292,6 +292,31 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         samples = next(self.rollout_buffer.get(None))
         self.policy.update_normalizers(samples.observations, samples.states, samples.episode_starts, samples.mask)
 
+    def elbo(
+        self, batch: TrialBatch, generator: th.Generator | None = None, noise: th.Tensor | None = None
+    ) -> ELBOTerms:
+        """
+        The negative ELBO of a batch of trials as the VAE update minimises it: its KL weight and state-loss weight,
+        ``elbo_terms`` posteriors and ``decode_steps`` decode steps per trial drawn with replacement.
+
+        :param batch: the trials
+        :param generator: torch generator of the subsample and the latent noise (``None``: the global one)
+        :param noise: ``(T + 1, n_trials, latent_dim)`` the latent noise (``None``: drawn from ``generator``)
+        """
+        elbo_index, decode_index = sample_elbo_indices(batch.lengths, self.elbo_terms, self.decode_steps, generator)
+        if noise is None and generator is not None:
+            shape = (batch.obs.shape[0], batch.obs.shape[1], self.vae.encoder.latent_dim)
+            noise = th.randn(shape, generator=generator, device=self.device)
+        return self.vae.elbo(
+            batch,
+            kl_weight=self.kl_weight,
+            state_loss_coef=self.state_loss_coef,
+            elbo_index=elbo_index,
+            decode_index=decode_index,
+            noise=noise,
+            chunk_pairs=self.elbo_chunk_pairs,
+        )
+
     def train_vae(self) -> None:
         """Run ``vae_updates`` VAE updates on trials of the VAE buffer and log the ELBO terms."""
         if len(self.vae_buffer) == 0 or self.vae_updates == 0:
@@ -302,15 +327,7 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             logs["state_reconstruction_loss"] = []
         for _ in range(self.vae_updates):
             batch = self.vae_buffer.sample(self.vae_batch_trials, self._vae_rng, self.device)
-            elbo_index, decode_index = sample_elbo_indices(batch.lengths, self.elbo_terms, self.decode_steps)
-            terms = self.vae.elbo(
-                batch,
-                kl_weight=self.kl_weight,
-                state_loss_coef=self.state_loss_coef,
-                elbo_index=elbo_index,
-                decode_index=decode_index,
-                chunk_pairs=self.elbo_chunk_pairs,
-            )
+            terms = self.elbo(batch)
             self.vae_optimizer.zero_grad()
             terms.loss.backward()
             self.vae_optimizer.step()
@@ -328,32 +345,58 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             self.logger.record(f"vae/{key}", float(np.mean(log)))
         self.logger.record("vae/buffer_trials", len(self.vae_buffer))
 
+    def trial_elbo(
+        self,
+        observations: Sequence[np.ndarray],
+        inner_terminals: Sequence[np.ndarray | None],
+        seed: int | None = None,
+        posterior_means: bool = False,
+    ) -> ELBOTerms:
+        """
+        The negative ELBO of recorded trials under the VAE, as a VAE update computes it (its KL weight, state-loss
+        weight, ELBO terms and decode steps, subsampled alike), averaged over the trials; no gradient, the VAE in eval
+        mode.
+
+        :param observations: per trial, ``(steps + 1, trial_obs_size)`` trial observations from the first to the
+            terminal one (``record_trials``)
+        :param inner_terminals: per trial, the trial observations that ended its inner episodes; a trial without every
+            one of them (the env gave none) is not decoded at those steps, as in the VAE buffer
+        :param seed: seed of the ELBO subsample and the latent noise (``None``: torch's global generator)
+        :param posterior_means: decode the posterior means instead of latent samples
+        :return: the terms, summed over ELBO terms and decode steps, averaged over trials
+        """
+        layout = self.policy.layout
+        known = [
+            ends if ends is not None and len(ends) == len(inner_end_steps(trial, layout)) else None
+            for trial, ends in zip(observations, inner_terminals, strict=True)
+        ]
+        batch = TrialBatch.from_trial_observations(observations, layout, self.device, known)
+        generator = None if seed is None else th.Generator(device=self.device).manual_seed(seed)
+        noise = None
+        if posterior_means:
+            noise = th.zeros(batch.obs.shape[0], len(observations), self.vae.encoder.latent_dim, device=self.device)
+        was_training = self.vae.training
+        self.vae.eval()
+        with th.no_grad():
+            terms = self.elbo(batch, generator, noise)
+        self.vae.train(was_training)
+        return terms
+
     def ood_statistics(self, env: VecEnv, n_trials: int, seed: int | None = None) -> OODStatistics:
         """
         VariBAD's belief surprise over ``n_trials`` interaction trials on the tasks of ``env`` (``record_trials``):
         per trial, the ELBO's reward reconstruction error and the KL between consecutive posteriors (its KL term), as
-        a VAE update computes them (the same ELBO terms and decode steps, subsampled alike), decoded from the
-        posterior means.
+        a VAE update computes them (``trial_elbo``), decoded from the posterior means.
         """
         record = record_trials(self, env, n_trials, seed)
-        layout, rows = self.policy.layout, []
-        with th.no_grad(), common_random_numbers(None, seed):
-            for observations, terminals in zip(record.observations, record.inner_terminals, strict=True):
-                # As _TrialRecorder: the inner episodes' last observations, if the env gave every one of them.
-                known = len(terminals) == len(inner_end_steps(observations, layout))
-                batch = TrialBatch.from_trial_observations(
-                    [observations], layout, self.device, [terminals if known else None]
-                )
-                elbo_index, decode_index = sample_elbo_indices(batch.lengths, self.elbo_terms, self.decode_steps)
-                noise = th.zeros(batch.obs.shape[0], 1, self.vae.encoder.latent_dim, device=self.device)
-                terms = self.vae.elbo(
-                    batch,
-                    elbo_index=elbo_index,
-                    decode_index=decode_index,
-                    noise=noise,
-                    chunk_pairs=self.elbo_chunk_pairs,
-                )
-                rows.append([terms.reward_reconstruction.item(), terms.kl.item()])
+        rows = []
+        for index, (observations, terminals) in enumerate(
+            zip(record.observations, record.inner_terminals, strict=True)
+        ):
+            # One subsample per trial, each its own seed: the trials of one call are not decoded at the same steps.
+            trial_seed = None if seed is None else seed + index
+            terms = self.trial_elbo([observations], [terminals], seed=trial_seed, posterior_means=True)
+            rows.append([terms.reward_reconstruction.item(), terms.kl.item()])
         return OODStatistics(np.array(rows), np.array([len(rewards) for rewards in record.rewards]))
 
     def learn(
