@@ -1,15 +1,18 @@
 """
-Does ``ExplorationReset`` (``sb3_meta.adaptation.exploration``) make gradient adaptation find a sparse reward that it
-misses without it? The paper's failure case: sparse navigation meta-trained on one quarter of the goal circle and
-adapted, by gradient (GA), to goals of the opposite quarter, where the meta-trained policy never walks.
+Do ``ExplorationReset`` and ``NoveltyBonus`` (``sb3_meta.adaptation.exploration``) make gradient adaptation find a
+sparse reward that it misses without them? The paper's failure case: sparse navigation meta-trained on one quarter of
+the goal circle and adapted, by gradient (GA), to goals of the opposite quarter, where the meta-trained policy never
+walks.
 
 Each algorithm (RL², VariBAD, MAML) is meta-trained on ``--train-split`` with its preset (``zoo_configs/``; VariBAD
-with the 50 x 50 ELBO of ``studies/navigation-quick.yml``) and its best checkpoint is kept under ``--out``. On each
-of ``--tasks`` goals of ``--test-split`` it is then adapted with GA for ``--adapt-frames`` frames twice, without and
-with the option, and an expert (``train_baseline("expert", ...)``: the same algorithm from scratch on that goal, the
-same budget) gives the consistency score's baseline. With the option: the policy's log-std reset to its initial value
-for every algorithm, and for RL² and VariBAD the entropy coefficient raised to ``--ent-coef`` for the first
-``--warmup-frames`` frames (MAML's inner step has no entropy term).
+with the 50 x 50 ELBO of ``studies/navigation-quick.yml``) and its best checkpoint is kept under ``--out``. On each of
+``--tasks`` goals of ``--test-split`` it is then adapted with GA for ``--adapt-frames`` frames three times: without an
+option, with ``ExplorationReset`` and with ``NoveltyBonus``; and an expert (``train_baseline("expert", ...)``: the
+same algorithm from scratch on that goal, the same budget) gives the consistency score's baseline. With
+``ExplorationReset``: the policy's log-std reset to its initial value for every algorithm, and for RL² and VariBAD the
+entropy coefficient raised to ``--ent-coef`` for the first ``--warmup-frames`` frames (MAML's inner step has no
+entropy term). With ``NoveltyBonus``: the test env is wrapped in it (an intrinsic bonus for states unlike those seen
+so far, weight ``--novelty``; for MAML, ``fast_batch_size`` envs).
 
 The table gives, per algorithm and arm:
 
@@ -47,7 +50,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood, init_return, train_baseline
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
-from sb3_meta.adaptation.exploration import ExplorationReset
+from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
 from sb3_meta.common.curves import write_json_atomic
 from sb3_meta.consistency.metrics import consistency_score
 from sb3_meta.consistency.zoo import algorithm_class, load_zoo_hyperparams, make_env, make_model
@@ -70,7 +73,8 @@ class RewardSeen(BaseCallback):
     Whether any training step of the run got a positive reward (on sparse navigation: the agent reached the goal).
 
     It reads the step's rewards as the training loops expose them to callbacks, before any scaling: ``rewards`` in
-    SB3's (and ``TrialRecurrentPPO``'s) ``collect_rollouts``, ``reward`` in MAML's episode collection.
+    SB3's (and ``TrialRecurrentPPO``'s) ``collect_rollouts``, ``reward`` in MAML's episode collection; under a
+    ``NoveltyBonus``, the task's reward without the bonus (``info["extrinsic_reward"]``).
     """
 
     def __init__(self) -> None:
@@ -78,7 +82,11 @@ class RewardSeen(BaseCallback):
         self.seen = False
 
     def _on_step(self) -> bool:
-        rewards = self.locals["rewards"] if "rewards" in self.locals else self.locals["reward"]
+        infos = self.locals["infos"]
+        if infos and "extrinsic_reward" in infos[0]:
+            rewards = [info["extrinsic_reward"] for info in infos]
+        else:
+            rewards = self.locals["rewards"] if "rewards" in self.locals else self.locals["reward"]
         self.seen = self.seen or bool(np.any(np.asarray(rewards) > 0))
         return True
 
@@ -143,8 +151,9 @@ def exploration_reset(algorithm: str, args: argparse.Namespace) -> ExplorationRe
 
 
 def result_path(algorithm: str, arm: str, index: int, args: argparse.Namespace) -> Path:
-    """Where the run of ``arm`` on goal ``index`` is cached (its key: algorithm, arm, goal and budget)."""
-    return args.out / f"{algorithm}-{arm}-task{index}-{args.adapt_frames:.0e}.json"
+    """Where the run of ``arm`` on goal ``index`` is cached (its key: algorithm, arm and its bonus, goal, budget)."""
+    name = f"{arm}{args.novelty:g}" if arm == "ga+novelty" else arm
+    return args.out / f"{algorithm}-{name}-task{index}-{args.adapt_frames:.0e}.json"
 
 
 def run(algorithm: str, arm: str, task: np.ndarray, index: int, args: argparse.Namespace) -> dict:
@@ -166,9 +175,13 @@ def run(algorithm: str, arm: str, task: np.ndarray, index: int, args: argparse.N
         callbacks: list[BaseCallback] = [std_start, reward_seen]
     else:
         model = algorithm_class(algorithm).load(meta_trained(algorithm, args), env=env)
-        callbacks = (
-            [std_start, reward_seen] if arm == "ga" else [exploration_reset(algorithm, args), std_start, reward_seen]
-        )
+        callbacks = [std_start, reward_seen]
+        if arm == "ga+reset":
+            callbacks.insert(0, exploration_reset(algorithm, args))
+        if arm == "ga+novelty":
+            # MAML's inner steps run on fast_batch_size envs: the wrapper must hold that many.
+            n_envs = {"n_envs": entry["fast_batch_size"]} if algorithm == "maml" else {}
+            env = NoveltyBonus(make_env({**entry, **n_envs}, ENV_ID, args.test_split, seed, task=task), args.novelty)
     std_before = float(model.policy.log_std.detach().exp().mean())
     if arm == "expert":
         result = train_baseline("expert", model, env, int(args.adapt_frames), callback=callbacks, seed=seed, **options)
@@ -191,7 +204,12 @@ def run(algorithm: str, arm: str, task: np.ndarray, index: int, args: argparse.N
     return record
 
 
-ARM_LABELS = {"expert": "expert (from scratch)", "ga": "GA", "ga+reset": "GA + ExplorationReset"}
+ARM_LABELS = {
+    "expert": "expert (from scratch)",
+    "ga": "GA",
+    "ga+reset": "GA + ExplorationReset",
+    "ga+novelty": "GA + NoveltyBonus",
+}
 
 
 def table(records: dict[tuple[str, str, int], dict], args: argparse.Namespace) -> str:
@@ -255,6 +273,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--eval-trials", type=int, default=5, help="trials (MAML: episodes) per evaluation")
     parser.add_argument("--ent-coef", type=float, default=0.01, help="entropy coefficient of the warm-up")
     parser.add_argument("--warmup-frames", type=float, default=2e4, help="frames of the entropy warm-up")
+    parser.add_argument("--novelty", type=float, default=0.1, help="coef of the NoveltyBonus arm")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="runs in parallel, one process each")
     parser.add_argument("--table", action="store_true", help="print the table of the finished runs only; run nothing")

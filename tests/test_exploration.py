@@ -1,16 +1,17 @@
-"""ExplorationReset: the log-std reset on each algorithm, the entropy warm-up and its restore, bad values."""
+"""ExplorationReset (the log-std reset, the entropy warm-up and its restore) and NoveltyBonus, with bad values."""
 
 from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_meta import MAML, RL2, VariBAD
-from sb3_meta.adaptation.exploration import ExplorationReset
-from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
+from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env
 
 NAV = "sb3_meta/SparsePointNav-v0"
 TRIAL_KWARGS = dict(n_steps=100, batch_size=200, n_epochs=1)
@@ -174,3 +175,105 @@ def test_maml_refuses_an_entropy_coefficient():
 def test_bad_values_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         ExplorationReset(**kwargs)
+
+
+def walk_right(env, steps: int, seed: int = 0) -> list[dict]:
+    """Step ``env`` with actions drifting right (as a policy meta-trained on the right quarter); the step infos."""
+    rng, infos = np.random.default_rng(seed), []
+    env.reset()
+    for _ in range(steps):
+        actions = np.array([0.5, 0.0]) + 0.3 * rng.standard_normal((env.num_envs, 2))
+        infos.extend(env.step(actions.astype(np.float32))[3])
+    return infos
+
+
+@pytest.mark.parametrize("trials", [False, True])
+def test_novelty_bonus_rewards_what_the_policy_has_not_seen(trials):
+    kwargs = {"episodes_per_trial": 2} if trials else {}
+    env = NoveltyBonus(make_meta_vec_env(NAV, n_envs=4, seed=0, task=[-1.0, 0.0], **kwargs), coef=0.5)
+    plain = make_meta_vec_env(NAV, n_envs=4, seed=0, task=[-1.0, 0.0], **kwargs)
+    # In a trial env only the position is embedded, not the previous action, reward and done flag.
+    assert env.state_slice == slice(0, 2) and env.observation_space == plain.observation_space
+    assert env.reset().tolist() == plain.reset().tolist()
+    actions = np.full((4, 2), 0.5, dtype=np.float32)
+    (obs, rewards, _, infos), (plain_obs, plain_rewards, _, _) = env.step(actions), plain.step(actions)
+    # The policy's input is the env's (the trial's previous reward is the task's); the reward gets the bonus.
+    np.testing.assert_array_equal(obs, plain_obs)
+    bonus = np.array([info["novelty_bonus"] for info in infos])
+    assert np.all(bonus > 0) and [info["extrinsic_reward"] for info in infos] == plain_rewards.tolist()
+    np.testing.assert_allclose(rewards, plain_rewards + bonus, rtol=1e-6)
+    infos = walk_right(env, 300)
+    early = np.mean([info["novelty_bonus"] for info in infos[:40]])
+    late = np.mean([info["novelty_bonus"] for info in infos[-200:]])
+    assert late < early / 5  # the places it keeps visiting earn less and less
+    # The left of the plane, never visited, is predicted several times worse than the right, visited all along.
+    left, right = env.novelty([[-0.8, 0.0], [-0.6, 0.4], [-0.6, -0.4]]), env.novelty([[0.8, 0.0], [0.6, 0.1], [0.4, 0]])
+    assert left.min() > 2 * right.max()
+
+
+def test_novelty_bonus_embeds_the_terminal_observation_and_is_seeded():
+    env = NoveltyBonus(make_meta_vec_env(NAV, n_envs=2, seed=0, task=[-1.0, 0.0], episodes_per_trial=1))
+    observations = np.zeros((2, 6))
+    terminal = np.array([0.3, -0.2, 0.0, 0.0, 0.0, 1.0])
+    reached = env.reached_states(observations, np.array([True, False]), [{"terminal_observation": terminal}, {}])
+    np.testing.assert_array_equal(reached, [[0.3, -0.2], [0.0, 0.0]])
+    inner = {"inner_terminal_observation": terminal}
+    np.testing.assert_array_equal(
+        env.reached_states(observations, np.array([False, False]), [{}, inner])[1], [0.3, -0.2]
+    )
+    bonuses = [
+        [
+            info["novelty_bonus"]
+            for info in walk_right(NoveltyBonus(make_meta_vec_env(NAV, n_envs=2, seed=0), seed=s), 5)
+        ]
+        for s in (3, 3, 4)
+    ]
+    assert bonuses[0] == bonuses[1] != bonuses[2]
+
+
+@pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
+def test_gradient_adaptation_trains_on_the_bonus_and_evaluates_the_task(algorithm):
+    model = small_model(algorithm)
+    n_envs = SMALL["maml"][2]["fast_batch_size"] if algorithm == "maml" else 4
+    trials = {} if algorithm == "maml" else {"episodes_per_trial": 1}
+    env = NoveltyBonus(make_meta_vec_env(NAV, n_envs=n_envs, seed=0, task=[-1.0, 0.0], **trials))
+    assert describe_meta_vec_env(env) == describe_meta_vec_env(env.venv)
+    seen = Seen()
+    result = model.adapt_ood(env, "gradient", 2 * ROLLOUT, eval_freq=ROLLOUT, n_eval_trials=2, callback=seen, seed=0)
+    assert seen.bonuses and all(bonus > 0 for bonus in seen.bonuses)
+    # Sparse navigation from the origin to a goal 1 away: the evaluations (without the wrapper) see no reward.
+    assert all(value == 0 for value in result.curve.returns)
+
+
+class Seen(BaseCallback):
+    """The bonuses of the training steps (MAML's and the PPO loops' ``infos``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.bonuses: list[float] = []
+
+    def _on_step(self) -> bool:
+        self.bonuses.extend(info["novelty_bonus"] for info in self.locals["infos"])
+        return True
+
+
+def test_maml_refuses_a_wrapped_env_of_another_size():
+    model = small_model("maml")
+    env = NoveltyBonus(make_meta_vec_env(NAV, n_envs=4, seed=0, task=[-1.0, 0.0]))
+    with pytest.raises(ValueError, match=r"fast_batch_size=2 envs .* drop the NoveltyBonus wrapping these 4: wrap 2"):
+        model.adapt_ood(env, "gradient", ROLLOUT, seed=0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"coef": 0}, "coef must be a positive number, got 0"),
+        ({"coef": float("nan")}, "coef must be a positive number, got nan"),
+        ({"hidden_size": 0}, "hidden_size must be a positive integer, got 0"),
+        ({"embedding_size": 2.5}, "embedding_size must be a positive integer, got 2.5"),
+        ({"learning_rate": -1.0}, "learning_rate must be a positive number, got -1.0"),
+    ],
+)
+def test_novelty_bonus_refuses_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        NoveltyBonus(make_meta_vec_env(NAV, n_envs=2, seed=0), **kwargs)

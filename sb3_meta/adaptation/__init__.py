@@ -14,7 +14,7 @@ from sb3_meta.adaptation.baselines import (
     untrained_copy,
 )
 from sb3_meta.adaptation.callbacks import AdaptationCallback, BestModelCallback
-from sb3_meta.adaptation.exploration import ExplorationReset
+from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import write_json_atomic
 from sb3_meta.common.meta_algorithm import Adaptable
@@ -31,6 +31,7 @@ __all__ = [
     "BestModelCallback",
     "CalibrateOODCallback",
     "ExplorationReset",
+    "NoveltyBonus",
     "OODCalibration",
     "OODDetection",
     "adapt_ood",

@@ -21,6 +21,11 @@ MAML adapts by its REINFORCE inner step, which has no entropy term: only the log
 The callback acts at ``_on_training_start``, not at frame 0 of a longer run: passed to a training that starts later
 (the gradient phase of an adaptation that switches mode), it acts when that training starts, and counts its warm-up
 from there.
+
+``NoveltyBonus`` gives back what the reset cannot, a direction: where meta-training has turned the policy's mean
+towards its own tasks, noise around that mean still walks away from an OOD goal. Wrapped around the adaptation env,
+it adds to every reward an intrinsic bonus for reaching states unlike those seen so far (random network distillation,
+Burda et al. 2019), so that the policy gradient has something to follow before the task's own reward is ever found.
 """
 
 from __future__ import annotations
@@ -31,6 +36,12 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
+
+from sb3_meta.envs.vec_env import runs_trials
+from sb3_meta.envs.wrappers import TrialObsLayout, flat_box
 
 #: ``log_std="initial"``: reset to the policy's own initial value, its ``log_std_init``.
 INITIAL_LOG_STD = "initial"
@@ -152,3 +163,123 @@ class ExplorationReset(BaseCallback):
         if self.verbose >= 1:
             print(f"Entropy coefficient restored to {self.saved_ent_coef}")
         self.saved_ent_coef = None
+
+
+class NoveltyBonus(VecEnvWrapper):
+    """
+    Add an exploration bonus to the rewards of a VecEnv: random network distillation (RND, Burda et al. 2019). A fixed
+    random network embeds each observation reached; a predictor network, trained online on every step's observations,
+    learns to match it. A step's bonus is the predictor's squared error on the observation it reached (before the
+    predictor learns from it), over the running standard deviation of those errors, times ``coef``: places visited
+    often are predicted well and earn little, new ones more.
+
+    - The observations are standardised by their running mean and standard deviation (clipped to +-5) before both
+      networks, as RND does.
+    - A trial env (RL², VariBAD) is read through its layout: only the env's own observation is embedded, not the
+      previous action, reward and done flag that the trial appends, and the policy's input keeps the task's reward;
+      the bonus goes only into the reward the algorithm trains on.
+    - At the end of an episode the observation reached is the terminal one (``info["terminal_observation"]``, or
+      ``info["inner_terminal_observation"]`` at the end of an inner episode of a trial), not the next reset's.
+    - Each step's ``info`` records ``"extrinsic_reward"`` (the task's) and ``"novelty_bonus"``.
+
+    For gradient adaptation: ``model.adapt_ood(NoveltyBonus(test_env), mode="gradient", ...)``. The evaluations of
+    ``adapt_ood`` run on envs made from the test env's description, without the wrapper, so the adaptation curve is the
+    task's return alone. MAML collects each inner step on ``fast_batch_size`` envs: wrap that many.
+
+    :param venv: the env whose rewards get the bonus
+    :param coef: weight of the bonus, in reward units per standard deviation of the predictor's error
+    :param hidden_size: width of the two hidden layers of both networks
+    :param embedding_size: size of the random embedding
+    :param learning_rate: Adam's learning rate for the predictor
+    :param seed: seed of both networks' initial weights
+    """
+
+    def __init__(
+        self,
+        venv: VecEnv,
+        coef: float = 0.1,
+        hidden_size: int = 64,
+        embedding_size: int = 32,
+        learning_rate: float = 1e-3,
+        seed: int = 0,
+    ) -> None:
+        if not (_is_number(coef) and 0 < coef < math.inf):
+            raise ValueError(f"coef must be a positive number, got {coef!r}")
+        for name, value in (("hidden_size", hidden_size), ("embedding_size", embedding_size)):
+            if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not (_is_number(learning_rate) and 0 < learning_rate < math.inf):
+            raise ValueError(f"learning_rate must be a positive number, got {learning_rate!r}")
+        super().__init__(venv)
+        observation_size = flat_box(venv.observation_space, "observation").shape[0]
+        #: the part of an observation that is embedded: the env's own observation in a trial env, else all of it
+        self.state_slice = (
+            TrialObsLayout.from_spaces(venv.observation_space, venv.action_space).obs
+            if runs_trials(venv)
+            else slice(0, observation_size)
+        )
+        state_size = len(range(observation_size)[self.state_slice])
+        self.coef = float(coef)
+        with th.random.fork_rng(devices=[]):
+            th.manual_seed(seed)
+            self.target, self.predictor = (self._network(state_size, hidden_size, embedding_size) for _ in range(2))
+        self.target.requires_grad_(False)
+        self.optimizer = th.optim.Adam(self.predictor.parameters(), lr=learning_rate)
+        self.obs_rms = RunningMeanStd(shape=(state_size,))
+        self.error_rms = RunningMeanStd(shape=())
+
+    @staticmethod
+    def _network(input_size: int, hidden_size: int, output_size: int) -> th.nn.Module:
+        return th.nn.Sequential(
+            th.nn.Linear(input_size, hidden_size),
+            th.nn.ReLU(),
+            th.nn.Linear(hidden_size, hidden_size),
+            th.nn.ReLU(),
+            th.nn.Linear(hidden_size, output_size),
+        )
+
+    def reset(self) -> np.ndarray:
+        return self.venv.reset()
+
+    def reached_states(self, observations: np.ndarray, dones: np.ndarray, infos: list[dict]) -> np.ndarray:
+        """:return: ``(n_envs, state_size)`` the states the step reached (terminal ones where an episode ended)"""
+        reached = np.array(observations, dtype=np.float64)
+        for index, info in enumerate(infos):
+            ended = info.get("terminal_observation") if dones[index] else info.get("inner_terminal_observation")
+            if ended is not None:
+                reached[index] = ended
+        return reached[:, self.state_slice]
+
+    def _errors(self, states: np.ndarray) -> th.Tensor:
+        normalised = np.clip((states - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -5.0, 5.0)
+        inputs = th.as_tensor(normalised, dtype=th.float32)
+        return (self.predictor(inputs) - self.target(inputs)).pow(2).mean(dim=1)
+
+    def novelty(self, states: np.ndarray) -> np.ndarray:
+        """
+        :param states: ``(n, state_size)`` states
+        :return: ``(n,)`` the predictor's squared errors on them as they stand; nothing learns or updates
+        """
+        with th.no_grad():
+            return self._errors(np.asarray(states, dtype=np.float64)).numpy().astype(np.float64)
+
+    def bonus(self, states: np.ndarray) -> np.ndarray:
+        """
+        The bonus of reaching ``states`` (``(n, state_size)``), then one predictor update on them; updates the
+        running statistics.
+        """
+        self.obs_rms.update(states)
+        errors = self._errors(states)
+        self.optimizer.zero_grad()
+        errors.mean().backward()
+        self.optimizer.step()
+        values = errors.detach().numpy().astype(np.float64)
+        self.error_rms.update(values)
+        return self.coef * values / np.sqrt(self.error_rms.var + 1e-8)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        observations, rewards, dones, infos = self.venv.step_wait()
+        bonus = self.bonus(self.reached_states(observations, dones, infos))
+        for info, reward, value in zip(infos, rewards, bonus, strict=True):
+            info["extrinsic_reward"], info["novelty_bonus"] = float(reward), float(value)
+        return observations, (rewards + bonus).astype(rewards.dtype), dones, infos

@@ -228,14 +228,14 @@ def describe_meta_vec_env(env: VecEnv) -> dict[str, Any]:
 
     :param env: a VecEnv of the suite's meta-envs, made by ``make_meta_vec_env`` or by SB3's ``make_vec_env``
     """
-    if isinstance(env, PointNavVecEnv):
-        env_id = env.env_id
+    if isinstance(env.unwrapped, PointNavVecEnv):  # also under VecEnvWrappers
+        env_id = env.unwrapped.env_id
     else:
         spec = env.get_attr("spec", indices=[0])[0]
         if spec is None or spec.id not in META_ENVS:
             raise ValueError(f"{type(env).__name__} does not hold meta-envs of the suite ({', '.join(META_ENVS)})")
         env_id = spec.id
-    episodes_per_trial = env.get_attr("episodes_per_trial", indices=[0])[0] if _runs_trials(env) else None
+    episodes_per_trial = env.get_attr("episodes_per_trial", indices=[0])[0] if runs_trials(env) else None
     description: dict[str, Any] = {
         "env_id": env_id,
         "split": env.get_attr("task_space", indices=[0])[0],
@@ -253,7 +253,8 @@ def describe_meta_vec_env(env: VecEnv) -> dict[str, Any]:
     return description
 
 
-def _runs_trials(env: VecEnv) -> bool:
+def runs_trials(env: VecEnv) -> bool:
+    """:return: whether the envs of ``env`` run trials (``TrialWrapper``: RL² and VariBAD) rather than episodes"""
     return bool(env.env_is_wrapped(TrialWrapper, indices=[0])[0])
 
 

@@ -24,7 +24,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import check_for_correct_spaces
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_meta.common.conjugate_gradient import conjugate_gradient
 from sb3_meta.common.evaluation import Evaluation, common_random_numbers, standard_error
@@ -522,6 +522,13 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         """
         if env.num_envs == self.fast_batch_size:
             return env
+        if isinstance(env, VecEnvWrapper):
+            # New envs of its tasks would run without the wrapper (a NoveltyBonus would silently give no bonus).
+            raise ValueError(
+                f"MAML collects each inner step on fast_batch_size={self.fast_batch_size} envs and makes that many "
+                f"when given another number, which would drop the {type(env).__name__} wrapping these "
+                f"{env.num_envs}: wrap {self.fast_batch_size} envs"
+            )
         return make_meta_vec_env(
             **describe_meta_vec_env(env), n_envs=self.fast_batch_size, seed=int(self._task_rng.integers(2**31))
         )
