@@ -6,13 +6,14 @@ walks.
 
 Each algorithm (RL², VariBAD, MAML) is meta-trained on ``--train-split`` with its preset (``zoo_configs/``; VariBAD
 with the 50 x 50 ELBO of ``studies/navigation-quick.yml``) and its best checkpoint is kept under ``--out``. On each of
-``--tasks`` goals of ``--test-split`` it is then adapted with GA for ``--adapt-frames`` frames three times: without an
-option, with ``ExplorationReset`` and with ``NoveltyBonus``; and an expert (``train_baseline("expert", ...)``: the
-same algorithm from scratch on that goal, the same budget) gives the consistency score's baseline. With
-``ExplorationReset``: the policy's log-std reset to its initial value for every algorithm, and for RL² and VariBAD the
-entropy coefficient raised to ``--ent-coef`` for the first ``--warmup-frames`` frames (MAML's inner step has no
-entropy term). With ``NoveltyBonus``: the test env is wrapped in it (an intrinsic bonus for states unlike those seen
-so far, weight ``--novelty``; for MAML, ``fast_batch_size`` envs).
+``--tasks`` goals of ``--test-split`` it is then adapted with GA for ``--adapt-frames`` frames four times: without an
+option, with ``ExplorationReset`` without and with its ``action_net`` reset, and with ``NoveltyBonus``; and an expert
+(``train_baseline("expert", ...)``: the same algorithm from scratch on that goal, the same budget) gives the
+consistency score's baseline. With ``ExplorationReset``: the policy's log-std reset to its initial value for every
+algorithm, and for RL² and VariBAD the entropy coefficient raised to ``--ent-coef`` for the first ``--warmup-frames``
+frames (MAML's inner step has no entropy term), and in the third arm the action layer re-initialised too. With
+``NoveltyBonus``: the test env is wrapped in it (an intrinsic bonus for states unlike those seen so far, weight
+``--novelty``; for MAML, ``fast_batch_size`` envs).
 
 The table gives, per algorithm and arm:
 
@@ -143,11 +144,14 @@ def ood_goals(args: argparse.Namespace) -> list[np.ndarray]:
     return [task_space.sample(rng) for _ in range(args.tasks)]
 
 
-def exploration_reset(algorithm: str, args: argparse.Namespace) -> ExplorationReset:
-    """The option as measured: the log-std reset, and the entropy warm-up where the algorithm has an entropy term."""
+def exploration_reset(algorithm: str, args: argparse.Namespace, action_net: bool = False) -> ExplorationReset:
+    """
+    The option as measured: the log-std reset, the entropy warm-up where the algorithm has an entropy term, and with
+    ``action_net`` the action layer's re-initialisation.
+    """
     if algorithm == "maml":
-        return ExplorationReset()
-    return ExplorationReset(ent_coef=args.ent_coef, warmup_timesteps=int(args.warmup_frames))
+        return ExplorationReset(action_net=action_net)
+    return ExplorationReset(ent_coef=args.ent_coef, warmup_timesteps=int(args.warmup_frames), action_net=action_net)
 
 
 def result_path(algorithm: str, arm: str, index: int, args: argparse.Namespace) -> Path:
@@ -176,8 +180,8 @@ def run(algorithm: str, arm: str, task: np.ndarray, index: int, args: argparse.N
     else:
         model = algorithm_class(algorithm).load(meta_trained(algorithm, args), env=env)
         callbacks = [std_start, reward_seen]
-        if arm == "ga+reset":
-            callbacks.insert(0, exploration_reset(algorithm, args))
+        if arm in ("ga+reset", "ga+reset+head"):
+            callbacks.insert(0, exploration_reset(algorithm, args, action_net=arm == "ga+reset+head"))
         if arm == "ga+novelty":
             # MAML's inner steps run on fast_batch_size envs: the wrapper must hold that many.
             n_envs = {"n_envs": entry["fast_batch_size"]} if algorithm == "maml" else {}
@@ -208,6 +212,7 @@ ARM_LABELS = {
     "expert": "expert (from scratch)",
     "ga": "GA",
     "ga+reset": "GA + ExplorationReset",
+    "ga+reset+head": "GA + ExplorationReset(action_net=True)",
     "ga+novelty": "GA + NoveltyBonus",
 }
 

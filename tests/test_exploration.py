@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
@@ -149,6 +150,56 @@ def test_warm_up_counts_from_the_start_of_its_training_not_frame_0():
     th.testing.assert_close(probe.log_std_at_start, th.zeros_like(probe.log_std_at_start))
 
 
+class ActionNetProbe(BaseCallback):
+    """The action layer's weight and bias, and whether Adam held moments of it, when training starts."""
+
+    def _on_training_start(self) -> None:
+        layer = self.model.policy.action_net
+        self.weight, self.bias = layer.weight.detach().clone(), layer.bias.detach().clone()
+        self.log_std = self.model.policy.log_std.detach().clone()
+        self.moments = any(self.model.policy.optimizer.state.get(p) for p in layer.parameters())
+
+    def _on_step(self) -> bool:
+        return True
+
+
+@pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
+def test_action_net_reset_reinitialises_the_action_layer_as_the_policy_does(algorithm):
+    model = small_model(algorithm)
+    if algorithm != "maml":
+        model.learn(ROLLOUT)  # Adam now has moments of the action layer
+    with th.no_grad():
+        model.policy.action_net.weight.fill_(3.0), model.policy.action_net.bias.fill_(3.0)
+    log_std = model.policy.log_std.detach().clone()
+    probe = ActionNetProbe()
+    gradient_adaptation(model, algorithm, [ExplorationReset(log_std=None, action_net=True), probe], ROLLOUT)
+    if algorithm == "maml":
+        # pytorch-maml-rl's initialisation: Xavier-uniform weights within sqrt(6 / (fan_in + fan_out)), zero bias.
+        bound = math.sqrt(6 / sum(probe.weight.shape))
+        assert probe.weight.abs().max() <= bound and probe.weight.std() > bound / 4 and not probe.bias.any()
+    else:
+        # SB3's orthogonal initialisation with gain 0.01: orthonormal rows scaled by 0.01, zero bias.
+        gram = probe.weight @ probe.weight.T
+        th.testing.assert_close(gram, 1e-4 * th.eye(gram.shape[0]), atol=1e-7, rtol=0)
+        assert not probe.bias.any() and not probe.moments
+    # The log-std was left alone (log_std=None); a model without the option keeps its action layer.
+    th.testing.assert_close(probe.log_std, log_std, atol=0, rtol=0)
+    model, probe = small_model(algorithm), ActionNetProbe()
+    with th.no_grad():
+        model.policy.action_net.weight.fill_(3.0)
+    gradient_adaptation(model, algorithm, [probe], ROLLOUT)
+    assert (probe.weight == 3.0).all()
+
+
+def test_action_net_reset_is_seeded_by_the_adaptation():
+    weights = []
+    for _ in range(2):
+        probe = ActionNetProbe()
+        gradient_adaptation(small_model("rl2"), "rl2", [ExplorationReset(action_net=True), probe], ROLLOUT)
+        weights.append(probe.weight)
+    th.testing.assert_close(weights[0], weights[1], atol=0, rtol=0)
+
+
 def test_maml_refuses_an_entropy_coefficient():
     model = small_model("maml")
     with pytest.raises(ValueError, match=r"MAML has no entropy coefficient.*ent_coef=None"):
@@ -170,6 +221,7 @@ def test_maml_refuses_an_entropy_coefficient():
         ),
         ({"warmup_timesteps": 10}, "warmup_timesteps=10 without ent_coef"),
         ({"log_std": None}, "would change nothing"),
+        ({"action_net": 1}, "action_net must be True or False, got 1"),
     ],
 )
 def test_bad_values_are_refused(kwargs, message):

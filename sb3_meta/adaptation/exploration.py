@@ -14,6 +14,11 @@ starts:
   and clears the optimiser's moments of it, so that Adam's momentum from meta-training does not pull it back down;
 - for PPO-trained models (RL², VariBAD), it raises the entropy coefficient to ``ent_coef`` for the updates of the
   first ``warmup_timesteps`` frames and then restores the model's own (at the end of training at the latest).
+- with ``action_net=True``, it re-initialises the policy's action layer (``policy.action_net``, the last layer of the
+  action mean) as the policy's own initialisation does. Meta-training turns the mean towards the meta-training tasks
+  (on navigation: towards its quarter, from every point), and noise around that mean still walks away from an OOD
+  goal; with the layer re-initialised the mean starts near what an untrained policy's is, while the layers below keep
+  their meta-trained features.
 
 MAML adapts by its REINFORCE inner step, which has no entropy term: only the log-std reset applies to it, and
 ``ent_coef`` raises an error there rather than doing nothing.
@@ -65,6 +70,9 @@ class ExplorationReset(BaseCallback):
     :param warmup_timesteps: frames, counted from the start of this training, whose rollouts are trained with
         ``ent_coef``; the updates of rollouts that start later use the model's own coefficient again. Required with
         ``ent_coef``, meaningless without it
+    :param action_net: re-initialise the policy's action layer (``policy.action_net``) as the policy initialises it:
+        with ``ortho_init`` (the default) its ``init_weights`` at gain 0.01 (SB3's orthogonal initialisation; MAML's
+        policy: Xavier weights and zero biases), else torch's default; the optimiser's moments of it are cleared
     :param verbose: 1 prints the reset and the restore
     """
 
@@ -73,6 +81,7 @@ class ExplorationReset(BaseCallback):
         log_std: float | str | None = INITIAL_LOG_STD,
         ent_coef: float | None = None,
         warmup_timesteps: int | None = None,
+        action_net: bool = False,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -87,9 +96,14 @@ class ExplorationReset(BaseCallback):
             )
         if ent_coef is not None and not (isinstance(warmup_timesteps, int | np.integer) and warmup_timesteps >= 1):
             raise ValueError(f"ent_coef needs warmup_timesteps, a positive number of frames, got {warmup_timesteps!r}")
-        if log_std is None and ent_coef is None:
-            raise ValueError("ExplorationReset with log_std=None and ent_coef=None would change nothing")
+        if not isinstance(action_net, bool):
+            raise ValueError(f"action_net must be True or False, got {action_net!r}")
+        if log_std is None and ent_coef is None and not action_net:
+            raise ValueError(
+                "ExplorationReset with log_std=None, ent_coef=None and action_net=False would change nothing"
+            )
         self.log_std = log_std
+        self.action_net = action_net
         self.ent_coef = None if ent_coef is None else float(ent_coef)
         self.warmup_timesteps = None if warmup_timesteps is None else int(warmup_timesteps)
         #: the model's own entropy coefficient while the warm-up's is in place, else ``None``
@@ -102,6 +116,11 @@ class ExplorationReset(BaseCallback):
             raise ValueError(
                 f"log_std reset needs a policy with a state-independent log_std parameter (SB3's diagonal Gaussian), "
                 f"got {type(self.model.policy).__name__}; pass log_std=None"
+            )
+        if self.action_net and not isinstance(getattr(self.model.policy, "action_net", None), th.nn.Linear):
+            raise ValueError(
+                f"action_net reset needs a policy whose action layer is a Linear action_net (SB3's actor-critic "
+                f"policies), got {type(self.model.policy).__name__}; pass action_net=False"
             )
         if self.ent_coef is not None and not _is_number(getattr(self.model, "ent_coef", None)):
             raise ValueError(
@@ -119,6 +138,8 @@ class ExplorationReset(BaseCallback):
         self._start = self.model.num_timesteps
         if self.log_std is not None:
             self._reset_log_std(self.initial_log_std())
+        if self.action_net:
+            self._reset_action_net()
         if self.ent_coef is not None:
             self.saved_ent_coef = float(self.model.ent_coef)
             self.model.ent_coef = self.ent_coef
@@ -139,6 +160,22 @@ class ExplorationReset(BaseCallback):
         self.logger.record("exploration/log_std", value)
         if self.verbose >= 1:
             print(f"Policy log_std reset to {value}")
+
+    def _reset_action_net(self) -> None:
+        policy = self.model.policy
+        layer = policy.action_net
+        with th.no_grad():
+            if policy.ortho_init:
+                # As ActorCriticPolicy._build: the policy's init_weights (MAML's overrides it), gain 0.01 here.
+                policy.init_weights(layer, gain=0.01)
+            else:
+                layer.reset_parameters()
+        optimizer = getattr(policy, "optimizer", None)
+        if optimizer is not None:
+            for parameter in layer.parameters():
+                optimizer.state.pop(parameter, None)
+        if self.verbose >= 1:
+            print("Policy action_net re-initialised")
 
     def _on_rollout_start(self) -> None:
         # Rollouts start after the previous update, so the update of the last rollout begun within the warm-up has
