@@ -64,7 +64,7 @@ ALGORITHMS = ("rl2", "varibad", "maml")
 #: (``studies/navigation-quick.yml``).
 OVERRIDES: dict[str, dict[str, Any]] = {"varibad": {"elbo_terms": 50, "decode_steps": 50}}
 #: Meta-training frames: what fitted the benchmark on the shared cores here (the paper's: 2e7 each).
-DEFAULT_META_FRAMES = {"rl2": 200_000, "varibad": 120_000, "maml": 400_000}
+DEFAULT_META_FRAMES = {"rl2": 1_000_000, "varibad": 120_000, "maml": 400_000}
 #: Display names.
 NAMES = {"rl2": "RL²", "varibad": "VariBAD", "maml": "MAML"}
 
@@ -278,7 +278,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--eval-trials", type=int, default=5, help="trials (MAML: episodes) per evaluation")
     parser.add_argument("--ent-coef", type=float, default=0.01, help="entropy coefficient of the warm-up")
     parser.add_argument("--warmup-frames", type=float, default=2e4, help="frames of the entropy warm-up")
-    parser.add_argument("--novelty", type=float, default=0.1, help="coef of the NoveltyBonus arm")
+    parser.add_argument("--novelty", type=float, default=1.0, help="coef of the NoveltyBonus arm")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="runs in parallel, one process each")
     parser.add_argument("--table", action="store_true", help="print the table of the finished runs only; run nothing")
