@@ -27,10 +27,10 @@ The callback acts at ``_on_training_start``, not at frame 0 of a longer run: pas
 (the gradient phase of an adaptation that switches mode), it acts when that training starts, and counts its warm-up
 from there.
 
-``NoveltyBonus`` gives back what the reset cannot, a direction: where meta-training has turned the policy's mean
-towards its own tasks, noise around that mean still walks away from an OOD goal. Wrapped around the adaptation env,
-it adds to every reward an intrinsic bonus for reaching states unlike those seen so far (random network distillation,
-Burda et al. 2019), so that the policy gradient has something to follow before the task's own reward is ever found.
+``NoveltyBonus`` is the other route, an intrinsic reward: wrapped around the adaptation env, it adds to every reward
+a bonus for reaching states unlike those seen so far (random network distillation, Burda et al. 2019), so that the
+policy gradient has something to follow before the task's own reward is ever found. It rewards going far: on sparse
+navigation, where the goal lies close by in an unvisited direction, it overshoots (``docs/exploration.md``).
 """
 
 from __future__ import annotations
