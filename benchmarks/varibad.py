@@ -18,6 +18,14 @@ shared machine hits them alike: quote the ratios of rows of one run, not absolut
 second (the worker process's CPU time, all its threads) vary less than wall-clock rates where other jobs take turns on
 the cores.
 
+On the CPU, a second table sets each row against its matrix products, recorded over one more update after the timed
+ones (``ProductRecorder``: forward and backward, inside sb3_meta's own autograd functions too): per phase, their
+GFLOP and the seconds the same products take alone, back to back at their shapes (``product_seconds``), against the
+phase's seconds. "Roofline frames/s" is the rate if every product ran at the best rate of a large product
+(``ROOFLINE_SHAPE``, measured in the worker after each timed update) and nothing else took time; "products-alone
+frames/s" the rate if nothing but the products, at their own shapes, took time. Both bound what the update's
+arithmetic allows on this machine.
+
 ``--profile ELBO`` runs that row of this checkout alone (the first of ``--threads``) under cProfile instead and prints
 the functions that took the most time, with the time spent inside them and below.
 """
@@ -34,12 +42,14 @@ import sys
 import tarfile
 import tempfile
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch as th
 from torch import nn
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad import VariBAD
@@ -53,34 +63,128 @@ FRAMES_PER_UPDATE = 16 * 200
 #: The time shares of the table, as ``TimedVariBAD`` names them.
 PHASES = ("collection", "PPO update and normalisers", "VAE updates")
 
+#: The matrix product whose one-thread rate is the roofline: (m, k, n), large enough for the BLAS's best rate.
+ROOFLINE_SHAPE = (1024, 1024, 1024)
+
+#: The operands (left, right) of each matrix product as its aten op takes them; a vector is a one-column matrix.
+PRODUCT_OPERANDS = {
+    th.ops.aten.mm: lambda args: (args[0], args[1]),
+    th.ops.aten.bmm: lambda args: (args[0], args[1]),
+    th.ops.aten.mv: lambda args: (args[0], args[1][:, None]),
+    th.ops.aten.addmm: lambda args: (args[1], args[2]),
+    th.ops.aten.addmm_: lambda args: (args[1], args[2]),
+    th.ops.aten.baddbmm: lambda args: (args[1], args[2]),
+    th.ops.aten.addmv: lambda args: (args[1], args[2][:, None]),
+    th.ops.aten.addmv_: lambda args: (args[1], args[2][:, None]),
+}
+
+
+class ProductRecorder(TorchDispatchMode):
+    """
+    Record the shape ``(batch, m, k, n)`` of every matrix product run under it (forward and backward, inside custom
+    autograd functions too), under the phase named by ``phase``.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.phase = ""
+        self.products: dict[str, list[tuple[int, int, int, int]]] = defaultdict(list)
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        operands = PRODUCT_OPERANDS.get(func.overloadpacket)
+        if operands is None:
+            # An op made of others (torch.gru_cell): run its parts here, so that their products are recorded.
+            with self:
+                result = func.decompose(*args, **kwargs)
+            if result is not NotImplemented:
+                return result
+            return func(*args, **kwargs)
+        left, right = operands(args)
+        batch = left.shape[0] if left.dim() == 3 else 1
+        self.products[self.phase].append((batch, left.shape[-2], left.shape[-1], right.shape[-1]))
+        return func(*args, **kwargs)
+
+
+def product_flops(products: list[tuple[int, int, int, int]]) -> float:
+    """:return: the floating-point operations of matrix products ``(batch, m, k, n)``"""
+    return float(sum(2 * batch * m * k * n for batch, m, k, n in products))
+
+
+def product_seconds(products: list[tuple[int, int, int, int]], repeats: int = 3, calls_per_shape: int = 100) -> float:
+    """
+    :return: the seconds of the same products alone: for each shape, up to ``calls_per_shape`` of its products back
+        to back on operands allocated beforehand (the best of ``repeats``), times its number of products; the
+        products at their shapes with their operands in cache and nothing else between them
+    """
+    seconds = 0.0
+    for shape, count in Counter(products).items():
+        batch, m, k, n = shape
+        left, right, out = th.randn(batch, m, k), th.randn(batch, k, n), th.empty(batch, m, n)
+        calls = min(count, calls_per_shape)
+        best = float("inf")
+        for _ in range(repeats):
+            start = time.perf_counter()
+            for _ in range(calls):
+                th.bmm(left, right, out=out)
+            best = min(best, time.perf_counter() - start)
+        seconds += best * count / calls
+    return seconds
+
 
 class TimedVariBAD(VariBAD):
-    """VariBAD that accumulates the wall time of collection, PPO update and VAE updates."""
+    """
+    VariBAD that accumulates the wall time of collection, PPO update and VAE updates, and names the phase running to
+    its ``recorder`` (a ``ProductRecorder``) when it has one.
+    """
 
     def _setup_model(self) -> None:
         super()._setup_model()
         self.timings: dict[str, float] = defaultdict(float)
+        self.recorder: ProductRecorder | None = None
         self.n_vae_updates = 0
         self._vae_time = 0.0
 
-    def collect_rollouts(self, *args, **kwargs) -> bool:
+    def _timed(self, phase: str, run: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float]:
+        """Run ``run(*args, **kwargs)`` as ``phase``: :return: its result and its seconds"""
+        outer = None if self.recorder is None else self.recorder.phase
+        if self.recorder is not None:
+            self.recorder.phase = phase
         start = time.perf_counter()
-        result = super().collect_rollouts(*args, **kwargs)
-        self.timings["collection"] += time.perf_counter() - start
+        try:
+            return run(*args, **kwargs), time.perf_counter() - start
+        finally:
+            if self.recorder is not None:
+                self.recorder.phase = outer
+
+    def collect_rollouts(self, *args, **kwargs) -> bool:
+        result, seconds = self._timed("collection", super().collect_rollouts, *args, **kwargs)
+        self.timings["collection"] += seconds
         return result
 
     def train(self) -> None:
-        start = time.perf_counter()
-        super().train()
-        self.timings["PPO update and normalisers"] += time.perf_counter() - start - self._vae_time
+        self._vae_time = 0.0
+        _, seconds = self._timed("PPO update and normalisers", super().train)
+        self.timings["PPO update and normalisers"] += seconds - self._vae_time  # the VAE updates run inside
 
     def train_vae(self) -> None:
-        start = time.perf_counter()
         if len(self.vae_buffer):
             self.n_vae_updates += self.vae_updates
-        super().train_vae()
-        self._vae_time = time.perf_counter() - start
+        _, self._vae_time = self._timed("VAE updates", super().train_vae)
         self.timings["VAE updates"] += self._vae_time
+
+
+def matmul_rate(repeats: int = 5) -> float:
+    """:return: FLOP/s of the best of ``repeats`` ``ROOFLINE_SHAPE`` products with this process's torch threads"""
+    m, k, n = ROOFLINE_SHAPE
+    left, right, out = th.randn(m, k), th.randn(k, n), th.empty(m, n)
+    th.mm(left, right, out=out)  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        th.mm(left, right, out=out)
+        best = min(best, time.perf_counter() - start)
+    return 2 * m * k * n / best
 
 
 class Row(NamedTuple):
@@ -111,12 +215,25 @@ def build(elbo: str, encoder_gru: str = "sb3_meta", device: str = "cpu") -> Time
 
 
 def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
-    """Build a row's model, then time one update per ``update`` line of stdin, answering a JSON line each."""
+    """
+    Build a row's model, then time one update per ``update`` line of stdin, answering a JSON line each (with the
+    matmul rate measured after it on the CPU), or for a ``products`` line record the matrix products of one update
+    and answer their FLOPs and their seconds alone per phase.
+    """
     th.set_num_threads(threads)
     model = build(elbo, encoder_gru, device)
     print(json.dumps({"package": str(Path(sys.modules["sb3_meta"].__file__).parent)}), flush=True)
     for line in sys.stdin:
-        if line.strip() != "update":
+        command = line.strip()
+        if command == "products":
+            model.recorder = ProductRecorder()
+            with model.recorder:
+                model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
+            products, model.recorder = model.recorder.products, None
+            report = {phase: [product_flops(products[phase]), product_seconds(products[phase])] for phase in PHASES}
+            print(json.dumps({"products": report}), flush=True)
+            continue
+        if command != "update":
             break
         start, cpu_start = time.perf_counter(), time.process_time()
         model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
@@ -126,6 +243,7 @@ def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
             "cpu_seconds": cpu_seconds,
             "timings": dict(model.timings),
             "n_vae_updates": model.n_vae_updates,
+            "matmul_rate": matmul_rate() if device == "cpu" else None,
         }
         print(json.dumps(report), flush=True)
         model.timings.clear()
@@ -163,7 +281,8 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
     Time one update of every row of a thread count in turn, ``rounds`` times, each row in its own process.
 
     :return: per row, the sums of its timed updates: wall seconds, CPU seconds of its process, time per phase, VAE
-        updates, and its package
+        updates; its package, its best matmul rate (FLOP/s) and, on the CPU, per phase the FLOPs of the matrix
+        products of one more update and their seconds alone
     """
     results: dict[Row, dict] = {}
     for threads in dict.fromkeys(row.threads for row in rows):
@@ -175,6 +294,7 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
             }
             for row, process in workers.items():
                 totals[row]["package"] = read_answer(process)["package"]
+                totals[row]["matmul_rate"] = 0.0
             for _ in range(rounds):
                 for row, process in workers.items():
                     process.stdin.write("update\n")
@@ -185,6 +305,12 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
                     totals[row]["n_vae_updates"] += answer["n_vae_updates"]
                     for phase, seconds in answer["timings"].items():
                         totals[row]["timings"][phase] += seconds
+                    totals[row]["matmul_rate"] = max(totals[row]["matmul_rate"], answer["matmul_rate"] or 0.0)
+            for row, process in workers.items():
+                if device == "cpu":
+                    process.stdin.write("products\n")
+                    process.stdin.flush()
+                    totals[row]["products"] = read_answer(process)["products"]
             results.update(totals)
         finally:
             for process in workers.values():
@@ -213,6 +339,36 @@ def print_table(results: dict[Row, dict], rounds: int) -> None:
         print(
             f"| {row.code} | {row.elbo} | {row.encoder_gru} | {row.threads} | {fps[row]:,.0f} | {ratio} | "
             f"{cpu_fps[row]:,.0f} | {cpu_ratio} | {per_update:.3f} | {' | '.join(share[phase] for phase in PHASES)} |"
+        )
+    if all("products" in total for total in results.values()):
+        print_roofline(results, rounds)
+
+
+def print_roofline(results: dict[Row, dict], rounds: int) -> None:
+    """Print each row against its matrix products: their FLOPs, their time alone, and the floors they set."""
+    print()
+    print(
+        f"Matrix products per update of {FRAMES_PER_UPDATE:,} frames: GFLOP, and seconds of the same products alone "
+        f"over seconds of the phase; roofline: all FLOPs at the best rate of a {' x '.join(map(str, ROOFLINE_SHAPE))} "
+        "product in the row's process"
+    )
+    print(
+        "| code | ELBO | encoder GRU | torch threads | matmul GFLOP/s | collection | PPO update | VAE updates "
+        "| roofline frames/s | products-alone frames/s | frames/s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for row, total in results.items():
+        products = total["products"]
+        cells = [
+            f"{products[phase][0] / 1e9:.2f}: {products[phase][1]:.3f} s / {total['timings'][phase] / rounds:.3f} s"
+            for phase in PHASES
+        ]
+        flops = sum(phase_flops for phase_flops, _ in products.values())
+        alone = sum(seconds for _, seconds in products.values())
+        print(
+            f"| {row.code} | {row.elbo} | {row.encoder_gru} | {row.threads} | {total['matmul_rate'] / 1e9:.0f} | "
+            f"{' | '.join(cells)} | {FRAMES_PER_UPDATE * total['matmul_rate'] / flops:,.0f} | "
+            f"{FRAMES_PER_UPDATE / alone:,.0f} | {rounds * FRAMES_PER_UPDATE / total['seconds']:,.0f} |"
         )
 
 

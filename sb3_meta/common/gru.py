@@ -10,9 +10,9 @@ step. ``GRU`` computes the same function as ``nn.GRU`` (PyTorch's gate equations
   gates that the loop then completes in place;
 - forward loops over time with one ``h @ W_hh^T`` product and four element-wise operations per step, keeping the gates;
 - backward first computes, for all steps at once, the local derivatives that do not depend on the incoming gradient,
-  then loops back over time with one element-wise product (in place on those derivatives) and one matrix product per
-  step, and finally computes the gradients of the input, the weights and the biases as one matrix product or one sum
-  over all steps each.
+  then loops back over time with one element-wise product (in place on those derivatives), one fused multiply-add and
+  one matrix product per step, and finally computes the gradients of the input, the weights and the biases as one
+  matrix product or one sum over all steps each.
 
 The workspaces are few (the gates in forward, the local derivatives in backward): on CPU, each workspace of several MiB
 is page-faulted in again at every call, the allocator having returned it to the system.
@@ -43,8 +43,8 @@ class _GRULayer(th.autograd.Function):
     The gates of every step live in one ``(T, N, 4H)`` workspace ``[gi_n, gi_r + gh_r, gi_z + gh_z, gh_n]``: the
     input projections of all steps (and both biases) are one matrix product into its first three quarters (``W_ih``'s
     rows taken in the order n, r, z), and each step adds ``h @ W_hh^T`` in place to its last three quarters. In
-    backward, the gradients of every step are laid out ``[gi_n, r, z, gh_n, h]`` likewise, so that the gradient of
-    ``gi`` and the operand of each step's product are views, with no copy.
+    backward, the gradients of every step's gates are laid out ``[gi_n, r, z, gh_n]`` likewise, so that the gradient
+    of ``gi`` and the operand of each step's product are views, with no copy.
     """
 
     @staticmethod
@@ -98,12 +98,11 @@ class _GRULayer(th.autograd.Function):
         flat_features, h0, weight_nrz, weight_hh, gates, reset_update, candidates, outputs = ctx.saved_tensors
         n_steps, batch, hidden_size = outputs.shape
         reset, update = reset_update[..., :hidden_size], reset_update[..., hidden_size:]
-        # The derivatives of a step's output by the pre-activations of its gates and by the state it starts from, as
-        # factors of the output's gradient, in the order [gi_n, r, z, gh_n, h]: none depends on that gradient, so they
-        # are computed for all steps at once (a memory pass each, with torch's fused activation derivatives) and the
-        # loop below only multiplies.
-        factors = outputs.new_empty(n_steps, batch, 5, hidden_size)
-        by_input_n, by_reset, by_update, by_hidden_n, by_state = factors.unbind(2)  # each (T, N, H)
+        # The derivatives of a step's output by the pre-activations of its gates, as factors of the output's gradient,
+        # in the order [gi_n, r, z, gh_n]: none depends on that gradient, so they are computed for all steps at once (a
+        # memory pass each, with torch's fused activation derivatives) and the loop below only multiplies.
+        factors = outputs.new_empty(n_steps, batch, 4, hidden_size)
+        by_input_n, by_reset, by_update, by_hidden_n = factors.unbind(2)  # each (T, N, H)
         th.sub(outputs.new_ones(()), update, out=by_input_n)
         th.ops.aten.tanh_backward(by_input_n, candidates, grad_input=by_input_n)  # (1 - z)(1 - n^2)
         th.mul(by_input_n, reset, out=by_hidden_n)
@@ -112,38 +111,37 @@ class _GRULayer(th.autograd.Function):
         th.sub(outputs[:-1], candidates[1:], out=by_update[1:])
         th.sub(h0, candidates[0], out=by_update[0])
         th.ops.aten.sigmoid_backward(by_update, update, grad_input=by_update)  # (h - n) z (1 - z)
-        by_state.copy_(update)
-        # [dgh_t, dh_t * z_t] @ [W_hh; I] is the gradient of the state a step starts from: one product per step.
-        weight_and_identity = th.cat([weight_hh, th.eye(hidden_size, dtype=weight_hh.dtype, device=weight_hh.device)])
         grad_outputs = grad_outputs.contiguous()
         grad_hidden = th.empty_like(outputs)  # the total gradient of each step's output
         grad_hidden[-1] = grad_outputs[-1]
         # Each step multiplies its factors by its output's gradient in place, which leaves the gradients of its gates
-        # and (times z) of its state, (dgi_n, dr, dz, dgh_n, dh * z): no second workspace of that size to allocate.
+        # (dgi_n, dr, dz, dgh_n): no second workspace of that size to allocate.
         products = factors
-        grad_recurrent = products[:, :, 1:].flatten(2)  # (T, N, 4H) views, rows 5H apart
-        # Step t writes products[t] from grad_hidden[t], then grad_hidden[t - 1] from grad_outputs[t - 1]; as in
-        # forward, the views of every step are made once.
+        grad_recurrent = products[:, :, 1:].flatten(2)  # (T, N, 3H) views [dr, dz, dgh_n], rows 4H apart
+        # Step t writes products[t] from grad_hidden[t], then grad_hidden[t - 1] = grad_outputs[t - 1] + dh_t z_t +
+        # dgh_t @ W_hh (the gradient of the state step t starts from); as in forward, the views of every step are made
+        # once.
         steps = zip(
-            grad_hidden.unsqueeze(2).unbind(0)[:0:-1],
+            grad_hidden.unbind(0)[:0:-1],
             products.unbind(0)[:0:-1],
             grad_recurrent.unbind(0)[:0:-1],
+            update.unbind(0)[:0:-1],
             grad_outputs.unbind(0)[-2::-1],
             grad_hidden.unbind(0)[-2::-1],
             strict=True,
         )
-        for grad, product, recurrent, grad_output_before, grad_before in steps:
-            product.mul_(grad)
-            th.addmm(grad_output_before, recurrent, weight_and_identity, out=grad_before)
+        for grad, product, recurrent, step_update, grad_output_before, grad_before in steps:
+            product.mul_(grad.unsqueeze(1))
+            th.addcmul(grad_output_before, grad, step_update, out=grad_before).addmm_(recurrent, weight_hh)
         products[0].mul_(grad_hidden[0].unsqueeze(1))
-        flat = products.view(n_steps * batch, 5 * hidden_size)
+        flat = products.view(n_steps * batch, 4 * hidden_size)
         grad_hidden_gates = flat[:, hidden_size : 4 * hidden_size]  # (T N, 3H) views: dgh in W_hh's order r, z, n
         grad_input_gates = flat[:, : 3 * hidden_size]  # and dgi in the order n, r, z
         grad_features = grad_h0 = grad_weight_ih = grad_weight_hh = grad_bias_ih = grad_bias_hh = None
         if ctx.needs_input_grad[0]:
             grad_features = (grad_input_gates @ weight_nrz).view(n_steps, batch, -1)
         if ctx.needs_input_grad[1]:
-            grad_h0 = grad_recurrent[0] @ weight_and_identity
+            grad_h0 = th.addcmul(grad_recurrent[0] @ weight_hh, grad_hidden[0], update[0])
         if ctx.needs_input_grad[2]:
             grad_nrz = grad_input_gates.t() @ flat_features
             grad_weight_ih = th.cat([grad_nrz[hidden_size:], grad_nrz[:hidden_size]])
