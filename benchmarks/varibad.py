@@ -18,13 +18,13 @@ shared machine hits them alike: quote the ratios of rows of one run, not absolut
 second (the worker process's CPU time, all its threads) vary less than wall-clock rates where other jobs take turns on
 the cores.
 
-On the CPU, a second table sets each row against its matrix products, recorded over one more update after the timed
-ones (``ProductRecorder``: forward and backward, inside sb3_meta's own autograd functions too): per phase, their
-GFLOP and the seconds the same products take alone, back to back at their shapes (``product_seconds``), against the
-phase's seconds. "Roofline frames/s" is the rate if every product ran at the best rate of a large product
-(``ROOFLINE_SHAPE``, measured in the worker after each timed update) and nothing else took time; "products-alone
-frames/s" the rate if nothing but the products, at their own shapes, took time. Both bound what the update's
-arithmetic allows on this machine.
+On the CPU, a second table sets each row against its matrix products, recorded over one update after the start-up
+(``ProductRecorder``: forward and backward, inside sb3_meta's own autograd functions too): per phase, their GFLOP and
+the seconds the same products take alone, at their shapes with their operands in cache (``product_seconds``, after
+each timed update, the least of the rounds), against the phase's seconds per update. "Roofline frames/s" is the rate
+if every product ran at the best rate of a large product (``ROOFLINE_SHAPE``, measured after each timed update) and
+nothing else took time; "products-alone frames/s" the rate if nothing but the products, at their own shapes, took
+time. Both bound what the update's arithmetic allows on this machine.
 
 ``--profile ELBO`` runs that row of this checkout alone (the first of ``--threads``) under cProfile instead and prints
 the functions that took the most time, with the time spent inside them and below.
@@ -214,26 +214,29 @@ def build(elbo: str, encoder_gru: str = "sb3_meta", device: str = "cpu") -> Time
     return model
 
 
+def record_products(model: TimedVariBAD) -> dict[str, list[tuple[int, int, int, int]]]:
+    """:return: per phase, the matrix products of one update of ``model`` (which learns it)"""
+    model.recorder = ProductRecorder()
+    with model.recorder:
+        model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
+    products, model.recorder = model.recorder.products, None
+    model.timings.clear()
+    model.n_vae_updates = 0
+    return products
+
+
 def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
     """
-    Build a row's model, then time one update per ``update`` line of stdin, answering a JSON line each (with the
-    matmul rate measured after it on the CPU), or for a ``products`` line record the matrix products of one update
-    and answer their FLOPs and their seconds alone per phase.
+    Build a row's model (on the CPU, recording the matrix products of one more update), then time one update per
+    ``update`` line of stdin, answering a JSON line each; on the CPU the answer also has the matmul rate and the
+    seconds of the recorded products alone per phase, measured after the update.
     """
     th.set_num_threads(threads)
     model = build(elbo, encoder_gru, device)
+    products = record_products(model) if device == "cpu" else None
     print(json.dumps({"package": str(Path(sys.modules["sb3_meta"].__file__).parent)}), flush=True)
     for line in sys.stdin:
-        command = line.strip()
-        if command == "products":
-            model.recorder = ProductRecorder()
-            with model.recorder:
-                model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
-            products, model.recorder = model.recorder.products, None
-            report = {phase: [product_flops(products[phase]), product_seconds(products[phase])] for phase in PHASES}
-            print(json.dumps({"products": report}), flush=True)
-            continue
-        if command != "update":
+        if line.strip() != "update":
             break
         start, cpu_start = time.perf_counter(), time.process_time()
         model.learn(FRAMES_PER_UPDATE, reset_num_timesteps=False)
@@ -243,8 +246,12 @@ def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
             "cpu_seconds": cpu_seconds,
             "timings": dict(model.timings),
             "n_vae_updates": model.n_vae_updates,
-            "matmul_rate": matmul_rate() if device == "cpu" else None,
         }
+        if products is not None:
+            report["matmul_rate"] = matmul_rate()
+            report["products"] = {
+                phase: [product_flops(products[phase]), product_seconds(products[phase], repeats=1)] for phase in PHASES
+            }
         print(json.dumps(report), flush=True)
         model.timings.clear()
         model.n_vae_updates = 0
@@ -281,8 +288,8 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
     Time one update of every row of a thread count in turn, ``rounds`` times, each row in its own process.
 
     :return: per row, the sums of its timed updates: wall seconds, CPU seconds of its process, time per phase, VAE
-        updates; its package, its best matmul rate (FLOP/s) and, on the CPU, per phase the FLOPs of the matrix
-        products of one more update and their seconds alone
+        updates; its package; on the CPU, its best matmul rate (FLOP/s) and per phase the FLOPs of the matrix products
+        of an update and their least seconds alone
     """
     results: dict[Row, dict] = {}
     for threads in dict.fromkeys(row.threads for row in rows):
@@ -294,7 +301,6 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
             }
             for row, process in workers.items():
                 totals[row]["package"] = read_answer(process)["package"]
-                totals[row]["matmul_rate"] = 0.0
             for _ in range(rounds):
                 for row, process in workers.items():
                     process.stdin.write("update\n")
@@ -305,12 +311,12 @@ def measure(rows: list[Row], rounds: int, device: str, baseline_folder: str | No
                     totals[row]["n_vae_updates"] += answer["n_vae_updates"]
                     for phase, seconds in answer["timings"].items():
                         totals[row]["timings"][phase] += seconds
-                    totals[row]["matmul_rate"] = max(totals[row]["matmul_rate"], answer["matmul_rate"] or 0.0)
-            for row, process in workers.items():
-                if device == "cpu":
-                    process.stdin.write("products\n")
-                    process.stdin.flush()
-                    totals[row]["products"] = read_answer(process)["products"]
+                    if "products" in answer:  # the best rates of the rounds: the least disturbed by other load
+                        total = totals[row]
+                        total["matmul_rate"] = max(total.get("matmul_rate", 0.0), answer["matmul_rate"])
+                        best = total.setdefault("products", answer["products"])
+                        for phase, (flops, seconds) in answer["products"].items():
+                            best[phase] = [flops, min(best[phase][1], seconds)]
             results.update(totals)
         finally:
             for process in workers.values():
