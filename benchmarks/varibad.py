@@ -111,24 +111,22 @@ def product_flops(products: list[tuple[int, int, int, int]]) -> float:
     return float(sum(2 * batch * m * k * n for batch, m, k, n in products))
 
 
-def product_seconds(products: list[tuple[int, int, int, int]], repeats: int = 3, calls_per_shape: int = 100) -> float:
+def product_seconds(products: list[tuple[int, int, int, int]], calls_per_shape: int = 100) -> float:
     """
     :return: the seconds of the same products alone: for each shape, up to ``calls_per_shape`` of its products back
-        to back on operands allocated beforehand (the best of ``repeats``), times its number of products; the
-        products at their shapes with their operands in cache and nothing else between them
+        to back on operands allocated beforehand, times its number of products over theirs; the products at their
+        shapes with their operands in cache and nothing else between them
     """
     seconds = 0.0
     for shape, count in Counter(products).items():
         batch, m, k, n = shape
         left, right, out = th.randn(batch, m, k), th.randn(batch, k, n), th.empty(batch, m, n)
+        th.bmm(left, right, out=out)  # warm-up
         calls = min(count, calls_per_shape)
-        best = float("inf")
-        for _ in range(repeats):
-            start = time.perf_counter()
-            for _ in range(calls):
-                th.bmm(left, right, out=out)
-            best = min(best, time.perf_counter() - start)
-        seconds += best * count / calls
+        start = time.perf_counter()
+        for _ in range(calls):
+            th.bmm(left, right, out=out)
+        seconds += (time.perf_counter() - start) * count / calls
     return seconds
 
 
@@ -250,7 +248,7 @@ def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
         if products is not None:
             report["matmul_rate"] = matmul_rate()
             report["products"] = {
-                phase: [product_flops(products[phase]), product_seconds(products[phase], repeats=1)] for phase in PHASES
+                phase: [product_flops(products[phase]), product_seconds(products[phase])] for phase in PHASES
             }
         print(json.dumps(report), flush=True)
         model.timings.clear()

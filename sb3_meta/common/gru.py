@@ -123,6 +123,7 @@ class _GRULayer(th.autograd.Function):
         # once.
         steps = zip(
             grad_hidden.unbind(0)[:0:-1],
+            grad_hidden.unsqueeze(2).unbind(0)[:0:-1],  # the same, broadcast over the factors
             products.unbind(0)[:0:-1],
             grad_recurrent.unbind(0)[:0:-1],
             update.unbind(0)[:0:-1],
@@ -130,8 +131,8 @@ class _GRULayer(th.autograd.Function):
             grad_hidden.unbind(0)[-2::-1],
             strict=True,
         )
-        for grad, product, recurrent, step_update, grad_output_before, grad_before in steps:
-            product.mul_(grad.unsqueeze(1))
+        for grad, grad_by_factor, product, recurrent, step_update, grad_output_before, grad_before in steps:
+            product.mul_(grad_by_factor)
             th.addcmul(grad_output_before, grad, step_update, out=grad_before).addmm_(recurrent, weight_hh)
         products[0].mul_(grad_hidden[0].unsqueeze(1))
         flat = products.view(n_steps * batch, 4 * hidden_size)
