@@ -20,6 +20,7 @@ from sb3_meta.common import (
     process_sequences,
 )
 from sb3_meta.envs import TrialWrapper, make_meta_env, make_meta_vec_env
+from sb3_meta.rl2 import RL2
 
 NAV = "sb3_meta/PointNav-v0"
 
@@ -68,7 +69,13 @@ def test_make_rnn_rejects_unknown_type():
         make_rnn("rnn", 2, 4)
 
 
-def _filled_buffer(episode_starts: np.ndarray, sequence_length: int | None = None, gamma: float = 1.0):
+def _filled_buffer(
+    episode_starts: np.ndarray,
+    sequence_length: int | None = None,
+    gamma: float = 1.0,
+    value: float = 0.0,
+    time_limit_ends: np.ndarray | None = None,
+):
     n_steps, n_envs = episode_starts.shape
     buffer = TrialRolloutBuffer(
         n_steps,
@@ -80,6 +87,7 @@ def _filled_buffer(episode_starts: np.ndarray, sequence_length: int | None = Non
         gamma=gamma,
         n_envs=n_envs,
         sequence_length=sequence_length,
+        bootstrap_time_limits=time_limit_ends is not None,
     )
     buffer.reset()
     for step in range(n_steps):
@@ -89,11 +97,12 @@ def _filled_buffer(episode_starts: np.ndarray, sequence_length: int | None = Non
             np.zeros((n_envs, 2), dtype=np.float32),
             np.ones(n_envs, dtype=np.float32),
             episode_starts[step],
-            th.zeros(n_envs),
+            th.full((n_envs,), value),
             th.zeros(n_envs),
             states=(th.full((1, n_envs, 4), float(step)),),
+            time_limit_ends=None if time_limit_ends is None else time_limit_ends[step],
         )
-    buffer.compute_returns_and_advantage(last_values=th.zeros(n_envs), dones=np.zeros(n_envs))
+    buffer.compute_returns_and_advantage(last_values=th.full((n_envs,), value), dones=np.zeros(n_envs))
     return buffer
 
 
@@ -128,6 +137,33 @@ def test_advantages_cut_at_trial_ends_only():
     # gamma = lambda = 1, values 0, rewards 1: the reward-to-go until the trial end (the last trial bootstraps 0).
     np.testing.assert_allclose(buffer.advantages[:, 0], [4, 3, 2, 1, 2, 1])
     np.testing.assert_allclose(buffer.returns[:, 0], [4, 3, 2, 1, 2, 1])
+
+
+def test_advantages_cut_at_time_limit_ends():
+    # The trials of the test above, with the inner episode and the first trial ending by their time limit at steps 1
+    # and 3, values 0.5: the reference's GAE gives those steps no advantage (their return is their value) and starts
+    # afresh before them, bootstrapping from their value.
+    episode_starts = np.zeros((6, 1), dtype=np.float32)
+    episode_starts[[0, 4], 0] = 1.0
+    time_limit_ends = np.zeros((6, 1), dtype=bool)
+    time_limit_ends[[1, 3], 0] = True
+    buffer = _filled_buffer(episode_starts, value=0.5, time_limit_ends=time_limit_ends)
+    np.testing.assert_allclose(buffer.advantages[:, 0], [1, 0, 1, 0, 2, 1])
+    np.testing.assert_allclose(buffer.returns[:, 0], [1.5, 0.5, 1.5, 0.5, 2.5, 1.5])
+    # Without the option the same rollout runs GAE over the whole trial, as SB3's buffer.
+    plain = _filled_buffer(episode_starts, value=0.5)
+    np.testing.assert_allclose(plain.advantages[:, 0], [3.5, 2.5, 1.5, 0.5, 2, 1])
+
+
+def test_rollouts_mark_the_time_limit_ends_of_inner_episodes():
+    # PointNav's episodes all end at their 100-step limit: every inner end and trial end is a cut, nothing else.
+    env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=2, seed=0, episodes_per_trial=2)
+    model = RL2("MlpRL2Policy", env, n_steps=250, batch_size=500, n_epochs=1, seed=0, normalize_advantage=False)
+    model.learn(500)
+    ends = model.rollout_buffer.time_limit_ends
+    assert ends[:, 0].nonzero()[0].tolist() == [99, 199] and (ends[:, 0] == ends[:, 1]).all()
+    assert model.rollout_buffer.advantages[[99, 199]].tolist() == [[0.0, 0.0], [0.0, 0.0]]
+    assert not RL2("MlpRL2Policy", env, bootstrap_time_limits=False, n_steps=8).rollout_buffer.bootstrap_time_limits
 
 
 def test_return_scaler_matches_running_deviation():

@@ -293,6 +293,7 @@ def test_trial_semantics(vec_env_cls):
             if inner_end:
                 assert info["inner_episode"]["index"] == (t + 1) // length - 1
                 assert info["inner_episode"]["l"] == length
+                assert info["inner_episode"]["truncated"]  # navigation episodes end at their time limit
             source = info["terminal_observation"] if dones[index] else obs[index]
             np.testing.assert_array_equal(source[layout.action], actions[index])
             assert source[layout.reward] == np.float32(rewards[index])
@@ -449,6 +450,8 @@ def test_gym_make_builds_trials_and_padding(env_id):
         length += 1
         if "inner_episode" in info and info["inner_episode"]["index"] == 0:
             assert not (terminated or truncated) and info["inner_episode"]["l"] <= META_ENVS[env_id][1]
+            # A time-limit end, or a termination before it (the ant falling).
+            assert info["inner_episode"]["truncated"] == (info["inner_episode"]["l"] == META_ENVS[env_id][1])
         if terminated or truncated:
             break
     assert terminated and not truncated and len(info["trial_episode_returns"]) == 2

@@ -86,8 +86,8 @@ def test_training_sequences_reproduce_collection(rnn_type, sequence_length):
         assert sorted(lengths) == [50, 50, 200, 200, 200, 200]
 
 
-def test_advantages_run_over_the_whole_trial():
-    model = _model(gamma=1.0, gae_lambda=1.0, normalize_reward=False)
+def test_advantages_run_over_the_whole_trial_without_time_limit_cuts():
+    model = _model(gamma=1.0, gae_lambda=1.0, normalize_reward=False, bootstrap_time_limits=False)
     _collect(model)
     buffer = model.rollout_buffer
     # gamma = lambda = 1: the return of a step is the reward still to come in its trial, whatever the inner episodes.

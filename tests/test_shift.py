@@ -138,7 +138,8 @@ def test_trials_and_their_elbo():
     first = model.trial_elbo(record.observations, record.inner_terminals, seed=0)
     second = model.trial_elbo(record.observations, record.inner_terminals, seed=0)
     assert float(first.loss) == float(second.loss) > 0
-    assert float(first.loss) == pytest.approx(float(first.reward_reconstruction + first.kl), rel=1e-5)
+    # The VAE update's loss: the reconstruction averaged over the 5 trials, the KL (KL weight 1) summed over them.
+    assert float(first.loss) == pytest.approx(float(first.reward_reconstruction + 5 * first.kl), rel=1e-5)
     assert float(model.trial_elbo(record.observations, record.inner_terminals, seed=1).loss) != float(first.loss)
     means = model.trial_elbo(record.observations, record.inner_terminals, seed=0, posterior_means=True)
     assert float(means.loss) != float(first.loss) and float(means.kl) == pytest.approx(float(first.kl))

@@ -1,6 +1,7 @@
 """VariBAD: the posterior's resets, sequence processing, presets and learning (save/load: ``test_save_load.py``)."""
 
 import contextlib
+import copy
 import functools
 import inspect
 from pathlib import Path
@@ -10,6 +11,7 @@ import pytest
 import torch as th
 from torch.nn import functional as F
 
+from sb3_meta.adaptation import untrained_copy
 from sb3_meta.common.evaluation import evaluate_meta
 from sb3_meta.consistency.zoo import load_zoo_hyperparams, parse_policy_kwargs
 from sb3_meta.envs import make_meta_vec_env
@@ -192,6 +194,44 @@ def test_trials_reach_the_vae_buffer_whole():
     np.testing.assert_array_equal(trial[100, layout.obs], [0.0, 0.0])
     batch = model.vae_buffer.sample(2, np.random.default_rng(0))
     assert batch.decode_mask[:200].all(), "with the inner terminal observations every step is decoded"
+
+
+def test_running_trials_are_encoded_again_after_a_vae_update():
+    # A rollout that follows a VAE update starts each running trial from the state the updated encoder gives it, as
+    # stepping that encoder over the trial from its first observation does (trials of 200 steps, rollouts of 230).
+    model = VariBAD("MlpVariBADPolicy", short_trials(n_envs=2), seed=0, **{**SMALL, "n_steps": 230})
+    model.learn(460)  # one rollout, then the PPO update and a VAE update on its finished trials
+    stale = model._last_states[0][0].clone()
+    encoder = copy.deepcopy(model.vae.encoder.state_dict())
+    trials = [np.array(trial.observations) for trial in model._open_trials]
+    model.learn(460, reset_num_timesteps=False)
+    first_states = model.rollout_buffer.states[0][0, 0]  # (n_envs, hidden): fed at the second rollout's first step
+    updated = VariBADVAE(2, 2, encoder_hidden_size=16).encoder
+    updated.load_state_dict(encoder)
+    layout = model.policy.layout
+    for index, observations in enumerate(trials):
+        assert len(observations) == 31  # the trial's observations so far; the last one is read by the next step
+        # One encoder step per observation after the trial's first, up to the one before the last.
+        steps = th.as_tensor(observations[1:-1, None])
+        actions, obs, rewards = steps[..., layout.action], steps[..., layout.obs], steps[..., [layout.reward]]
+        with th.no_grad():
+            hidden = updated(actions, obs, rewards, updated.initial_hidden(1))[2]
+        np.testing.assert_allclose(first_states[index], hidden[0, 0].numpy(), atol=1e-5)
+        assert not np.allclose(first_states[index], stale[index].numpy(), atol=1e-3)
+
+
+def test_precollection_runs_before_the_first_update_only():
+    model = VariBAD("MlpVariBADPolicy", short_trials(n_envs=2), seed=0, **{**SMALL, "vae_precollect_frames": 150})
+    model.learn(200)  # rollouts of 100 frames: no update after the first, one after the second
+    assert model._n_updates == model.n_epochs
+    model.learn(100)  # an adaptation restarts the frame count: a trained model updates from its first rollout
+    assert model._n_updates == 2 * model.n_epochs
+    fresh = untrained_copy(model)  # a baseline from scratch precollects again, with a fresh reward normaliser
+    assert fresh._n_updates == 0 and fresh.num_timesteps == 0 and fresh.reward_scaler.count == 0
+    assert model.reward_scaler.count > 0
+    fresh.set_env(short_trials(n_envs=2))
+    fresh.learn(100)
+    assert fresh._n_updates == 0
 
 
 def test_presets_and_errors():

@@ -75,8 +75,10 @@ def naive_elbo(vae, batch, noise, kl_weight, state_coef, elbo_index=None, decode
                         reward_total = reward_total + error.mean()
                     else:
                         state_total = state_total + error.mean()
-    reward_total, state_total, kl_total = reward_total / n_trials, state_total / n_trials, kl_total / n_trials
-    return reward_total + state_coef * state_total + kl_weight * kl_total, reward_total, state_total, kl_total
+    # The reference sums the KL over trials and averages the reconstructions.
+    reward_total, state_total = reward_total / n_trials, state_total / n_trials
+    loss = reward_total + state_coef * state_total + kl_weight * kl_total
+    return loss, reward_total, state_total, kl_total / n_trials
 
 
 VAE_OPTIONS = [

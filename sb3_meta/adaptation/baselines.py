@@ -42,6 +42,7 @@ def untrained_copy(model: Any, seed: int | None = None) -> Any:
     fresh.__dict__.update(data)
     if seed is not None:
         fresh.seed = seed
+    fresh.reset_training_state()
     fresh._setup_model()
     return fresh
 

@@ -1,12 +1,13 @@
 """
 The trial-aligned rollout buffer shared by the context-based algorithms (RL², VariBAD).
 
-``TrialRolloutBuffer`` is SB3's ``RolloutBuffer`` (so returns and GAE cut only at SB3 episode ends, which for a trial
-env are the trial ends: an inner episode end is no terminal) plus the recurrent state that was fed to the policy at
-every step. Its minibatches are whole sequences: each env's column of the rollout is cut where a trial starts (and,
-optionally, every ``sequence_length`` steps), so an episode start can only be a sequence's first step. A minibatch is
-then processed by one recurrent call (``sb3_meta.common.recurrent.process_sequences``) from the stored state at each
-sequence start, masked by ``1 - episode_start``.
+``TrialRolloutBuffer`` is SB3's ``RolloutBuffer`` (returns and GAE cut at SB3 episode ends, which for a trial env are
+the trial ends: an inner episode end is no terminal) plus the recurrent state that was fed to the policy at every step
+and, optionally, a cut of GAE at every inner episode's time-limit end. Its minibatches are whole sequences: each env's
+column of the rollout is cut where a trial starts (and, optionally, every ``sequence_length`` steps), so an episode
+start can only be a sequence's first step. A minibatch is then processed by one recurrent call
+(``sb3_meta.common.recurrent.process_sequences``) from the stored state at each sequence start, masked by
+``1 - episode_start``.
 """
 
 from __future__ import annotations
@@ -53,6 +54,9 @@ class TrialRolloutBuffer(RolloutBuffer):
     :param n_envs: number of envs
     :param sequence_length: also cut sequences every this many steps after a cut (truncated backpropagation through
         time, from the stored states); ``None`` keeps each trial's part of the rollout whole
+    :param bootstrap_time_limits: at a step that ends an inner episode by its time limit (``add(time_limit_ends=)``),
+        set the advantage to zero and the return to the value, and start GAE afresh before it, as the VariBAD
+        reference code's ``use_proper_time_limits``; ``False``: GAE runs on over the whole trial
     """
 
     def __init__(
@@ -66,11 +70,13 @@ class TrialRolloutBuffer(RolloutBuffer):
         gamma: float = 0.99,
         n_envs: int = 1,
         sequence_length: int | None = None,
+        bootstrap_time_limits: bool = False,
     ) -> None:
         if sequence_length is not None and (not isinstance(sequence_length, int | np.integer) or sequence_length < 1):
             raise ValueError(f"sequence_length must be a positive integer or None, got {sequence_length!r}")
         self.state_shapes = [tuple(shape) for shape in state_shapes]
         self.sequence_length = sequence_length
+        self.bootstrap_time_limits = bootstrap_time_limits
         super().__init__(buffer_size, observation_space, action_space, device, gae_lambda, gamma, n_envs)
 
     def reset(self) -> None:
@@ -80,16 +86,43 @@ class TrialRolloutBuffer(RolloutBuffer):
             np.zeros((self.buffer_size, layers, self.n_envs, hidden), dtype=np.float32)
             for layers, hidden in self.state_shapes
         ]
+        self.time_limit_ends = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
 
-    def add(self, *args, states: RecurrentState, **kwargs) -> None:  # type: ignore[override]
+    def add(  # type: ignore[override]
+        self, *args, states: RecurrentState, time_limit_ends: np.ndarray | None = None, **kwargs
+    ) -> None:
         """
         Add one step, as ``RolloutBuffer.add``, with the recurrent state fed to the policy at that step.
 
         :param states: the state before masking by the step's episode start, each ``(num_layers, n_envs, hidden)``
+        :param time_limit_ends: ``(n_envs,)`` bool, the step ended an inner episode by its time limit
         """
         for storage, tensor in zip(self.states, states, strict=True):
             storage[self.pos] = tensor.cpu().numpy()
+        if time_limit_ends is not None:
+            self.time_limit_ends[self.pos] = time_limit_ends
         super().add(*args, **kwargs)
+
+    def compute_returns_and_advantage(self, last_values: th.Tensor, dones: np.ndarray) -> None:
+        if not self.bootstrap_time_limits:
+            super().compute_returns_and_advantage(last_values, dones)
+            return
+        # SB3's GAE with the reference's cut: the advantage of a time-limit end is zero, so its return is its value,
+        # and the step before it bootstraps from that value.
+        last_values_np = last_values.clone().cpu().numpy().flatten()
+        last_gae_lam = np.zeros(self.n_envs, dtype=np.float32)
+        for step in reversed(range(self.buffer_size)):
+            if step == self.buffer_size - 1:
+                next_non_terminal = 1.0 - dones.astype(np.float32)
+                next_values = last_values_np
+            else:
+                next_non_terminal = 1.0 - self.episode_starts[step + 1]
+                next_values = self.values[step + 1]
+            delta = self.rewards[step] + self.gamma * next_values * next_non_terminal - self.values[step]
+            last_gae_lam = delta + self.gamma * self.gae_lambda * next_non_terminal * last_gae_lam
+            last_gae_lam = np.where(self.time_limit_ends[step], 0.0, last_gae_lam)
+            self.advantages[step] = last_gae_lam
+        self.returns = self.advantages + self.values
 
     def sequence_starts(self) -> np.ndarray:
         """:return: ``(n_steps, n_envs)`` bool, where a sequence starts: rollout start, trial starts, length cuts"""

@@ -230,6 +230,20 @@ class MetaAlgorithmMixin:
             setattr(self, ENV_KEY, meta_env_record(self.env))  # type: ignore[attr-defined]
         return super()._setup_learn(*args, **kwargs)  # type: ignore[misc]
 
+    def reset_training_state(self) -> None:
+        """
+        Forget what training changed besides the weights: the frame and update counters, and (in subclasses) the
+        statistics learnt with the weights, such as a reward normaliser's. ``untrained_copy`` calls it on the copy it
+        re-initialises, so that a baseline trains as a model that has never learnt.
+        """
+        self.num_timesteps = 0
+        self._n_updates = 0
+        self._episode_num = 0
+        # The algorithm's own statistics (TrialRecurrentPPO's reward normaliser): the mixin comes first in the MRO.
+        parent = getattr(super(), "reset_training_state", None)
+        if parent is not None:
+            parent()
+
     @property
     def meta_env(self) -> dict[str, Any] | None:
         """The env this model was meta-trained on (``meta_env_record``), saved with its checkpoint."""

@@ -79,6 +79,9 @@ class TrialRecurrentPPO(RecurrentPPO):
         ``0.5 * max(...)``; 1.0 as SB3's PPO
     :param sequence_length: cut sequences at most this long for backpropagation through time (from the stored
         states); ``None``: whole trial segments of the rollout
+    :param bootstrap_time_limits: cut GAE at every inner episode's time-limit end, where the return is the value
+        prediction (the VariBAD reference code's ``use_proper_time_limits``, on in all its configs); ``False``: GAE
+        runs over the whole trial, cut only at its end
     :param episodes_per_trial: inner episodes per trial when ``env`` is an env id or an env without trials
     :param n_envs: number of envs built from an env id
     :param env_kwargs: keyword arguments of ``make_meta_vec_env`` for an env id (``split``, ``task``...)
@@ -109,6 +112,7 @@ class TrialRecurrentPPO(RecurrentPPO):
         value_loss: str = "huber",
         value_loss_scale: float = 0.5,
         sequence_length: int | None = None,
+        bootstrap_time_limits: bool = True,
         episodes_per_trial: int | None = None,
         n_envs: int = 16,
         env_kwargs: dict[str, Any] | None = None,
@@ -156,11 +160,17 @@ class TrialRecurrentPPO(RecurrentPPO):
         self.value_loss, self.value_loss_scale = value_loss, value_loss_scale
         self.advantage_normalization = advantage_normalization
         self.sequence_length = sequence_length
+        self.bootstrap_time_limits = bootstrap_time_limits
         # Built here, not in _setup_model, so that load() restores the saved statistics.
         self.reward_scaler = ReturnScaler(gamma) if normalize_reward else None
         self._last_states: tuple[th.Tensor, ...] | None = None
         if _init_setup_model:
             self._setup_model()
+
+    def reset_training_state(self) -> None:
+        """Forget the reward normaliser's statistics (``MetaAlgorithmMixin.reset_training_state`` calls it)."""
+        if self.reward_scaler is not None:
+            self.reward_scaler = ReturnScaler(self.gamma)
 
     def _setup_model(self) -> None:
         # Overridden: RecurrentPPO's builds LSTM state buffers from ``policy.lstm_actor``; ours store any state.
@@ -186,6 +196,7 @@ class TrialRecurrentPPO(RecurrentPPO):
             gae_lambda=self.gae_lambda,
             n_envs=self.n_envs,
             sequence_length=self.sequence_length,
+            bootstrap_time_limits=self.bootstrap_time_limits,
         )
         self.clip_range = FloatSchedule(self.clip_range)
         if self.clip_range_vf is not None:
@@ -254,6 +265,7 @@ class TrialRecurrentPPO(RecurrentPPO):
                 values,
                 log_probs,
                 states=self._last_states,
+                time_limit_ends=self._time_limit_ends(infos),
             )
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
@@ -266,6 +278,11 @@ class TrialRecurrentPPO(RecurrentPPO):
         callback.update_locals(locals())
         callback.on_rollout_end()
         return True
+
+    @staticmethod
+    def _time_limit_ends(infos: list[dict[str, Any]]) -> np.ndarray:
+        """:return: ``(n_envs,)`` bool, which envs' step ended an inner episode by its time limit (``TrialWrapper``)"""
+        return np.array([info.get("inner_episode", {}).get("truncated", False) for info in infos], dtype=bool)
 
     def train(self) -> None:
         # Overridden: minibatches are whole sequences, evaluated by one recurrent call; losses use the real steps.

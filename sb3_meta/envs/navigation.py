@@ -304,7 +304,13 @@ class PointNavVecEnv(VecEnv):
         if self.episodes_per_trial:
             for index, info in enumerate(infos):
                 episode_return = float(self._episode_returns[index])
-                info["inner_episode"] = {"r": episode_return, "l": length, "index": self._episode_index}
+                # Navigation never terminates: every episode ends at its time limit.
+                info["inner_episode"] = {
+                    "r": episode_return,
+                    "l": length,
+                    "index": self._episode_index,
+                    "truncated": True,
+                }
                 self._trial_returns[index].append(episode_return)
             self._episode_returns[:] = 0.0
             self._episode_index += 1

@@ -80,7 +80,8 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     terminal observations below), and the previous action and reward are zero at trial start. A padded action's
     meaningless dimensions are zeroed.
 
-    Infos: at each inner episode end ``info["inner_episode"] = {"r", "l", "index"}``; at an inner end within the
+    Infos: at each inner episode end ``info["inner_episode"] = {"r", "l", "index", "truncated"}`` (``truncated``: the
+    episode ended by its time limit, not by a termination); at an inner end within the
     trial, ``info["inner_terminal_observation"]``, the episode's last observation (the returned one starts the next
     episode); at trial end ``info["trial_episode_returns"]``, the list of per-episode returns. Wrap the result in
     ``Monitor`` so that SB3's ``ep_rew_mean`` and ``evaluate_policy`` count whole trials.
@@ -134,7 +135,12 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._episode_length += 1
         if not (terminated or truncated):
             return self._trial_obs(obs, np.asarray(action), reward, False), reward, False, False, info
-        info["inner_episode"] = {"r": self._episode_return, "l": self._episode_length, "index": self._episode_index}
+        info["inner_episode"] = {
+            "r": self._episode_return,
+            "l": self._episode_length,
+            "index": self._episode_index,
+            "truncated": bool(truncated and not terminated),
+        }
         self._episode_returns.append(self._episode_return)
         self._episode_index += 1
         self._episode_return = 0.0

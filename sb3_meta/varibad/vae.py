@@ -28,7 +28,9 @@ class ELBOTerms(NamedTuple):
     """
     The VAE loss and its parts, each summed over ELBO terms and decode steps and averaged over trials.
 
-    :param loss: the weighted sum minimised by the VAE update (negative ELBO)
+    :param loss: the weighted sum minimised by the VAE update (negative ELBO), in which the KL term is summed over the
+        trials, not averaged: the reconstruction weighs ``1 / n_trials`` per trial and the KL ``kl_weight``, as in the
+        VariBAD reference code
     :param reward_reconstruction: reward reconstruction loss (squared error)
     :param state_reconstruction: next-observation reconstruction loss (zero without a state decoder)
     :param kl: sum of ``KL(q_t || q_{t-1})`` over the ELBO terms
@@ -160,7 +162,8 @@ class VariBADVAE(nn.Module):
         """
         The negative ELBO over every prefix of the trials (VariBAD section 3.3): the posterior after each prefix (the
         prior included) decodes every step of its trial, past and future, and is pulled towards the posterior before
-        it. Sums over ELBO terms and decode steps, means over trials, as the reference code does.
+        it. Sums over ELBO terms and decode steps; the reconstruction is averaged over the trials and the KL summed over
+        them in the loss, as the reference code does (its ``compute_loss``).
 
         :param batch: the trials
         :param kl_weight: weight of the KL term
@@ -198,6 +201,6 @@ class VariBADVAE(nn.Module):
         state_loss = (
             reconstruction(self.state_decoder) if self.state_decoder is not None else th.zeros_like(reward_loss)
         )
-        kl_loss = (kl * latent_weight).sum() / n_trials
-        loss = reward_loss_coef * reward_loss + state_loss_coef * state_loss + kl_weight * kl_loss
-        return ELBOTerms(loss, reward_loss, state_loss, kl_loss)
+        kl_sum = (kl * latent_weight).sum()
+        loss = reward_loss_coef * reward_loss + state_loss_coef * state_loss + kl_weight * kl_sum
+        return ELBOTerms(loss, reward_loss, state_loss, kl_sum / n_trials)

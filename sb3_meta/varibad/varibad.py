@@ -3,8 +3,10 @@
 
 Each iteration collects a rollout (whole trials also go to the VAE's ``TrialBuffer``), runs the PPO update of
 ``TrialRecurrentPPO`` with the posterior detached, then ``vae_updates`` VAE updates on ``vae_batch_trials`` trials
-each, with its own Adam optimiser, as the reference code orders them. Until ``vae_precollect_frames`` frames have been
-collected, no update runs: the first trials come from the untrained policy.
+each, with its own Adam optimiser, as the reference code orders them. A model that has never been updated (meta-training
+or a baseline from scratch) first collects ``vae_precollect_frames`` frames with the untrained policy; the adaptation
+of a trained model updates from its first rollout. After a VAE update the running trials are encoded again by the
+new encoder before the next rollout, as the reference code does at every iteration.
 
 Since the encoder changes only in the VAE updates, the PPO update reads the encoder's states recorded at collection
 (``EncoderStateRolloutBuffer``) instead of running the encoder on every minibatch: the same posteriors, as the
@@ -162,8 +164,8 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     :param vae_buffer_size: trials kept for the VAE updates (10,000)
     :param vae_batch_trials: trials per VAE update (15 for pointrobot, 10 for MuJoCo)
     :param vae_updates: VAE updates per PPO update (3 for pointrobot, 1 for MuJoCo)
-    :param vae_precollect_frames: frames collected by the untrained policy before the first update (5,000 for
-        pointrobot and cheetah-dir, 0 for cheetah-vel and ant-dir)
+    :param vae_precollect_frames: frames collected by the untrained policy before the first update of a model that
+        has never been updated (5,000 in every reference config)
     :param kl_weight: weight of the KL term of the ELBO (1.0; 0.1 for cheetah-dir)
     :param state_loss_coef: weight of the state reconstruction (with ``vae_kwargs["decode_state"]``)
     :param elbo_terms: ELBO terms per trial in a VAE update, drawn at random (``None``: all; 50 for MuJoCo)
@@ -269,13 +271,39 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         self.vae_buffer = TrialBuffer(self.policy.layout, self.vae_buffer_size)
         self._open_trials: list[_OpenTrial] = []
         self._vae_rng = np.random.default_rng(self.seed)
+        self._encoder_updated = False
 
     def collect_rollouts(
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
     ) -> bool:
+        if self._encoder_updated:
+            self._reencode_open_trials()
         # The policy steps in its fused form, its weights merged once per rollout: they change only in train().
         with self.policy.fused_steps():
             return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+
+    def _reencode_open_trials(self) -> None:
+        """Recompute the encoder state of every env's running trial with the current encoder, from its first step."""
+        self._encoder_updated = False
+        # The state has read every observation of the running trial but the last, which the next step reads.
+        trials = [trial.observations[:-1] for trial in self._open_trials]
+        if len(trials) != self.n_envs or max(map(len, trials), default=0) == 0:
+            return
+        lengths = np.array([len(trial) for trial in trials])
+        obs = np.zeros((self.n_envs, lengths.max(), self.policy.layout.size), dtype=np.float32)
+        for index, trial in enumerate(trials):
+            obs[index, : len(trial)] = trial
+        episode_starts = th.zeros(obs.shape[:2], device=self.device)
+        episode_starts[:, 0] = 1.0
+        with th.no_grad():
+            outputs, _ = self.policy.encode(
+                th.as_tensor(obs, device=self.device), self.policy.initial_state(self.n_envs), episode_starts
+            )  # (n_envs, max_length, hidden_size)
+        last = th.as_tensor(np.maximum(lengths - 1, 0), device=self.device)
+        hidden = outputs[th.arange(self.n_envs, device=self.device), last]
+        # A trial at its first observation has no state to recompute: the step masks it.
+        hidden[th.as_tensor(lengths == 0, device=self.device)] = 0.0
+        self._last_states = (hidden[None].contiguous(),)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         callbacks = callback if isinstance(callback, list) else [callback]
@@ -285,7 +313,7 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     def train(self) -> None:
         # The PPO update, then the VAE updates, then the normalisers' statistics: the old log-probabilities of the PPO
         # update were computed with the encoder and statistics of the collection, so both change only afterwards.
-        if self.num_timesteps < self.vae_precollect_frames:
+        if self._n_updates == 0 and self.num_timesteps < self.vae_precollect_frames:
             return
         super().train()
         self.train_vae()
@@ -333,6 +361,7 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             self.vae_optimizer.step()
             # No gradient outlives the step: the RL update that follows must see the RL loss's gradient alone.
             self.vae_optimizer.zero_grad(set_to_none=True)
+            self._encoder_updated = True
             values = {
                 "vae_loss": terms.loss,
                 "reward_reconstruction_loss": terms.reward_reconstruction,
@@ -363,7 +392,8 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             one of them (the env gave none) is not decoded at those steps, as in the VAE buffer
         :param seed: seed of the ELBO subsample and the latent noise (``None``: torch's global generator)
         :param posterior_means: decode the posterior means instead of latent samples
-        :return: the terms, summed over ELBO terms and decode steps, averaged over trials
+        :return: the terms, summed over ELBO terms and decode steps, averaged over trials (the loss sums its KL term
+            over them, as the VAE update's)
         """
         layout = self.policy.layout
         known = [
@@ -433,4 +463,4 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         super().set_parameters(params, exact_match, device)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "vae_buffer", "_open_trials", "_vae_rng"]
+        return [*super()._excluded_save_params(), "vae_buffer", "_open_trials", "_vae_rng", "_encoder_updated"]
