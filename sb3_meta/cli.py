@@ -34,7 +34,7 @@ from sb3_meta.consistency.backends import BACKENDS, run_study
 from sb3_meta.consistency.estimate import estimate_study, estimate_table
 from sb3_meta.consistency.jobs import Condition
 from sb3_meta.consistency.report import write_report
-from sb3_meta.consistency.spec import StudySpec
+from sb3_meta.consistency.spec import SETTINGS, StudySpec
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE
@@ -161,6 +161,8 @@ def study(args: argparse.Namespace) -> Path | None:
     ``--dry-run``, print its jobs and the core-hours they need at this machine's speeds instead.
     """
     spec = StudySpec.from_yaml(args.spec)
+    if args.seeds is not None or args.setting is not None:
+        spec = spec.restricted(args.seeds, args.setting)
     if args.dry_run:
         estimates = estimate_study(spec, progress=True)
         print(f"Study {spec.name}: {len(spec.jobs())} jobs")
@@ -249,6 +251,12 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
     command.add_argument("--workers", type=int, default=None, help="jobs at once (default: one per core)")
     command.add_argument("--no-progress", action="store_true", help="no progress bars")
+    command.add_argument(
+        "--seeds", type=int, nargs="+", default=None, help="run these seeds of the study only (default: all)"
+    )
+    command.add_argument(
+        "--setting", choices=tuple(SETTINGS), default=None, help="run one of the paper's settings only (default: both)"
+    )
     command.add_argument(
         "--dry-run",
         action="store_true",

@@ -84,6 +84,23 @@ def test_job_counts():
     assert Counter(job.kind for job in spec.jobs())["expert"] == 24
 
 
+def test_restricted_spec_runs_part_of_the_same_jobs():
+    spec = StudySpec.from_dict(small_spec())
+    keys = {job.key for job in spec.jobs()}
+    single = spec.restricted([1], "single-task")
+    assert single.seeds == (1,) and {job.seed for job in single.jobs()} == {1}
+    assert {job.kind for job in single.jobs()} == {"meta_train", "expert", "adapt"}
+    assert {job.mode for job in single.jobs()} == {None, "in_context", "gradient"}
+    assert {job.key for job in single.jobs()} <= keys  # the same results: a later full run computes only the rest
+    multi = spec.restricted(setting="multi-task")
+    assert [algorithm.name for algorithm in multi.algorithms] == ["rl2"]  # MAML has no cmt mode in this spec
+    assert Counter(job.kind for job in multi.jobs()) == {"meta_train": 4, "scratch": 4, "adapt": 8}
+    with pytest.raises(ValueError, match=r"Seeds \[7\] are not in study 'small': \[0, 1\]"):
+        spec.restricted([7])
+    with pytest.raises(ValueError, match="Unknown setting 'single'; accepted: single-task, multi-task"):
+        spec.restricted(setting="single")
+
+
 def test_paper_studies_load():
     counts = {}
     for path in sorted((REPO / "studies").glob("*.yml")):

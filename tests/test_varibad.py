@@ -116,6 +116,7 @@ FUSED_POLICIES = {
     "preset": {},
     "two layers": {"net_arch": dict(pi=[16, 16], vf=[16, 16])},
     "relu, no normalisers": {"activation_fn": th.nn.ReLU, "normalize_obs": False, "normalize_latent": False},
+    "tanh on the mean": {"tanh_action_mean": True},
     "unfusable": {"net_arch": dict(pi=[16], vf=[8])},
 }
 

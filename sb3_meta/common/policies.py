@@ -81,6 +81,10 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
     The constructor parameters are ``ActorCriticPolicy``'s, but Adam's epsilon defaults to 1e-8, the VariBAD
     reference code's ``policy_eps`` for PPO (SB3's policies use 1e-5). Subclasses implement ``initial_state`` and
     ``_latents``.
+
+    :param tanh_action_mean: squash the Gaussian's mean (not its samples) into ``(-1, 1)`` by ``tanh``, the VariBAD
+        reference code's ``norm_actions_pre_sampling`` (its cheetah-direction setting); for action spaces of
+        ``[-1, 1]``
     """
 
     #: Float mask of the meaningful action dimensions of a padded env (see ``set_action_mask``), or ``None``.
@@ -91,11 +95,30 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         *args: Any,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        tanh_action_mean: bool = False,
         **kwargs: Any,
     ) -> None:
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
             optimizer_kwargs = {"eps": 1e-8}
+        self.tanh_action_mean = tanh_action_mean
         super().__init__(*args, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, **kwargs)
+        if tanh_action_mean and not isinstance(self.action_dist, DiagGaussianDistribution):
+            raise ValueError(f"tanh_action_mean needs Gaussian actions, got {type(self.action_dist).__name__}")
+
+    def action_mean(self, latent_pi: th.Tensor) -> th.Tensor:
+        """:return: the Gaussian's mean for the actor's latent (``tanh``-squashed with ``tanh_action_mean``)"""
+        mean = self.action_net(latent_pi)
+        return th.tanh(mean) if self.tanh_action_mean else mean
+
+    def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Distribution:
+        if isinstance(self.action_dist, DiagGaussianDistribution):
+            return self.action_dist.proba_distribution(self.action_mean(latent_pi), self.log_std)
+        return super()._get_action_dist_from_latent(latent_pi)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data["tanh_action_mean"] = self.tanh_action_mean
+        return data
 
     def gradient_clip_groups(self) -> list[list[nn.Parameter]]:
         """
@@ -136,7 +159,7 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         if isinstance(self.action_dist, DiagGaussianDistribution):
             # The same Gaussian as SB3's distribution object, in a third of the tensor operations: this runs at every
             # collection step, where the per-operation overhead dominates.
-            mean = self.action_net(latent_pi)
+            mean = self.action_mean(latent_pi)
             if deterministic:
                 noise = th.zeros_like(mean)
                 actions = mean

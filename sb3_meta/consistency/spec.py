@@ -11,7 +11,7 @@ import math
 import os
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +108,8 @@ class AlgorithmSpec:
         return tuple(mode for mode in self.modes if mode in MULTI_TASK_MODES)
 
 
+#: The paper's two settings (its section 3.2) and the adaptation modes each runs.
+SETTINGS = {"single-task": SINGLE_TASK_MODES, "multi-task": MULTI_TASK_MODES}
 _BUDGET_KEYS = {"meta_train": "meta_train_budget", "adaptation": "adaptation_budget", "multi_task": "multi_task_budget"}
 _SPEC_KEYS = {
     "name",
@@ -220,6 +222,31 @@ class StudySpec:
     def multi_env(self) -> bool:
         """Whether the grid spans several envs (labels then name the env)."""
         return len({c.env_id for c in self.train + self.test}) > 1
+
+    def restricted(self, seeds: Sequence[int] | None = None, setting: str | None = None) -> StudySpec:
+        """
+        Part of this study: its jobs of some seeds, or of one setting, are the whole study's jobs (same keys), so
+        running the rest later into the same folder computes only what is missing.
+
+        :param seeds: keep these seeds of the study (``None``: all)
+        :param setting: ``"single-task"`` (in-context and gradient adaptation, the experts) or ``"multi-task"``
+            (continued meta-training, the scratch baselines); ``None``: both
+        """
+        if seeds is not None:
+            unknown = sorted(set(seeds) - set(self.seeds))
+            if unknown or not seeds:
+                raise ValueError(f"Seeds {unknown or list(seeds)} are not in study {self.name!r}: {list(self.seeds)}")
+        if setting is not None and setting not in SETTINGS:
+            raise ValueError(f"Unknown setting {setting!r}; accepted: {', '.join(SETTINGS)}")
+        kept = SETTINGS.get(setting, SINGLE_TASK_MODES + MULTI_TASK_MODES)
+        algorithms = tuple(
+            replace(algorithm, modes=tuple(mode for mode in algorithm.modes if mode in kept))
+            for algorithm in self.algorithms
+        )
+        algorithms = tuple(algorithm for algorithm in algorithms if algorithm.modes)
+        if not algorithms:
+            raise ValueError(f"Study {self.name!r} has no {setting} modes")
+        return replace(self, seeds=tuple(self.seeds if seeds is None else seeds), algorithms=algorithms)
 
     def algorithm(self, name: str) -> AlgorithmSpec:
         for algorithm in self.algorithms:

@@ -100,6 +100,7 @@ class FusedStep:
                 for pi, vf in zip(actor[1:], critic[1:], strict=True)
             ]
             self.action_head = (policy.action_net.bias.clone(), policy.action_net.weight.t().contiguous())
+            self.tanh_action_mean = policy.tanh_action_mean
             self.value_head = (policy.value_net.bias.clone(), policy.value_net.weight.t().contiguous())
             mask = th.ones_like(policy.log_std) if policy.action_mask is None else policy.action_mask
             self.std = policy.log_std.exp()
@@ -140,6 +141,8 @@ class FusedStep:
         for bias, weight in self.later:
             latent = self.activation(th.baddbmm(bias, latent, weight))
         mean = th.addmm(self.action_head[0], latent[0], self.action_head[1])
+        if self.tanh_action_mean:
+            mean = th.tanh_(mean)
         values = th.addmm(self.value_head[0], latent[1], self.value_head[1])
         if deterministic:
             return mean, values, self.log_prob[0].expand(len(mean)).clone(), (hidden[None],)
