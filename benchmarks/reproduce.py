@@ -197,8 +197,9 @@ def expert_return(
 
     from sb3_meta.adaptation import train_baseline
     from sb3_meta.common.curves import write_json_atomic
+    from sb3_meta.common.presets import load_zoo_hyperparams
     from sb3_meta.consistency.metrics import peak_return
-    from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
+    from sb3_meta.consistency.zoo import make_env, make_model
     from sb3_meta.envs.tasks import DiscreteChoice
 
     th.set_num_threads(1)
@@ -293,7 +294,8 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     import torch as th
 
     th.set_num_threads(1)
-    from sb3_meta.consistency.zoo import load_zoo_hyperparams, make_env, make_model
+    from sb3_meta.common.presets import load_zoo_hyperparams
+    from sb3_meta.consistency.zoo import make_env, make_model
 
     hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{run.algorithm}.yml", run.env_id)
     hyperparams.update({key: yaml.safe_load(value) for key, value in run.hyperparams})

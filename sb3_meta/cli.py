@@ -38,13 +38,12 @@ from sb3_meta.consistency.spec import SETTINGS, StudySpec
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE
-from sb3_meta.zoo import SCRIPTS, run, trained_run
 
 #: What a wrong input raises besides a bad argument (``UsageError``): rl-zoo's checks (``ValueError`` and asserts), the
 #: algorithms (``TypeError`` for an unknown hyper-parameter) and the Python expressions rl-zoo evaluates in
 #: ``--env-kwargs``, ``--hyperparams`` and ``policy_kwargs`` (``NameError``, ``SyntaxError``).
 INPUT_ERRORS = (ValueError, TypeError, OSError, AssertionError, NameError, SyntaxError, yaml.YAMLError, gym.error.Error)
-#: What ``sb3-meta --help`` says of rl-zoo's scripts.
+#: What ``sb3-meta --help`` says of rl-zoo's scripts (``sb3_meta.zoo.SCRIPTS``).
 SCRIPT_HELP = {
     "train": "meta-train with rl-zoo's train script into LOGS/ALGO/ENV_N/ (rl-zoo's arguments: see --help)",
     "enjoy": "run a trained model with rl-zoo's enjoy script (rl-zoo's arguments: see --help)",
@@ -116,6 +115,8 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
         result = adapt_ood(model, None, args.mode, args.budget, split=args.split, task=task, env_id=args.env, **options)
     else:
         if args.env is None and model.meta_env is None:
+            from sb3_meta.zoo import trained_run  # rl-zoo's logs reader, loaded when used (see _run)
+
             _, env_id, hyperparams = trained_run(path)
         else:
             env_id = args.env or model.meta_env["env_id"]
@@ -199,8 +200,8 @@ def make_parser() -> argparse.ArgumentParser:
     )
     parser.set_defaults(verbose=False)
     commands = parser.add_subparsers(dest="command", required=True)
-    for script in SCRIPTS:
-        commands.add_parser(script, help=SCRIPT_HELP[script], add_help=False)
+    for script, text in SCRIPT_HELP.items():
+        commands.add_parser(script, help=text, add_help=False)
 
     command = commands.add_parser(
         "adapt", help="adapt a saved model out of distribution, write the curve as JSON", parents=[verbose]
@@ -280,7 +281,10 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace, rest: Sequence[str]) -> None:
-    if args.command in SCRIPTS:
+    if args.command in SCRIPT_HELP:
+        # rl-zoo (its hub and optimisation code too) is loaded for its scripts only: studies and reports need none.
+        from sb3_meta.zoo import run
+
         run(args.command, rest, prog=f"sb3-meta {args.command}")
     elif rest:
         raise UsageError(f"sb3-meta {args.command}: error: unrecognized arguments: {' '.join(rest)}")

@@ -7,7 +7,7 @@ meta-envs with gymnasium.
 rl_zoo3's ``train`` and ``enjoy`` scripts read ``--algo`` against ``ALGOS`` when they parse their arguments, before
 ``--gym-packages`` is imported, so the algorithms must be registered before the script starts::
 
-    python -m sb3_meta.zoo train --algo rl2 --env sb3_meta/PointNav-v0 -conf zoo_configs/rl2.yml
+    python -m sb3_meta.zoo train --algo rl2 --env sb3_meta/PointNav-v0  # the packaged presets; -conf FILE for others
     python -m sb3_meta.zoo enjoy --algo rl2 --env sb3_meta/PointNav-v0 -f logs --no-render
 
 (``sb3-meta train`` and ``sb3-meta enjoy`` are the same scripts.) rl-zoo's own algorithms need only the env ids and an
@@ -34,6 +34,7 @@ from rl_zoo3.enjoy import enjoy
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
 import sb3_meta.envs  # noqa: F401  (registers the env ids)
+from sb3_meta.common.presets import ZOO_CONFIG_DIR
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.registry import ALGORITHMS
 
@@ -209,6 +210,22 @@ def trained_run(model_path: str | os.PathLike) -> TrainedRun:
     return TrainedRun(train_args["algo"], train_args["env"], dict(hyperparams))
 
 
+def with_default_config(argv: Sequence[str]) -> list[str]:
+    """
+    :return: ``argv`` of rl-zoo's train script with ``-conf`` set to the packaged reference presets of an sb3-meta
+        algorithm when it names none (rl-zoo would look for ``rl_zoo3/hyperparams/ALGO.yml``, which has no entry
+        for these algorithms)
+    """
+    argv = list(argv)
+    if "-conf" in argv or "--conf-file" in argv or any(arg.startswith("--conf-file=") for arg in argv):
+        return argv
+    algo = next((argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--algo"), None)
+    algo = algo or next((arg.split("=", 1)[1] for arg in argv if arg.startswith("--algo=")), None)
+    if algo in ALGORITHMS:
+        argv += ["-conf", str(ZOO_CONFIG_DIR / ALGORITHMS[algo].zoo_file)]
+    return argv
+
+
 def run(script: str, argv: Sequence[str], prog: str | None = None) -> None:
     """
     Run rl-zoo's ``train`` or ``enjoy`` script on ``argv``, with the algorithms registered. rl-zoo's scripts read
@@ -221,6 +238,8 @@ def run(script: str, argv: Sequence[str], prog: str | None = None) -> None:
     if script not in SCRIPTS:
         raise ValueError(f"Unknown rl-zoo script {script!r}; accepted: {', '.join(SCRIPTS)}")
     register_algorithms()
+    if script == "train":
+        argv = with_default_config(argv)
     saved_argv = sys.argv
     sys.argv = [prog or f"rl_zoo3 {script}", *argv]
     try:

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import pytest
 import yaml
 
-from sb3_meta.cli import main
+from sb3_meta.cli import SCRIPT_HELP, main
+from sb3_meta.common.presets import ZOO_CONFIG_DIR
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.study import StudySpec
+from sb3_meta.zoo import SCRIPTS, with_default_config
 from tests.test_rl_zoo import NAV, TINY
 from tests.test_study import ZOO, fake_job, small_spec
 
@@ -23,6 +27,17 @@ def test_help(command, capsys):
         main([command, "--help"])
     assert exit_info.value.code == 0
     assert f"usage: sb3-meta {command}" in capsys.readouterr().out
+
+
+def test_the_command_loads_rl_zoo_for_its_scripts_only():
+    # Studies and reports need nothing of rl-zoo, whose hub code imports requests: the command loads it when used.
+    code = "import sys, sb3_meta.cli; assert 'rl_zoo3' not in sys.modules, 'rl_zoo3 imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert set(SCRIPT_HELP) == set(SCRIPTS)
+    argv = ["--algo", "varibad", "--env", NAV]
+    assert with_default_config(argv) == [*argv, "-conf", str(ZOO_CONFIG_DIR / "varibad.yml")]
+    assert with_default_config([*argv, "-conf", "mine.yml"]) == [*argv, "-conf", "mine.yml"]
+    assert with_default_config(["--algo", "ppo"]) == ["--algo", "ppo"]  # rl-zoo's own algorithms: its own files
 
 
 def test_report_command(tmp_path, capsys):
@@ -42,8 +57,10 @@ def test_study_command_bad_spec(tmp_path, capsys):
     assert "Unknown algorithm 'pearl'; accepted: rl2, varibad, maml" in capsys.readouterr().err
 
 
-def test_train_adapt(tmp_path, capsys):
-    # sb3-meta train is rl-zoo's; adapt reads the run back from rl-zoo's logs (config.yml, args.yml).
+def test_train_adapt(tmp_path, monkeypatch, capsys):
+    # sb3-meta train is rl-zoo's, with the packaged presets when no -conf is given (from any folder); adapt reads the
+    # run back from rl-zoo's logs (config.yml, args.yml).
+    monkeypatch.chdir(tmp_path)
     logs = tmp_path / "logs"
     options = [
         "--env-kwargs",
@@ -56,7 +73,7 @@ def test_train_adapt(tmp_path, capsys):
         "--eval-freq",
         "400",
     ]
-    assert main(["train", "--algo", "rl2", "--env", NAV, "-conf", str(ZOO / "rl2.yml"), *options, "-f", str(logs)]) == 0
+    assert main(["train", "--algo", "rl2", "--env", NAV, *options, "-f", str(logs)]) == 0
     run = logs / "rl2" / "sb3_meta-PointNav-v0_1"
     assert (run / "best_model.zip").exists() and (run / "sb3_meta-PointNav-v0.zip").exists()
     output = tmp_path / "adapt.json"

@@ -211,6 +211,7 @@ def _gradient_and_hessian(actor: FunctionalActor, observations: th.Tensor, loss)
     return th.autograd.functional.jacobian(of_flat, theta), th.autograd.functional.hessian(of_flat, theta)
 
 
+@pytest.mark.parametrize("action_scale", [1.0, 10.0])
 @pytest.mark.parametrize(
     "net_arch, activation_fn, implementation",
     [
@@ -221,11 +222,16 @@ def _gradient_and_hessian(actor: FunctionalActor, observations: th.Tensor, loss)
         ([3], th.nn.ELU, AutogradLinearization),  # not an activation of the MLP path: linearize falls back
     ],
 )
-def test_linearization_products_match_autograd_hessian(net_arch, activation_fn, implementation):
+def test_linearization_products_match_autograd_hessian(net_arch, activation_fn, implementation, action_scale):
     th.manual_seed(0)
     box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
-    policy = ActorCriticPolicy(
-        box, spaces.Box(-1, 1, (2,), np.float32), lambda _: 1e-3, net_arch=net_arch, activation_fn=activation_fn
+    policy = MlpPolicy(
+        box,
+        spaces.Box(-1, 1, (2,), np.float32),
+        lambda _: 1e-3,
+        net_arch=net_arch,
+        activation_fn=activation_fn,
+        action_scale=action_scale,
     ).double()
     actor = FunctionalActor(policy)
     assert (actor.mlp_layers is None) == (activation_fn is th.nn.ELU)
@@ -300,10 +306,13 @@ def test_closed_form_output_curvatures_match_autograd(masked):
         assert loss.curvature(mean, log_std, second_order=False).hessian_product is None
 
 
+@pytest.mark.parametrize("action_scale", [1.0, 10.0])
 @pytest.mark.parametrize("activation_fn", [th.nn.Tanh, th.nn.ReLU, th.nn.ELU])
-def test_batched_forward_equals_per_task_forward(activation_fn):
+def test_batched_forward_equals_per_task_forward(activation_fn, action_scale):
     box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
-    policy = ActorCriticPolicy(box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3, activation_fn=activation_fn)
+    policy = MlpPolicy(
+        box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3, activation_fn=activation_fn, action_scale=action_scale
+    )
     actor = FunctionalActor(policy)
     assert (actor.mlp_layers is None) == (activation_fn is th.nn.ELU)  # ELU: the vmap path
     generator = th.Generator().manual_seed(7)
@@ -320,6 +329,28 @@ def test_batched_forward_equals_per_task_forward(activation_fn):
         expected_mean, expected_log_std = actor_forward(actor, params, obs[task])
         th.testing.assert_close(mean[task], expected_mean)
         th.testing.assert_close(log_std[task], expected_log_std)
+
+
+def test_action_scale_is_the_reference_normalisation():
+    # pytorch-maml-rl's normalization_scale 10: the network's Gaussian over [-10, 10], the env's action a / 10. The
+    # policy's distribution and the functional actor's outputs are that Gaussian in the env's units.
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    policy = MlpPolicy(box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3, action_scale=10.0)
+    plain = MlpPolicy(box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3)
+    plain.load_state_dict(policy.state_dict())
+    obs = th.randn(4, 2)
+    scaled, unscaled = (model.get_distribution(obs).distribution for model in (policy, plain))
+    th.testing.assert_close(scaled.mean, unscaled.mean / 10)
+    th.testing.assert_close(scaled.stddev, unscaled.stddev / 10)
+    mean, log_std = FunctionalActor(policy)(obs)
+    th.testing.assert_close(mean, scaled.mean)
+    th.testing.assert_close(log_std.exp().expand_as(mean), scaled.stddev)
+    # Log-probabilities differ by the constant log 10 per dimension: the same policy gradient as the reference's.
+    actions = th.randn(4, 3)
+    th.testing.assert_close(scaled.log_prob(actions).sum(-1), unscaled.log_prob(10 * actions).sum(-1) + 3 * np.log(10))
+    assert policy._get_constructor_parameters()["action_scale"] == 10.0
+    with pytest.raises(ValueError, match="action_scale must be positive, got 0"):
+        MlpPolicy(box, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3, action_scale=0)
 
 
 def test_linear_baseline_equals_numpy_least_squares():

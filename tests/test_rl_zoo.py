@@ -19,7 +19,8 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
 from sb3_meta import zoo
 from sb3_meta.cli import main
-from sb3_meta.consistency.zoo import algorithm_class, load_zoo_hyperparams
+from sb3_meta.common.presets import load_zoo_hyperparams
+from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.registry import ALGORITHMS, ENVS
 
 REPO = Path(__file__).resolve().parents[1]

@@ -3,7 +3,6 @@
 import contextlib
 import copy
 import functools
-import inspect
 from pathlib import Path
 
 import numpy as np
@@ -13,12 +12,11 @@ from torch.nn import functional as F
 
 from sb3_meta.adaptation import untrained_copy
 from sb3_meta.common.evaluation import evaluate_meta
-from sb3_meta.consistency.zoo import load_zoo_hyperparams, parse_policy_kwargs
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer
 from sb3_meta.varibad.fused_step import FusedStep
 from sb3_meta.varibad.vae import VariBADVAE
-from sb3_meta.varibad.varibad import VARIBAD_PRESETS, VariBAD
+from sb3_meta.varibad.varibad import VariBAD
 
 ZOO_DIR = Path(__file__).parents[1] / "zoo_configs"
 SMALL = dict(
@@ -235,18 +233,41 @@ def test_precollection_runs_before_the_first_update_only():
     assert fresh._n_updates == 0
 
 
+def test_vae_gradients_clipped_per_part(monkeypatch):
+    # The reference's MuJoCo setting: the encoder's and the reward decoder's gradient norms each clipped to 1.
+    kwargs = {**SMALL, "n_steps": 230, "vae_max_grad_norm": 1.0, "vae_bptt_steps": 50}
+    model = VariBAD("MlpVariBADPolicy", short_trials(n_envs=2), seed=0, **kwargs)
+    parts = {id(model.vae.encoder): "encoder", id(model.vae.reward_decoder): "reward decoder"}
+    by_parameter = {
+        id(param): parts[id(part)]
+        for part in (model.vae.encoder, model.vae.reward_decoder)
+        for param in part.parameters()
+    }
+    clipped = []
+    clip = th.nn.utils.clip_grad_norm_
+
+    def spy(parameters, max_norm, *args, **kwargs):
+        parameters = list(parameters)
+        names = {by_parameter.get(id(param), "RL") for param in parameters}
+        assert len(names) == 1
+        clipped.append((names.pop(), max_norm))
+        return clip(parameters, max_norm, *args, **kwargs)
+
+    monkeypatch.setattr(th.nn.utils, "clip_grad_norm_", spy)
+    model.learn(460)
+    vae_clips = [entry for entry in clipped if entry[0] != "RL"]
+    assert vae_clips == [("encoder", 1.0), ("reward decoder", 1.0)]  # one VAE update
+    with pytest.raises(ValueError, match="vae_bptt_steps must be a positive integer or None, got 0"):
+        VariBAD("MlpVariBADPolicy", short_trials(), vae_bptt_steps=0)
+
+
 def test_presets_and_errors():
-    model = VariBAD.from_preset("cheetah-dir", short_trials(), _init_setup_model=False)
-    assert model.kl_weight == 0.1 and model.elbo_terms == 50 and model.n_steps == 200 and model.decode_steps is None
+    model = VariBAD.from_preset("sb3_meta/HalfCheetahDir-v0", short_trials(), kl_weight=0.5, _init_setup_model=False)
+    assert model.kl_weight == 0.5 and model.elbo_terms == 50 and model.n_steps == 800  # the entry, one override
     default = VariBAD("MlpVariBADPolicy", short_trials())
-    assert VARIBAD_PRESETS["pointrobot"]["vae_updates"] == default.vae_updates
-    # The reference code's value loss: Huber, the prediction clipped by the PPO clip range.
-    for model in (default, VariBAD.from_preset("cheetah-vel", short_trials())):
-        assert model.value_loss == "huber" and model.clip_range_vf(1.0) == 0.1
-    with pytest.raises(
-        ValueError, match="Unknown VariBAD preset 'cheetah'; accepted: pointrobot, cheetah-vel, cheetah-dir, ant-dir"
-    ):
-        VariBAD.from_preset("cheetah", short_trials())
+    assert VariBAD.from_preset("sb3_meta/PointNav-v0").vae_updates == default.vae_updates == 3
+    with pytest.raises(ValueError, match=r"No hyper-parameters for .sb3_meta/Nowhere-v0. in .*varibad\.yml"):
+        VariBAD.from_preset("sb3_meta/Nowhere-v0")
     with pytest.raises(ValueError, match="vae_batch_trials must be a positive integer, got 0"):
         VariBAD("MlpVariBADPolicy", short_trials(), vae_batch_trials=0)
     with pytest.raises(ValueError, match="n_elbo_terms must be a positive integer or None"):
@@ -313,24 +334,3 @@ def test_ppo_clips_the_rl_gradient_alone(monkeypatch):
     totals, expected_norms = zip(*norms, strict=True)
     np.testing.assert_allclose(totals, expected_norms, rtol=1e-5)
     assert max(total for total, _ in norms) < 1e3  # no ELBO-sized norm (about 3e5 when the VAE's gradients leaked in)
-
-
-@pytest.mark.parametrize(
-    ("env_id", "preset"),
-    [
-        ("sb3_meta/PointNav-v0", "pointrobot"),
-        ("sb3_meta/SparsePointNav-v0", "pointrobot"),
-        ("sb3_meta/HalfCheetahVel-v0", "cheetah-vel"),
-        ("sb3_meta/HalfCheetahDir-v0", "cheetah-dir"),
-        ("sb3_meta/AntDir-v0", "ant-dir"),
-    ],
-)
-def test_zoo_config_is_the_preset(env_id, preset):
-    # The rl-zoo file and VARIBAD_PRESETS are two spellings of the reference settings: they must not drift apart.
-    entry = load_zoo_hyperparams(ZOO_DIR / "varibad.yml", env_id)
-    defaults = {name: param.default for name, param in inspect.signature(VariBAD.__init__).parameters.items()}
-    for key, value in VARIBAD_PRESETS[preset].items():
-        if key == "policy_kwargs":
-            assert parse_policy_kwargs(entry[key]) == value, key
-        else:
-            assert entry.get(key, defaults.get(key)) == value, key

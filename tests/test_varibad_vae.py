@@ -210,6 +210,23 @@ def test_posterior_prior_is_zero_hidden_state():
     th.testing.assert_close(logvars[0], prior[1].expand(3, -1))
 
 
+def test_truncated_backpropagation_keeps_values_and_cuts_gradients():
+    # Every 2 steps the hidden state is detached: the same posteriors, but the one after step 4 gets no gradient from
+    # the observations of steps 1 and 2 (they lie in an earlier chunk); without truncation it does.
+    th.manual_seed(0)
+    encoder = VariBADVAE(LAYOUT.obs_dim, LAYOUT.action_dim, encoder_hidden_size=8).encoder
+    batch = make_batch()
+    next_obs = batch.obs[1:].clone().requires_grad_()
+    hidden = encoder.initial_hidden(3)
+    whole = encoder(batch.actions, next_obs, batch.rewards, hidden)[0]
+    truncated = encoder(batch.actions, next_obs, batch.rewards, hidden, bptt_steps=2)[0]
+    th.testing.assert_close(truncated, whole)
+    (gradient,) = th.autograd.grad(truncated[3].sum(), next_obs)
+    assert gradient[:2].abs().max() == 0 and gradient[2:4].abs().max() > 0
+    (gradient,) = th.autograd.grad(whole[3].sum(), next_obs)
+    assert gradient[:2].abs().max() > 0
+
+
 def test_trial_buffer_fifo_and_sampling():
     rng = np.random.default_rng(0)
     buffer = TrialBuffer(LAYOUT, capacity=3)

@@ -23,8 +23,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import Evaluation, common_random_numbers, evaluate_meta, standard_error
 from sb3_meta.common.files import check_zip
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, algorithm_kwargs, load_zoo_hyperparams
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env
-from sb3_meta.registry import ADAPTATION_MODES
+from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS
 
 if TYPE_CHECKING:
     from sb3_meta.adaptation import AdaptationResult
@@ -229,6 +230,28 @@ class MetaAlgorithmMixin:
         if getattr(self, ENV_KEY, None) is None and getattr(self, "env", None) is not None:
             setattr(self, ENV_KEY, meta_env_record(self.env))  # type: ignore[attr-defined]
         return super()._setup_learn(*args, **kwargs)  # type: ignore[misc]
+
+    @classmethod
+    def from_preset(
+        cls, env_id: str, env: VecEnv | None = None, split: str | None = None, seed: int | None = None, **kwargs: Any
+    ) -> Any:
+        """
+        Build the algorithm with its reference hyper-parameters for ``env_id``: the packaged rl-zoo entry
+        (``sb3_meta/zoo_configs``, ``docs/reference.md`` lists its sources), overridden by ``kwargs``.
+
+        :param env_id: a meta-env id of the suite, e.g. ``"sb3_meta/HalfCheetahVel-v0"``
+        :param env: the env to train on (``None``: built from the entry's ``n_envs`` and ``env_kwargs``)
+        :param split: the task split of the env built here (``None``: the env's default)
+        :param seed: the model's and the env's seed
+        :param kwargs: constructor arguments that replace the entry's (``policy`` too)
+        """
+        entry = next(entry for entry in ALGORITHMS.values() if entry.class_path.endswith(f":{cls.__name__}"))
+        hyperparams = load_zoo_hyperparams(ZOO_CONFIG_DIR / entry.zoo_file, env_id)
+        if env is None:
+            env_kwargs = hyperparams.get("env_kwargs") or {}
+            env = make_meta_vec_env(env_id, split=split, n_envs=hyperparams.get("n_envs", 1), seed=seed, **env_kwargs)
+        settings = {**algorithm_kwargs(hyperparams), **kwargs}
+        return cls(settings.pop("policy", hyperparams["policy"]), env, seed=seed, **settings)
 
     def reset_training_state(self) -> None:
         """

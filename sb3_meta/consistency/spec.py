@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from sb3_meta.common.files import read_yaml
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
 from sb3_meta.consistency.jobs import Condition, Job
-from sb3_meta.consistency.zoo import load_zoo_hyperparams
 from sb3_meta.envs import check_env_id
 from sb3_meta.registry import MULTI_TASK_MODES, SINGLE_TASK_MODES, algorithm_entry
 
@@ -356,7 +356,8 @@ def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir:
     budgets = data["budgets"]
     if not isinstance(budgets, Mapping):
         raise ValueError(f"budgets must be a mapping with keys {', '.join(_BUDGET_KEYS)}, got {budgets!r}")
-    zoo_dir = base_dir / data.get("zoo_config", "../zoo_configs")
+    # The packaged reference presets unless the spec names its own folder of zoo files.
+    zoo_dir = base_dir / data["zoo_config"] if "zoo_config" in data else ZOO_CONFIG_DIR
     overrides = data.get("hyperparams") or {}
     parsed = []
     for name, options in algorithms.items():

@@ -1,32 +1,24 @@
 """
 rl-baselines3-zoo hyper-parameter entries made into models and envs, for the study and the CLI alike.
 
-A zoo file (``zoo_configs/ALGO.yml``) maps env ids to entries: ``policy``, ``n_timesteps``, the env keys (``n_envs``,
-``env_kwargs``: the meta-env's ``gym.make`` options, ``episodes_per_trial`` among them) and the algorithm's constructor
-arguments. The algorithm's class comes from its registry entry (``sb3_meta.registry.ALGORITHMS``), imported here,
-above the algorithms' layer.
+A zoo file (``sb3_meta.common.presets``) maps env ids to entries: ``policy``, ``n_timesteps``, the env keys
+(``n_envs``, ``env_kwargs``: the meta-env's ``gym.make`` options, ``episodes_per_trial`` among them) and the
+algorithm's constructor arguments. The algorithm's class comes from its registry entry (``sb3_meta.registry``),
+imported here, above the algorithms' layer.
 """
 
 from __future__ import annotations
 
-import copy
 import importlib
 import inspect
-import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import torch
-import yaml
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.common.presets import ENV_KEYS, ZOO_KEYS, algorithm_kwargs
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import algorithm_entry
-
-#: Keys of an rl-zoo hyper-parameter entry that describe the envs rather than the algorithm.
-ENV_KEYS = ("n_envs", "env_kwargs")
-#: Keys of an rl-zoo entry that neither the env nor the algorithm constructor takes.
-ZOO_KEYS = ("n_timesteps", "policy")
 
 
 def algorithm_class(name: str) -> type[Any]:
@@ -36,21 +28,6 @@ def algorithm_class(name: str) -> type[Any]:
     """
     module, class_name = algorithm_entry(name).class_path.split(":")
     return getattr(importlib.import_module(module), class_name)
-
-
-def load_zoo_hyperparams(path: str | os.PathLike, env_id: str) -> dict[str, Any]:
-    """
-    Read the hyper-parameters of one env from an rl-baselines3-zoo format file (top-level keys are env ids).
-
-    :param path: the YAML file, e.g. ``zoo_configs/rl2.yml``
-    :param env_id: the env id whose entry to read
-    :return: a copy of the entry (``n_timesteps``, ``policy``, ``n_envs``, ``env_kwargs``, algorithm arguments...)
-    """
-    with open(path) as file:
-        entries = yaml.safe_load(file) or {}
-    if env_id not in entries:
-        raise ValueError(f"No hyper-parameters for {env_id!r} in {path}; it has: {', '.join(map(str, entries))}")
-    return copy.deepcopy(entries[env_id])
 
 
 def make_env(
@@ -84,22 +61,6 @@ def make_env(
     )
 
 
-def parse_policy_kwargs(text: str) -> dict[str, Any]:
-    """
-    Read an rl-zoo ``policy_kwargs`` string such as ``"dict(net_arch=[64, 64], activation_fn=nn.Tanh)"``: rl-zoo
-    evaluates it as Python with ``torch.nn`` as ``nn``; so does this, with nothing else in scope.
-
-    :param text: the expression
-    """
-    try:
-        value = eval(text, {"__builtins__": {}}, {"dict": dict, "nn": torch.nn, "th": torch})
-    except Exception as error:
-        raise ValueError(f"policy_kwargs {text!r} is not a valid expression: {error}") from None
-    if not isinstance(value, dict):
-        raise ValueError(f"policy_kwargs {text!r} must give a dict, got {type(value).__name__}")
-    return value
-
-
 def accepted_hyperparams(cls: type) -> set[str]:
     """
     :return: the constructor arguments of an algorithm class, following ``**kwargs`` up its base classes (RL2 passes
@@ -127,12 +88,9 @@ def make_model(algorithm: str, hyperparams: Mapping[str, Any], env: VecEnv, seed
     :param seed: the model's seed
     :param verbose: SB3 verbosity
     """
-    kwargs = {k: v for k, v in hyperparams.items() if k not in ENV_KEYS + ZOO_KEYS}
     cls = algorithm_class(algorithm)
-    unknown = sorted(set(kwargs) - accepted_hyperparams(cls))
+    unknown = sorted(set(hyperparams) - accepted_hyperparams(cls) - set(ENV_KEYS) - set(ZOO_KEYS))
     if unknown:
         accepted = ", ".join(sorted(accepted_hyperparams(cls) | set(ENV_KEYS) | set(ZOO_KEYS)))
         raise ValueError(f"Unknown {cls.__name__} hyper-parameter(s) {', '.join(unknown)}; accepted: {accepted}")
-    if isinstance(kwargs.get("policy_kwargs"), str):
-        kwargs["policy_kwargs"] = parse_policy_kwargs(kwargs["policy_kwargs"])
-    return cls(hyperparams["policy"], env, seed=seed, verbose=verbose, **kwargs)
+    return cls(hyperparams["policy"], env, seed=seed, verbose=verbose, **algorithm_kwargs(dict(hyperparams)))

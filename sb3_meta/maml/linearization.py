@@ -23,7 +23,7 @@ from typing import NamedTuple
 import torch as th
 from torch import nn
 
-from sb3_meta.maml.policies import FunctionalActor, MlpLayers, Params, actor_forward
+from sb3_meta.maml.policies import FunctionalActor, MlpLayers, Params, actor_forward, scale_outputs
 
 Outputs = tuple[th.Tensor, th.Tensor]  # mean (batch, action_dim), log_std (action_dim,)
 
@@ -201,6 +201,9 @@ class MlpLinearization(ActorLinearization):
 
     def _forward(self, actor: FunctionalActor, params: Params, observations: th.Tensor) -> Outputs:
         self._params = params
+        # The mean is the last layer's output divided by the action scale: cotangents and tangents of the mean are
+        # scaled by its inverse on their way through that division; log_std's shift by log(scale) changes no product.
+        self._inverse_scale = 1.0 / actor.action_scale
         self._log_std_index = self.names.index("log_std")
         self._index = {name: index for index, name in enumerate(self.names)}
         # Per layer: its input, and the activation's derivative at its output (None: no activation).
@@ -224,7 +227,7 @@ class MlpLinearization(ActorLinearization):
                 else:
                     self._slopes.append(None)
                     self._activated.append(None)
-        return hidden, params["log_std"].detach()
+        return scale_outputs(hidden, params["log_std"].detach(), actor.action_scale)
 
     def _backward(
         self,
@@ -239,7 +242,7 @@ class MlpLinearization(ActorLinearization):
         """
         grads: list[th.Tensor] = [th.empty(0)] * len(self.names)
         deltas: list[th.Tensor] = [th.empty(0)] * len(self._layers)
-        delta = cotangent
+        delta = cotangent if self._inverse_scale == 1.0 else cotangent * self._inverse_scale
         for layer in reversed(range(len(self._layers))):
             weight, bias, _ = self._layers[layer]
             deltas[layer] = delta
@@ -294,7 +297,7 @@ class MlpLinearization(ActorLinearization):
             output = pre_activation if slope is None else pre_activation * slope
             per_layer.append((pre_activation, output))
         assert output is not None
-        return output, per_layer
+        return (output if self._inverse_scale == 1.0 else output * self._inverse_scale), per_layer
 
     def _products(self, tangent: Sequence[th.Tensor], curvature: bool) -> tuple[th.Tensor, ...]:
         mean_tangent, per_layer = self._forward_tangent(tangent)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
@@ -26,7 +27,30 @@ class MlpPolicy(ActorCriticPolicy):
     as pytorch-maml-rl initialises its policy: Xavier-uniform weights and zero biases in every ``Linear`` layer, and
     standard deviation 1 (SB3's ``log_std_init`` of 0). SB3's orthogonal initialisation, with gain 0.01 on the action
     layer, would start every task from means near zero instead. ``ortho_init=False`` leaves torch's initialisation.
+
+    :param action_scale: the network acts in units of ``1 / action_scale`` of the action space: the Gaussian over
+        actions has mean ``action_net(x) / action_scale`` and standard deviation ``exp(log_std) / action_scale``, as
+        pytorch-maml-rl's ``normalization_scale`` (10 on MuJoCo: actions in [-10, 10] divided by 10 by the env)
+    :param args: ``ActorCriticPolicy``'s arguments
+    :param kwargs: ``ActorCriticPolicy``'s keyword arguments
     """
+
+    def __init__(self, *args: Any, action_scale: float = 1.0, **kwargs: Any) -> None:
+        if not action_scale > 0:
+            raise ValueError(f"action_scale must be positive, got {action_scale!r}")
+        self.action_scale = float(action_scale)
+        super().__init__(*args, **kwargs)
+
+    def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Distribution:
+        if self.action_scale == 1.0:
+            return super()._get_action_dist_from_latent(latent_pi)
+        mean = self.action_net(latent_pi) / self.action_scale
+        return self.action_dist.proba_distribution(mean, self.log_std - math.log(self.action_scale))
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data["action_scale"] = self.action_scale
+        return data
 
     @staticmethod
     def init_weights(module: nn.Module, gain: float = 1) -> None:
@@ -72,6 +96,8 @@ class FunctionalActor(nn.Module):
         self.policy_net = policy.mlp_extractor.policy_net
         self.action_net = policy.action_net
         self.log_std = policy.log_std
+        #: ``MlpPolicy``'s ``action_scale``: the outputs are the network's divided by it (1 for other policies)
+        self.action_scale = float(getattr(policy, "action_scale", 1.0))
         # A flat Box through FlattenExtractor is already the features: skipping it keeps vmap's work minimal.
         self._flat_features = isinstance(self.features_extractor, FlattenExtractor)
         #: the layers of the mean if the actor is a chain of ``Linear`` layers, each followed by ``nn.Tanh``,
@@ -101,7 +127,7 @@ class FunctionalActor(nn.Module):
         :return: the Gaussian's mean ``(batch, action_dim)`` and log standard deviation ``(action_dim,)``
         """
         features = obs if self._flat_features else self.features_extractor(obs)
-        return self.action_net(self.policy_net(features)), self.log_std
+        return scale_outputs(self.action_net(self.policy_net(features)), self.log_std, self.action_scale)
 
     def parameter_dict(self) -> Params:
         """:return: the actor's parameters by name (the live ``nn.Parameter`` objects)"""
@@ -112,6 +138,13 @@ class FunctionalActor(nn.Module):
         with th.no_grad():
             for name, parameter in self.named_parameters():
                 parameter.copy_(params[name])
+
+
+def scale_outputs(mean: th.Tensor, log_std: th.Tensor, action_scale: float) -> tuple[th.Tensor, th.Tensor]:
+    """:return: the network's Gaussian ``(mean, log_std)`` in the units of the action space (``MlpPolicy``)"""
+    if action_scale == 1.0:
+        return mean, log_std
+    return mean / action_scale, log_std - math.log(action_scale)
 
 
 def actor_forward(actor: FunctionalActor, params: Params, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -143,7 +176,7 @@ def batched_actor_forward(actor: FunctionalActor, params: Params, obs: th.Tensor
         hidden = th.baddbmm(params[bias].unsqueeze(1), hidden, params[weight].transpose(1, 2))
         if activation is not None:
             hidden = _ACTIVATIONS[activation](hidden)
-    return hidden, params["log_std"]
+    return scale_outputs(hidden, params["log_std"], actor.action_scale)
 
 
 def _masked(values: th.Tensor, action_mask: th.Tensor | None) -> th.Tensor:

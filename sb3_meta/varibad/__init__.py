@@ -3,6 +3,6 @@
 from sb3_meta.varibad.buffers import TrialBatch, TrialBuffer
 from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
 from sb3_meta.varibad.vae import VariBADVAE
-from sb3_meta.varibad.varibad import VARIBAD_PRESETS, VariBAD
+from sb3_meta.varibad.varibad import VariBAD
 
-__all__ = ["VARIBAD_PRESETS", "MlpVariBADPolicy", "TrialBatch", "TrialBuffer", "VariBAD", "VariBADPolicy", "VariBADVAE"]
+__all__ = ["MlpVariBADPolicy", "TrialBatch", "TrialBuffer", "VariBAD", "VariBADPolicy", "VariBADVAE"]

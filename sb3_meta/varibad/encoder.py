@@ -72,7 +72,12 @@ class BeliefEncoder(nn.Module):
         )
 
     def forward(
-        self, actions: th.Tensor, next_obs: th.Tensor, rewards: th.Tensor, hidden: th.Tensor
+        self,
+        actions: th.Tensor,
+        next_obs: th.Tensor,
+        rewards: th.Tensor,
+        hidden: th.Tensor,
+        bptt_steps: int | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
         Run the encoder over ``T`` steps.
@@ -81,16 +86,27 @@ class BeliefEncoder(nn.Module):
         :param next_obs: ``(T, B, obs_dim)``
         :param rewards: ``(T, B, 1)``
         :param hidden: ``(1, B, hidden_size)`` hidden state before the first step
+        :param bptt_steps: detach the hidden state every this many steps (truncated backpropagation through time, the
+            reference code's ``tbptt_stepsize``); ``None``: backpropagate through the whole sequence
         :return: means and log-variances ``(T, B, latent_dim)`` after each step, and the last hidden state
         """
-        outputs, hidden = self.gru(self.embed(actions, next_obs, rewards), hidden)
+        inputs = self.embed(actions, next_obs, rewards)
+        if bptt_steps is None:
+            outputs, hidden = self.gru(inputs, hidden)
+        else:
+            chunks = []
+            for chunk in inputs.split(bptt_steps):
+                output, hidden = self.gru(chunk, hidden)
+                chunks.append(output)
+                hidden = hidden.detach()
+            outputs = th.cat(chunks)
         return *self.heads(outputs), hidden
 
-    def posteriors(self, batch: TrialBatch) -> tuple[th.Tensor, th.Tensor]:
+    def posteriors(self, batch: TrialBatch, bptt_steps: int | None = None) -> tuple[th.Tensor, th.Tensor]:
         """:return: means and log-variances ``(T + 1, n_trials, latent_dim)`` of the posterior after each prefix of
-        the trials, the prior first"""
+        the trials, the prior first (``bptt_steps`` as for ``forward``)"""
         hidden = self.initial_hidden(batch.obs.shape[1])
         # The encoder reads what the policy read after each step (obs[t + 1]), so that both give the same posteriors.
-        means, logvars, _ = self(batch.actions, batch.obs[1:], batch.rewards, hidden)
+        means, logvars, _ = self(batch.actions, batch.obs[1:], batch.rewards, hidden, bptt_steps)
         prior_mean, prior_logvar = self.heads(hidden)
         return th.cat([prior_mean, means]), th.cat([prior_logvar, logvars])

@@ -158,6 +158,7 @@ class VariBADVAE(nn.Module):
         decode_index: th.Tensor | None = None,
         noise: th.Tensor | None = None,
         chunk_pairs: int = DEFAULT_CHUNK_PAIRS,
+        bptt_steps: int | None = None,
     ) -> ELBOTerms:
         """
         The negative ELBO over every prefix of the trials (VariBAD section 3.3): the posterior after each prefix (the
@@ -174,8 +175,9 @@ class VariBADVAE(nn.Module):
         :param decode_index: ``(n_trials, n_elbo, n_decode_steps)`` the steps each term decodes (``None``: all)
         :param noise: ``(T + 1, n_trials, latent_dim)`` standard normal noise of the latent samples (``None``: drawn)
         :param chunk_pairs: (latent, step) pairs per chunk of the decoders
+        :param bptt_steps: truncate the encoder's backpropagation every this many steps (``None``: whole trials)
         """
-        means, logvars = self.encoder.posteriors(batch)  # (T + 1, B, latent)
+        means, logvars = self.encoder.posteriors(batch, bptt_steps)  # (T + 1, B, latent)
         if noise is None:
             noise = th.randn_like(means)
         latents = (means + th.exp(0.5 * logvars) * noise).transpose(0, 1)  # (B, T + 1, latent)

@@ -16,7 +16,6 @@ runs on the minibatches, whose gradient it needs. The rollout's steps run fused 
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
@@ -38,61 +37,6 @@ from sb3_meta.varibad.policies import MlpVariBADPolicy, VariBADPolicy
 from sb3_meta.varibad.vae import ELBOTerms, VariBADVAE, sample_elbo_indices
 
 SelfVariBAD = TypeVar("SelfVariBAD", bound="VariBAD")
-
-#: The VariBAD reference code's per-env settings (its ``config/pointrobot/args_pointrobot_varibad.py`` and
-#: ``config/mujoco/args_{cheetah_vel,cheetah_dir,ant_dir}_varibad.py``): ``VariBAD.from_preset(name, env)``.
-#: ``pointrobot`` (navigation) gives the defaults. All four use 16 envs, 2 PPO epochs, lr 7e-4 (VAE 1e-3), GAE lambda
-#: 0.9, a VAE buffer of 10,000 trials and the reference's PPO loss (Huber value loss clipped by the PPO clip range);
-#: episodes per trial come from the env id (3 for navigation, 2 for MuJoCo), as there. ``docs/reference.md`` lists
-#: what still differs from the reference code.
-_MUJOCO: dict[str, Any] = dict(
-    n_steps=200,
-    batch_size=800,  # 4 minibatches of 16 x 200 steps
-    n_epochs=2,
-    clip_range=0.1,
-    clip_range_vf=0.1,
-    learning_rate=7e-4,
-    ent_coef=1e-2,
-    gamma=0.97,
-    gae_lambda=0.9,
-    vae_learning_rate=1e-3,
-    vae_buffer_size=10_000,
-    vae_batch_trials=10,
-    vae_updates=1,
-    vae_precollect_frames=0,
-    kl_weight=1.0,
-    elbo_terms=50,
-    decode_steps=None,
-    policy_kwargs=dict(
-        net_arch=dict(pi=[128] * 2, vf=[128] * 2),
-        vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True),
-    ),
-)
-VARIBAD_PRESETS: dict[str, dict[str, Any]] = {
-    "pointrobot": dict(
-        n_steps=200,
-        batch_size=400,  # 8 minibatches of 16 x 200 steps
-        n_epochs=2,
-        clip_range=0.1,
-        clip_range_vf=0.1,
-        learning_rate=7e-4,
-        ent_coef=1e-3,
-        gamma=0.99,
-        gae_lambda=0.9,
-        vae_learning_rate=1e-3,
-        vae_buffer_size=10_000,
-        vae_batch_trials=15,
-        vae_updates=3,
-        vae_precollect_frames=5_000,
-        kl_weight=1.0,
-        elbo_terms=None,
-        decode_steps=None,
-        policy_kwargs=dict(net_arch=dict(pi=[128] * 3, vf=[128] * 3)),
-    ),
-    "cheetah-vel": _MUJOCO,
-    "cheetah-dir": {**_MUJOCO, "kl_weight": 0.1, "vae_precollect_frames": 5_000},
-    "ant-dir": {**_MUJOCO, "clip_range": 0.05, "clip_range_vf": 0.05},
-}
 
 
 class _OpenTrial(NamedTuple):
@@ -148,8 +92,8 @@ class _EncoderStateRecorder(BaseCallback):
 class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     """
     VariBAD: Bayes-adaptive deep RL via meta-learning (Zintgraf et al. 2020). Defaults are the reference code's
-    pointrobot settings (``VARIBAD_PRESETS["pointrobot"]``); ``VariBAD.from_preset("cheetah-vel", env)`` (or
-    ``"cheetah-dir"``, ``"ant-dir"``) gives the MuJoCo ones. Parameters not listed are ``TrialRecurrentPPO``'s.
+    pointrobot settings; ``VariBAD.from_preset(env_id)`` gives the reference settings of any env of the suite (the
+    MuJoCo ones among them). Parameters not listed are ``TrialRecurrentPPO``'s.
 
     :param policy: ``"MlpVariBADPolicy"`` or a ``VariBADPolicy`` class (the VAE's sizes go in
         ``policy_kwargs["vae_kwargs"]``)
@@ -166,11 +110,17 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
     :param vae_updates: VAE updates per PPO update (3 for pointrobot, 1 for MuJoCo)
     :param vae_precollect_frames: frames collected by the untrained policy before the first update of a model that
         has never been updated (5,000 in every reference config)
-    :param kl_weight: weight of the KL term of the ELBO (1.0; 0.1 for cheetah-dir)
+    :param kl_weight: weight of the KL term of the ELBO, which is summed over the batch's trials where the
+        reconstruction is averaged, as in the reference code (1.0 for pointrobot; 0.1 for MuJoCo)
     :param state_loss_coef: weight of the state reconstruction (with ``vae_kwargs["decode_state"]``)
     :param elbo_terms: ELBO terms per trial in a VAE update, drawn at random (``None``: all; 50 for MuJoCo)
-    :param decode_steps: decode steps per ELBO term, drawn at random (``None``: all, as every preset)
+    :param decode_steps: decode steps per ELBO term, drawn at random (``None``: all; 50 for MuJoCo)
     :param elbo_chunk_pairs: (latent, step) pairs per chunk of the ELBO's decoder passes (a speed setting)
+    :param vae_bptt_steps: backpropagate the ELBO through at most this many encoder steps (truncated
+        backpropagation through time; ``None``: whole trials; 50 for MuJoCo, the reference's ``tbptt_stepsize``)
+    :param vae_max_grad_norm: clip the ELBO's gradient norm of the encoder and of each decoder, each on its own
+        (``None``: no clipping; 1.0 for MuJoCo, the reference's ``encoder_max_grad_norm`` and
+        ``decoder_max_grad_norm``)
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpVariBADPolicy": MlpVariBADPolicy}
@@ -202,6 +152,8 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         elbo_terms: int | None = None,
         decode_steps: int | None = None,
         elbo_chunk_pairs: int = DEFAULT_CHUNK_PAIRS,
+        vae_bptt_steps: int | None = None,
+        vae_max_grad_norm: float | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -211,6 +163,10 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         if not isinstance(vae_updates, int | np.integer) or vae_updates < 0:
             raise ValueError(f"vae_updates must be a non-negative integer, got {vae_updates!r}")
         sample_elbo_indices(th.ones(1, dtype=th.long), elbo_terms, decode_steps)  # validates both
+        if vae_bptt_steps is not None and (not isinstance(vae_bptt_steps, int | np.integer) or vae_bptt_steps < 1):
+            raise ValueError(f"vae_bptt_steps must be a positive integer or None, got {vae_bptt_steps!r}")
+        if vae_max_grad_norm is not None and not vae_max_grad_norm > 0:
+            raise ValueError(f"vae_max_grad_norm must be positive or None, got {vae_max_grad_norm!r}")
         super().__init__(
             policy,
             env,
@@ -236,22 +192,9 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             state_loss_coef,
         )
         self.elbo_terms, self.decode_steps, self.elbo_chunk_pairs = elbo_terms, decode_steps, elbo_chunk_pairs
+        self.vae_bptt_steps, self.vae_max_grad_norm = vae_bptt_steps, vae_max_grad_norm
         if _init_setup_model:
             self._setup_model()
-
-    @classmethod
-    def from_preset(cls: type[SelfVariBAD], preset: str, env: GymEnv | str | None, **kwargs: Any) -> SelfVariBAD:
-        """
-        Build VariBAD with the reference settings of ``preset`` (``VARIBAD_PRESETS``), overridden by ``kwargs``.
-
-        :param preset: a key of ``VARIBAD_PRESETS``: ``"pointrobot"``, ``"cheetah-vel"``, ``"cheetah-dir"`` or
-            ``"ant-dir"``
-        :param env: as for ``VariBAD``
-        """
-        if preset not in VARIBAD_PRESETS:
-            raise ValueError(f"Unknown VariBAD preset {preset!r}; accepted: {', '.join(VARIBAD_PRESETS)}")
-        settings = copy.deepcopy(VARIBAD_PRESETS[preset])
-        return cls(kwargs.pop("policy", "MlpVariBADPolicy"), env, **{**settings, **kwargs})
 
     @property
     def vae(self) -> VariBADVAE:
@@ -343,6 +286,7 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             decode_index=decode_index,
             noise=noise,
             chunk_pairs=self.elbo_chunk_pairs,
+            bptt_steps=self.vae_bptt_steps,
         )
 
     def train_vae(self) -> None:
@@ -358,6 +302,10 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
             terms = self.elbo(batch)
             self.vae_optimizer.zero_grad()
             terms.loss.backward()
+            if self.vae_max_grad_norm is not None:
+                for part in (self.vae.encoder, self.vae.reward_decoder, self.vae.state_decoder):
+                    if part is not None:
+                        th.nn.utils.clip_grad_norm_(part.parameters(), self.vae_max_grad_norm)
             self.vae_optimizer.step()
             # No gradient outlives the step: the RL update that follows must see the RL loss's gradient alone.
             self.vae_optimizer.zero_grad(set_to_none=True)

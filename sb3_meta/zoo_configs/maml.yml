@@ -1,14 +1,11 @@
 # MAML hyper-parameters in rl-baselines3-zoo format: one entry per env id of the suite.
-# Reference: pytorch-maml-rl's defaults with the paper's batch sizes (meta_batch_size = fast_batch_size = 10,
-# docs/reference.md); n_timesteps are the paper's meta-training budgets (its Table 3). n_envs = meta_batch_size *
-# fast_batch_size: every episode of a meta-batch steps in one vectorised call. Test-time adaptation (mode "gradient",
-# and the expert baseline) repeats the inner step on fast_batch_size episodes, on as many envs of the test task,
-# whatever n_envs says. fast_lr is tuned per domain in {0.1, 0.05, 0.02, 0.01} by the paper; 0.1 is
-# pytorch-maml-rl's value for navigation and MuJoCo alike. policy MlpPolicy is sb3_meta.maml.MlpPolicy: initialised as
-# pytorch-maml-rl's (Xavier-uniform weights, zero biases, standard deviation 1). With the paper's 10 x 10 batches the
-# post-adaptation return on the whole navigation circle falls after 4 to 6M frames in two of three seeds
-# (docs/reproduction.md): studies adapt the best checkpoint; pytorch-maml-rl's own 20 x 20 (meta_batch_size: 20,
-# fast_batch_size: 20, n_envs: 400) trains stably and faster per frame.
+# Reference: pytorch-maml-rl (github.com/tristandeleu/pytorch-maml-rl, commit 21d4ba1; configs/maml/*.yaml) with the
+# paper's batch sizes (meta_batch_size = fast_batch_size = 10); n_timesteps are the paper's meta-training budgets (its
+# Table 3). n_envs = meta_batch_size * fast_batch_size: every episode of a meta-batch steps in one vectorised call.
+# Test-time adaptation (mode "gradient", and the expert baseline) repeats the inner step on fast_batch_size episodes.
+# fast_lr is tuned per domain in {0.1, 0.05, 0.02, 0.01} by the paper; 0.1 is pytorch-maml-rl's value everywhere.
+# policy MlpPolicy is sb3_meta.maml.MlpPolicy: initialised as pytorch-maml-rl's (Xavier-uniform weights, zero biases,
+# standard deviation 1); on MuJoCo it acts in [-10, 10] (action_scale=10.0, the reference's normalization_scale).
 
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 1e7
@@ -65,7 +62,7 @@ sb3_meta/HalfCheetahVel-v0:
   line_search_max_iter: 15
   line_search_shrinking_factor: 0.8
   baseline_reg_coeff: !!float 1e-5
-  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, action_scale=10.0)"
 
 sb3_meta/HalfCheetahDir-v0:
   n_timesteps: !!float 1e7
@@ -84,7 +81,7 @@ sb3_meta/HalfCheetahDir-v0:
   line_search_max_iter: 15
   line_search_shrinking_factor: 0.8
   baseline_reg_coeff: !!float 1e-5
-  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, action_scale=10.0)"
 
 sb3_meta/AntDir-v0:
   n_timesteps: !!float 2e7
@@ -103,4 +100,4 @@ sb3_meta/AntDir-v0:
   line_search_max_iter: 15
   line_search_shrinking_factor: 0.8
   baseline_reg_coeff: !!float 1e-5
-  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, action_scale=10.0)"

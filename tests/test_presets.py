@@ -1,0 +1,192 @@
+"""The packaged presets are the reference implementations' settings, value by value.
+
+The tables below are read off the reference files: the official VariBAD code at commit 57e1795
+(``config/pointrobot/args_pointrobot_{varibad,rl2}.py``, ``config/mujoco/args_{cheetah_vel,cheetah_dir,ant_dir}_
+{varibad,rl2}.py``) and pytorch-maml-rl at commit 21d4ba1 (``configs/maml/*.yaml``). The reference's names are kept in
+the keys' comments. ``docs/reference.md`` lists what differs on purpose (MAML's batch sizes, the paper's budgets).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from sb3_meta import MAML, RL2, VariBAD
+
+NAV, SPARSE = "sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0"
+CHEETAH_VEL, CHEETAH_DIR, ANT_DIR = "sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_meta/AntDir-v0"
+
+#: Shared by RL² and VariBAD in every reference config.
+PPO = {
+    "n_envs": 16,  # num_processes
+    "learning_rate": 7e-4,  # lr_policy
+    "gae_lambda": 0.9,  # policy_tau
+    "max_grad_norm": 0.5,  # policy_max_grad_norm
+    "vf_coef": 0.5,  # policy_value_loss_coef
+    "value_loss": "huber",  # ppo_use_huberloss
+    "normalize_reward": True,  # norm_rew_for_policy
+    "bootstrap_time_limits": True,  # use_proper_time_limits
+}
+POINTROBOT = {"gamma": 0.99, "ent_coef": 1e-3, "episodes_per_trial": 3}  # policy_gamma, policy_entropy_coef
+MUJOCO = {"gamma": 0.97, "ent_coef": 1e-2, "episodes_per_trial": 2}  # max_rollouts_per_task
+
+VARIBAD_MUJOCO = {
+    **PPO,
+    **MUJOCO,
+    "vae_learning_rate": 1e-3,  # lr_vae
+    "vae_buffer_size": 10_000,  # size_vae_buffer
+    "vae_batch_trials": 10,  # vae_batch_num_trajs
+    "vae_updates": 1,  # num_vae_updates
+    "vae_precollect_frames": 5000,  # precollect_len
+    "kl_weight": 0.1,
+    "elbo_terms": 50,  # vae_subsample_elbos
+    "decode_steps": 50,  # vae_subsample_decodes
+    "vae_bptt_steps": 50,  # tbptt_stepsize
+    "vae_max_grad_norm": 1.0,  # encoder_max_grad_norm, decoder_max_grad_norm
+    "net_arch": [128, 128],  # policy_layers
+    "reward_decoder_prev_obs": True,  # input_prev_state
+    "reward_decoder_action": True,  # input_action
+}
+VARIBAD_REFERENCE: dict[str, dict[str, Any]] = {
+    # args_pointrobot_varibad.py, for both navigation envs.
+    NAV: {
+        **PPO,
+        **POINTROBOT,
+        "n_steps": 200,  # policy_num_steps
+        "n_minibatches": 8,  # ppo_num_minibatch
+        "n_epochs": 2,  # ppo_num_epochs
+        "clip_range": 0.1,  # ppo_clip_param, which also clips the value
+        "vae_learning_rate": 1e-3,
+        "vae_buffer_size": 10_000,
+        "vae_batch_trials": 15,
+        "vae_updates": 3,
+        "vae_precollect_frames": 5000,
+        "kl_weight": 1.0,
+        "elbo_terms": None,
+        "decode_steps": None,
+        "vae_bptt_steps": None,
+        "vae_max_grad_norm": None,
+        "net_arch": [128, 128, 128],
+        "reward_decoder_prev_obs": False,
+        "reward_decoder_action": False,
+        "tanh_action_mean": False,  # norm_actions_pre_sampling
+    },
+    CHEETAH_VEL: {**VARIBAD_MUJOCO, "n_steps": 400, "n_minibatches": 8, "n_epochs": 2, "clip_range": 0.1},
+    CHEETAH_DIR: {
+        **VARIBAD_MUJOCO,
+        "n_steps": 800,
+        "n_minibatches": 4,
+        "n_epochs": 16,
+        "clip_range": 0.1,
+        "tanh_action_mean": True,
+    },
+    ANT_DIR: {**VARIBAD_MUJOCO, "n_steps": 200, "n_minibatches": 1, "n_epochs": 2, "clip_range": 0.1},
+}
+VARIBAD_REFERENCE[SPARSE] = VARIBAD_REFERENCE[NAV]
+
+RL2_REFERENCE: dict[str, dict[str, Any]] = {
+    NAV: {**PPO, **POINTROBOT, "n_steps": 600, "n_minibatches": 8, "n_epochs": 2, "clip_range": 0.1},
+    CHEETAH_VEL: {**PPO, **MUJOCO, "n_steps": 800, "n_minibatches": 4, "n_epochs": 2, "clip_range": 0.1},
+    CHEETAH_DIR: {**PPO, **MUJOCO, "n_steps": 200, "n_minibatches": 4, "n_epochs": 2, "clip_range": 0.1},
+    ANT_DIR: {**PPO, **MUJOCO, "n_steps": 200, "n_minibatches": 4, "n_epochs": 2, "clip_range": 0.05},
+}
+RL2_REFERENCE[SPARSE] = RL2_REFERENCE[NAV]
+#: Every RL² config: GRU 128 (encoder_gru_hidden_size) on embeddings 32/16/16, a latent layer of 128 (latent_dim, with
+#: add_nonlinearity_to_latent), policy MLP 128 (policy_layers).
+RL2_ARCHITECTURE = {"hidden_size": 128, "latent_dim": 128, "net_arch": [128], "rnn_type": "gru"}
+
+MAML_REFERENCE = {
+    "gamma": 0.99,
+    "gae_lambda": 1.0,  # gae-lambda
+    "first_order": False,
+    "fast_lr": 0.1,  # fast-lr
+    "num_inner_steps": 1,  # num-steps
+    "target_kl": 1e-2,  # max-kl
+    "cg_max_steps": 10,  # cg-iters
+    "cg_damping": 1e-5,
+    "line_search_max_iter": 15,  # ls-max-steps
+    "line_search_shrinking_factor": 0.8,  # ls-backtrack-ratio
+    "net_arch": [64, 64],  # hidden-sizes, nonlinearity tanh
+    # The paper's appendix A instead of the reference's 20 x 20 (navigation) and 40 x 20 (MuJoCo).
+    "meta_batch_size": 10,
+    "fast_batch_size": 10,
+}
+#: env-kwargs normalization_scale: 10 in every MuJoCo config, none for navigation.
+MAML_ACTION_SCALE = {NAV: 1.0, SPARSE: 1.0, CHEETAH_VEL: 10.0, CHEETAH_DIR: 10.0, ANT_DIR: 10.0}
+
+
+def _ppo_values(model: RL2 | VariBAD) -> dict[str, Any]:
+    policy = model.policy
+    values = {
+        "n_envs": model.n_envs,
+        "n_steps": model.n_steps,
+        "n_minibatches": model.n_steps * model.n_envs // model.batch_size,
+        "n_epochs": model.n_epochs,
+        "clip_range": model.clip_range(1.0),
+        "learning_rate": model.learning_rate,
+        "gamma": model.gamma,
+        "gae_lambda": model.gae_lambda,
+        "ent_coef": model.ent_coef,
+        "max_grad_norm": model.max_grad_norm,
+        "vf_coef": model.vf_coef,
+        "value_loss": model.value_loss,
+        "normalize_reward": model.reward_scaler is not None,
+        "bootstrap_time_limits": model.bootstrap_time_limits,
+        "episodes_per_trial": model.meta_env["episodes_per_trial"],
+        "tanh_action_mean": policy.tanh_action_mean,
+    }
+    assert model.clip_range_vf(1.0) == values["clip_range"]  # the reference clips the value by the PPO clip range
+    return values
+
+
+@pytest.mark.parametrize("env_id", list(VARIBAD_REFERENCE))
+def test_varibad_presets_are_the_reference(env_id):
+    model = VariBAD.from_preset(env_id)
+    vae = model.vae
+    values = {
+        **_ppo_values(model),
+        **{key: getattr(model, key) for key in VARIBAD_MUJOCO if hasattr(model, key)},
+        "net_arch": model.policy.net_arch["pi"],
+        "reward_decoder_prev_obs": vae.reward_decoder.input_prev_obs,
+        "reward_decoder_action": vae.reward_decoder.input_action,
+    }
+    assert model.policy.net_arch["vf"] == model.policy.net_arch["pi"]
+    expected = VARIBAD_REFERENCE[env_id]
+    assert {key: values[key] for key in expected} == expected
+    # Every config: latent 5, encoder GRU 128 on embeddings 32 (state), 16 (action), 16 (reward), reward decoder
+    # 64, 32; state and latent normalised and embedded (64 each) before the policy.
+    encoder = vae.encoder
+    assert (encoder.latent_dim, encoder.hidden_size) == (5, 128)
+    assert [layer[0].out_features for layer in (encoder.state_embedding, encoder.action_embedding)] == [32, 16]
+    assert encoder.reward_embedding[0].out_features == 16
+    assert model.policy.obs_embedding_dim == model.policy.latent_embedding_dim == 64
+    assert model.policy.normalize_obs and model.policy.normalize_latent
+
+
+@pytest.mark.parametrize("env_id", list(RL2_REFERENCE))
+def test_rl2_presets_are_the_reference(env_id):
+    model = RL2.from_preset(env_id)
+    expected = RL2_REFERENCE[env_id]
+    values = _ppo_values(model)
+    assert {key: values[key] for key in expected} == expected
+    policy = model.policy
+    architecture = {
+        "hidden_size": policy.hidden_size,
+        "latent_dim": policy.latent_dim,
+        "net_arch": policy.net_arch["pi"],
+        "rnn_type": policy.rnn_type,
+    }
+    assert architecture == RL2_ARCHITECTURE and not values["tanh_action_mean"]
+
+
+@pytest.mark.parametrize("env_id", list(MAML_ACTION_SCALE))
+def test_maml_presets_are_the_reference(env_id):
+    model = MAML.from_preset(env_id)
+    values = {key: getattr(model, key) for key in MAML_REFERENCE if key != "net_arch"}
+    values["net_arch"] = (
+        model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch
+    )
+    assert values == MAML_REFERENCE
+    assert model.policy.action_scale == MAML_ACTION_SCALE[env_id]
+    assert model.n_envs == 100
