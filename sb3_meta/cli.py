@@ -209,7 +209,10 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("model", help="a model zip, e.g. logs/rl2/sb3_meta-PointNav-v0_1/best_model.zip")
     command.add_argument("--split", required=True, help="the test split, e.g. right")
     command.add_argument(
-        "--mode", required=True, choices=ADAPT_OOD_MODES, help="auto needs a calibrated model (sb3-meta calibrate)"
+        "--mode",
+        required=True,
+        choices=ADAPT_OOD_MODES,
+        help="auto calibrates on the meta-training split if the model has no calibration (sb3-meta calibrate)",
     )
     command.add_argument("--budget", required=True, type=_number, help="adaptation frames, e.g. 2e6")
     command.add_argument(

@@ -9,6 +9,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_meta import RL2
 from sb3_meta.adaptation import AdaptationResult, CalibrateOODCallback, OODCalibration, adapt_ood, detect
 from sb3_meta.adaptation.auto import (
     SCALE_FLOOR,
@@ -121,10 +122,24 @@ def test_calibration_errors():
         model.calibrate_ood(n_tasks=4, false_alarm_rate=0.2, env=nav_env("rl2", task=[1.0, 0.0]))
 
 
-def test_auto_without_calibration_names_the_call():
+def test_auto_without_calibration_calibrates_on_the_meta_training_split(tmp_path):
+    # The checkpoint knows its meta-training split: auto mode calibrates there first (seeded), and save() keeps it.
     model = small_model("rl2")
+    result = model.adapt_ood(nav_env("rl2", task=[1.0, 0.0]), AUTO_MODE, 1000, n_eval_trials=2, seed=3)
+    assert result.info["auto"]["calibrated_now"]
+    calibration = OODCalibration.from_dict(model.ood_calibration)
+    assert calibration.split == model.meta_env["split"] and len(calibration.held_in_maxima) == 20
+    assert calibration == small_model("rl2").calibrate_ood(seed=3)
+    model.save(tmp_path / "model.zip")
+    loaded = RL2.load(tmp_path / "model.zip")
+    assert OODCalibration.from_dict(loaded.ood_calibration) == calibration
+    again = loaded.adapt_ood(nav_env("rl2", task=[1.0, 0.0]), AUTO_MODE, 1000, n_eval_trials=2, seed=3)
+    assert not again.info["auto"]["calibrated_now"]
+    # A model that does not record its meta-training env cannot be calibrated for the user: the error names the call.
+    unrecorded = small_model("rl2")
+    unrecorded.meta_training_env = None
     with pytest.raises(ValueError, match=r"calibrate_ood\(seed=...\)"):
-        model.adapt_ood(nav_env("rl2", task=[1.0, 0.0]), AUTO_MODE, 1000)
+        unrecorded.adapt_ood(nav_env("rl2", task=[1.0, 0.0]), AUTO_MODE, 1000)
 
 
 def test_auto_needs_a_pinned_task_and_a_calibration_of_its_algorithm():
@@ -203,15 +218,17 @@ def test_auto_result_json_round_trip(tmp_path):
 def test_cli_calibrate_then_adapt_auto(tmp_path, capsys):
     path = tmp_path / "rl2.zip"
     small_model("rl2").save(path)
-    assert main(["adapt", str(path), "--split", "up", "--mode", "auto", "--budget", "1000"]) == 2
-    assert "sb3-meta calibrate MODEL" in capsys.readouterr().err
-    options = ["--n-tasks", "2", "--max-trials", "1", "--false-alarm-rate", "0.4"]
-    assert main(["calibrate", str(path), *options]) == 0
     output = tmp_path / "auto.json"
     arguments = ["--mode", "auto", "--budget", "1000", "--eval-trials", "2", "-o", str(output)]
+    # Without a calibration adapt calibrates on the checkpoint's meta-training split first.
+    assert main(["adapt", str(path), "--split", "up", *arguments]) == 0
+    assert AdaptationResult.load(output).info["auto"]["calibrated_now"]
+    options = ["--n-tasks", "2", "--max-trials", "1", "--false-alarm-rate", "0.4"]
+    assert main(["calibrate", str(path), *options]) == 0
     assert main(["adapt", str(path), "--split", "up", *arguments]) == 0
     result = AdaptationResult.load(output)
     assert result.mode == AUTO_MODE and result.task is not None and "switched" in result.info["auto"]
+    assert not result.info["auto"]["calibrated_now"]
 
 
 @pytest.mark.slow

@@ -133,7 +133,8 @@ def adapt_ood(
     :param env: the test env, with the model's spaces: pinned to one test task (``make_meta_vec_env(..., task=...)``)
         for ``"gradient"`` and ``"auto"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``;
         ``None``: built by ``adaptation_env`` from ``split``, ``task`` and ``env_id``
-    :param mode: ``"in_context"``, ``"gradient"``, ``"cmt"`` or ``"auto"`` (needs ``model.calibrate_ood()`` first)
+    :param mode: ``"in_context"``, ``"gradient"``, ``"cmt"`` or ``"auto"`` (calibrated by ``model.calibrate_ood()``;
+        a model without a calibration is calibrated first on held-in tasks of its meta-training split)
     :param total_timesteps: the adaptation budget in frames (for ``"auto"``, the in-context trials included)
     :param eval_freq: frames between evaluations (``None``: ``DEFAULT_EVALUATIONS`` over the budget)
     :param n_eval_trials: trials (episodes for MAML) per evaluation
@@ -158,8 +159,6 @@ def adapt_ood(
         raise ValueError(f"Unknown adaptation mode {mode!r} for {type(model).__name__}; accepted: {', '.join(modes)}")
     if not isinstance(total_timesteps, int | np.integer) or total_timesteps < 1:
         raise ValueError(f"total_timesteps must be a positive integer, got {total_timesteps!r}")
-    if mode == AUTO_MODE:
-        calibration_of(model)  # before any env is built or any trial run: the error names the call that makes one
     if env is None:
         env = adaptation_env(model, mode, split, task, env_id, seed)
     elif any(option is not None for option in (split, task, env_id)):
@@ -183,6 +182,8 @@ def adapt_ood(
             f"Continued meta-training needs tasks drawn from the test split, but the env is pinned to task {task}; "
             "use mode='gradient' for a single task"
         )
+    # After the checks of the env, so that a wrong env costs no calibration trials.
+    calibrated_now = mode == AUTO_MODE and _calibrate_if_needed(model, seed)
     description = describe_meta_vec_env(env)
     # One evaluation seed for the whole curve (common random numbers): every point sees the same tasks; a baseline of
     # the same test condition and seed sees them too.
@@ -193,9 +194,11 @@ def adapt_ood(
     eval_freq = eval_freq or max(1, total_timesteps // DEFAULT_EVALUATIONS)
 
     if mode == AUTO_MODE:
-        return _adapt_auto(
+        result = _adapt_auto(
             model, env, total_timesteps, eval_freq, n_eval_trials, callback, progress_bar, eval_env, seed, eval_seed
         )
+        result.info["auto"]["calibrated_now"] = calibrated_now
+        return result
     started = time.perf_counter()
     if mode != "in_context":
         model.prepare_adaptation(env, mode)
@@ -216,6 +219,28 @@ def adapt_ood(
     return _result(
         model, env, mode, total_timesteps, curve, episode_returns, seed, started, frames_used, eval_freq, eval_seed
     )
+
+
+def _calibrate_if_needed(model: Adaptable, seed: int | None) -> bool:
+    """
+    Give ``mode="auto"`` its detector: a model without a calibration is calibrated on held-in tasks of the split its
+    checkpoint records (``calibrate_ood``'s defaults, seeded by ``seed``; ``save()`` keeps it). A model that records
+    no meta-training env gets the error that names the call.
+
+    :return: whether the model was calibrated now
+    """
+    if model.ood_calibration is not None:
+        calibration_of(model)  # the stored one must be this algorithm's
+        return False
+    if model.meta_env is None:
+        calibration_of(model)  # raises, naming calibrate_ood(env=...)
+    calibration = model.calibrate_ood(seed=0 if seed is None else seed)
+    if getattr(model, "verbose", 0) >= 1:
+        print(
+            f"mode='auto': calibrated the OOD detector on {len(calibration.held_in_maxima)} held-in tasks of split "
+            f"{calibration.split!r} (threshold {calibration.threshold:.3f}); model.save() keeps it"
+        )
+    return True
 
 
 def _result(
