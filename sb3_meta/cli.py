@@ -175,7 +175,7 @@ def study(args: argparse.Namespace) -> Path | None:
         spec, out, backend=args.backend, n_workers=args.workers, address=args.address, progress_bar=not args.no_progress
     )
     report = write_report(out, paper_rows_only=not args.all_rows)
-    print((report / "summary.md").read_text())
+    print((report / "overview.md").read_text())
     print(f"Report: {report / 'index.html'}")
     return report
 
@@ -183,7 +183,7 @@ def study(args: argparse.Namespace) -> Path | None:
 def report(args: argparse.Namespace) -> Path:
     """Write the report of a study folder and print its summary."""
     folder = write_report(args.folder, args.output, paper_rows_only=not args.all_rows)
-    print((folder / "summary.md").read_text())
+    print((folder / "overview.md").read_text())
     print(f"Report: {folder / 'index.html'}")
     return folder
 

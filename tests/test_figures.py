@@ -14,7 +14,9 @@ from sb3_meta.consistency.figures import (
     HeatmapPanel,
     adaptation_figure,
     curves_figure,
+    fit_texts,
     heatmap_figure,
+    outside_texts,
     text_colour,
 )
 
@@ -42,6 +44,7 @@ def test_score_panels_share_one_diverging_scale(tmp_path):
     assert sorted(patch.get_xy() for patch in outlines) == [(-0.46, -0.46), (0.54, 0.54)]
     texts = [text.get_text() for text in figure.axes[0].texts]
     assert "-1.50" in texts and "NaN" in texts
+    assert outside_texts(figure) == []
 
 
 def test_rate_panels_are_log_scaled_about_one(tmp_path):
@@ -70,6 +73,29 @@ def test_curves_with_a_band_over_seeds(tmp_path):
     labels = [text.get_text() for text in figure.legends[0].get_texts()]
     assert labels == ["expert", "RL²-GA", "in context"]
     assert (tmp_path / "curves.pdf").exists()
+    assert outside_texts(figure) == []
+
+
+def test_long_titles_are_wrapped_to_fit():
+    from matplotlib.figure import Figure
+
+    title = "VariBAD-GA: adaptation curves (mean over seeds and test tasks, band: their range over seeds)"
+    figure = Figure(figsize=(3, 2), layout="constrained")
+    figure.subplots().set_title("a panel title that is longer than its panel and the whole figure are wide", fontsize=8)
+    figure.suptitle(title, fontsize=10)
+    assert len(outside_texts(figure)) == 2  # the check sees what overflows
+    fit_texts(figure)
+    assert outside_texts(figure) == [] and "\n" in figure.get_suptitle()
+    assert " ".join(figure.get_suptitle().split()) == title  # wrapped, not cut
+
+
+def test_the_report_curves_title_fits(tmp_path):
+    # The report's curves figure of a 2 x 2 study: its title was cut at both edges.
+    curve = CurveSet.of([{"frames": [0, 10, 20], "returns": [-10, -5, -1]}])
+    panels = [[CurvePanel(f"{a} → {b}", curve, curve) for b in ("right", "up")] for a in ("right", "up")]
+    title = "VariBAD-GA: adaptation curves (mean over seeds and test tasks, band: their range)"
+    figure = curves_figure(tmp_path / "curves.png", panels, "VariBAD-GA", "expert", title=title)
+    assert outside_texts(figure) == []
 
 
 def _result(mode, returns, switch_frame=None, info=None):
@@ -90,6 +116,7 @@ def test_adaptation_figure_marks_the_switch_of_auto(tmp_path):
     assert len(switch) == 1 and switch[0].get_linestyle() == ":"
     assert len(axes.collections) == 3  # a standard-error band per curve
     assert (tmp_path / "pair.pdf").exists()
+    assert outside_texts(figure) == []
 
 
 def test_trajectories_draw_the_arcs_the_goal_and_each_path(tmp_path):
@@ -103,6 +130,7 @@ def test_trajectories_draw_the_arcs_the_goal_and_each_path(tmp_path):
     goal = next(line for line in figure.axes[0].get_lines() if line.get_label() == "goal")
     assert goal.get_xydata().tolist() == [[0.0, 1.0]]
     assert (tmp_path / "paths.pdf").exists()
+    assert outside_texts(figure) == []
 
 
 def test_shift_panels_give_each_method_one_colour(tmp_path):
@@ -123,3 +151,4 @@ def test_shift_panels_give_each_method_one_colour(tmp_path):
     assert score_axes.get_xlabel() == "task-space W1" and rate_axes.get_ylabel() == "consistency rate"
     assert [text.get_text() for text in score_axes.get_legend().get_texts()][1] == "RL²-GA: rho -0.87, n 3"
     assert (tmp_path / "shift.pdf").exists()
+    assert outside_texts(figure) == []

@@ -65,6 +65,10 @@ def test_report_files(study):
     assert "<th>method</th>" in index and "<td>RL²-GA</td>" in index
     assert "<pre>name: small\n" in index
     assert "| RL²-GA |" in (report / "summary.md").read_text()
+    # What the study and report commands print: the tables, without the explanations and the shift correlations.
+    overview = (report / "overview.md").read_text()
+    assert "| RL²-GA |" in overview and "P(GA > in context)" in overview
+    assert "Spearman" not in overview and "'undefined' counts" not in overview and "summary.md" in overview
 
 
 def expected_values(root, spec, mode, metric):

@@ -77,8 +77,69 @@ def shared_legend(figure: Any, axes: Any, max_columns: int) -> None:
         figure.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=ncols, fontsize=7)
 
 
+def _renderer(figure: Any) -> Any:
+    """:return: a renderer of ``figure`` after a layout pass (an Agg canvas if it has none that renders)"""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
+    figure.draw_without_rendering()
+    return canvas.get_renderer()
+
+
+def _texts(figure: Any) -> list[Any]:
+    """:return: the texts ``figure`` draws: visible, not empty, and no label of a tick outside its axis's view"""
+    from matplotlib.text import Text
+
+    hidden = set()
+    for axes in figure.axes:
+        for axis in (axes.xaxis, axes.yaxis):
+            low, high = sorted(axis.get_view_interval())
+            slack = 1e-9 * max(1.0, abs(high - low))
+            for tick in axis.get_major_ticks() + axis.get_minor_ticks():
+                if not low - slack <= tick.get_loc() <= high + slack:
+                    hidden |= {id(tick.label1), id(tick.label2)}
+    return [
+        text
+        for text in figure.findobj(Text)
+        if text.get_visible() and text.get_text().strip() and id(text) not in hidden
+    ]
+
+
+def outside_texts(figure: Any) -> list[str]:
+    """:return: the texts of ``figure`` (titles, labels, legends, annotations) that reach past its edges"""
+    renderer = _renderer(figure)
+    bounds = figure.bbox
+    outside = []
+    for text in _texts(figure):
+        box = text.get_window_extent(renderer)
+        if box.x0 < bounds.x0 - 1 or box.x1 > bounds.x1 + 1 or box.y0 < bounds.y0 - 1 or box.y1 > bounds.y1 + 1:
+            outside.append(text.get_text())
+    return outside
+
+
+def fit_texts(figure: Any) -> None:
+    """Wrap every text of ``figure`` that is wider than the figure (a long title, a legend entry) onto more lines."""
+    renderer = _renderer(figure)
+    width = figure.bbox.width
+    for text in _texts(figure):
+        for _ in range(4):  # each pass narrows the lines by the overflow measured after the last layout
+            box = text.get_window_extent(renderer)
+            if box.width <= 0.96 * width:
+                break
+            content = text.get_text()
+            longest = max(len(line) for line in content.splitlines())
+            text.set_text(
+                textwrap.fill(" ".join(content.split()), width=max(12, int(longest * 0.9 * width / box.width)))
+            )
+            renderer = _renderer(figure)
+
+
 def save(figure: Any, path: Path) -> list[Path]:
-    """Write ``figure`` as ``path`` (PNG, ``DPI``) and as the PDF beside it; :return: both paths"""
+    """
+    Write ``figure`` as ``path`` (PNG, ``DPI``) and as the PDF beside it, its long texts wrapped to fit (``fit_texts``);
+    :return: both paths
+    """
+    fit_texts(figure)
     pdf = path.with_suffix(".pdf")
     figure.savefig(path, dpi=DPI)
     figure.savefig(pdf)

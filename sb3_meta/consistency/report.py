@@ -30,7 +30,8 @@ paper_rows_only=False)``); the paper's "MAML" of Table 1 adapts with its own inn
 Files written under the study folder (``report/`` by default)::
 
     index.html            links everything, shows the tables and heatmaps
-    summary.md            the summary tables, per setting (single-task, multi-task)
+    summary.md            the summary tables, per setting (single-task, multi-task), and the shift correlations
+    overview.md           the tables alone, as the ``study`` and ``report`` commands print them
     summary.csv           the same numbers, one row per algorithm x mode x metric
     pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init, flags,
                           meta_learnt_nothing, and the shift measures (``SHIFT_MEASURES``)
@@ -501,6 +502,7 @@ def summary_markdown(
     domain: str | None = None,
     comparison: Sequence[str] = (),
     improvements: Sequence[tuple[str, Improvement]] = (),
+    brief: bool = False,
 ) -> str:
     """
     :param name: the study's name
@@ -510,21 +512,25 @@ def summary_markdown(
         paper's score of each row
     :param comparison: lines comparing the study's budgets with the paper's (``paper.budget_comparison``)
     :param improvements: per algorithm, the probability that its GA scores above its in-context adaptation
+    :param brief: the tables alone, without the budgets and the paragraphs that explain the columns (what the
+        ``study`` command prints; ``summary.md`` has it all)
     :return: the summary tables as Markdown, one per setting, as the paper's Tables 1 and 2
     """
     lines = [f"# Consistency study `{name}`", ""]
-    if comparison:
+    if comparison and not brief:
         lines += [*comparison, ""]
     for setting, title in (("single-task", "Table 1"), ("multi-task", "Table 2")):
         selected = [row for row in rows if row.setting == setting]
         if not selected:
             continue
+        lines += [f"## {setting.capitalize()} setting (as the paper's {title}): mean over OOD pairs", ""]
+        if not brief:
+            lines += [
+                "Mean and interquartile mean (IQM) over out-of-distribution (train != test) pairs and seeds, with "
+                "95% stratified-bootstrap intervals over seeds (rliable; n/a with one seed).",
+                "",
+            ]
         lines += [
-            f"## {setting.capitalize()} setting (as the paper's {title}): mean over OOD pairs",
-            "",
-            "Mean and interquartile mean (IQM) over out-of-distribution (train != test) pairs and seeds, with 95% "
-            "stratified-bootstrap intervals over seeds (rliable; n/a with one seed).",
-            "",
             "| method | score | score IQM | rate | rate IQM | seeds | OOD pairs | undefined | flagged "
             "| meta-learnt nothing |" + (" paper's score |" if domain else ""),
             "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if domain else ""),
@@ -547,25 +553,29 @@ def summary_markdown(
                 + (f" {_paper_cell(domain, method_name(algorithm, mode))} |" if domain else "")
             )
         lines.append("")
-    lines += [
-        "Rates are n/a for in-context adaptation (a flat curve). 'undefined' counts pair values (pairs x seeds) whose "
-        "expert or scratch baseline learnt nothing (R_baseline - R_init within the evaluation noise): their score and "
-        "rate are NaN, left out of the means. 'flagged' counts pair values whose adapted curve never rises above "
-        "R_init or whose score <= 0 comes with a rate > 1 (it peaks early because it then falls): their scores stay "
-        "in the score means, their rates are left out of the rate means (they time no adaptation); pairs.csv marks "
-        "them and the heatmaps mark their cells with '*'. 'meta-learnt nothing' counts pair values adapted from a "
-        "meta-training whose best checkpoint is its untrained start or within the evaluation noise of it: they adapt "
-        "an untrained model, so both their metrics are left out of the means (and of the other counts); the heatmaps "
-        "mark their cells with '†'.",
-        "",
-    ]
-    if improvements:
+    if not brief:
         lines += [
-            "## Does gradient adaptation improve on in-context adaptation?",
+            "Rates are n/a for in-context adaptation (a flat curve). 'undefined' counts pair values (pairs x seeds) "
+            "whose expert or scratch baseline learnt nothing (R_baseline - R_init within the evaluation noise): their "
+            "score and rate are NaN, left out of the means. 'flagged' counts pair values whose adapted curve never "
+            "rises above R_init or whose score <= 0 comes with a rate > 1 (it peaks early because it then falls): "
+            "their scores stay in the score means, their rates are left out of the rate means (they time no "
+            "adaptation); pairs.csv marks them and the heatmaps mark their cells with '*'. 'meta-learnt nothing' "
+            "counts pair values adapted from a meta-training whose best checkpoint is its untrained start or within "
+            "the evaluation noise of it: they adapt an untrained model, so both their metrics are left out of the "
+            "means (and of the other counts); the heatmaps mark their cells with '†'.",
             "",
-            "P(GA > in context): the probability that on a random OOD pair a random seed of GA scores above a random "
-            "seed of in-context adaptation (rliable's probability of improvement; 95% interval, n/a with one seed).",
-            "",
+        ]
+    if improvements:
+        lines += ["## Does gradient adaptation improve on in-context adaptation?", ""]
+        if not brief:
+            lines += [
+                "P(GA > in context): the probability that on a random OOD pair a random seed of GA scores above a "
+                "random seed of in-context adaptation (rliable's probability of improvement; 95% interval, n/a with "
+                "one seed).",
+                "",
+            ]
+        lines += [
             "| algorithm | P(GA > in context) | OOD pairs |",
             "|---|---|---|",
         ]
@@ -768,6 +778,10 @@ def write_report(
     markdown = summary_markdown(study["name"], rows, untrained, domain, comparison, improvements)
     markdown += "\n".join(shift_markdown(correlations))
     (out / "summary.md").write_text(markdown)
+    brief = summary_markdown(study["name"], rows, untrained, domain, comparison, improvements, brief=True)
+    (out / "overview.md").write_text(
+        brief + "The budgets, what each column counts, the shift correlations: summary.md\n"
+    )
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high", "iqm", "iqm_low", "iqm_high"]
     columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
     with open(out / "summary.csv", "w", newline="") as file:
