@@ -1,5 +1,5 @@
 # Developer shortcuts; CI runs .ci/run.
-.PHONY: test test-all lint format type benchmark
+.PHONY: test test-all lint format type docs benchmark
 
 test:
 	python -m pytest -n 2 -q
@@ -16,6 +16,9 @@ format:
 
 type:
 	mypy sb3_meta
+
+docs:
+	mkdocs build --strict
 
 benchmark:
 	python benchmarks/envs.py

@@ -22,11 +22,11 @@ finished ones are read back. One torch thread per process; ``--workers`` runs th
 
     python benchmarks/reproduce.py                                   # every run at the paper's budgets
     python benchmarks/reproduce.py --runs rl2:PointNav-v0:all --frames 1e6
-    python benchmarks/reproduce.py --workers 2 --plots docs/reproduction
+    python benchmarks/reproduce.py --workers 2 --plots docs/results/reproduction
     python benchmarks/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
     python benchmarks/reproduce.py --runs rl2:HalfCheetahVel-v0:[1,2] --expert-frames 1e6
     python benchmarks/reproduce.py --runs rl2:AntDir-v0:both --references-only       # the experts alone, cached
-    python benchmarks/reproduce.py --table runs/reproduce --plots docs/reproduction   # finished results only
+    python benchmarks/reproduce.py --table runs/reproduce --plots docs/results/reproduction   # finished results only
 """
 
 from __future__ import annotations
@@ -386,7 +386,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
 
 
 def markdown_table(results: list[dict[str, Any]]) -> str:
-    """The results as the Markdown table of ``docs/reproduction.md``, best curve point and gap closed at it included."""
+    """The results as the Markdown table of ``docs/results/reproduction.md``, best curve point and gap closed at it included."""
     lines = [
         "| algorithm | env | split | frames | hyper-parameters | seed | untrained (per episode) "
         "| trained (per episode) | best curve point | reference | gap closed (final) | gap closed (best point) "

@@ -1,14 +1,6 @@
 """
-The ``sb3-meta`` command: ``train`` and ``enjoy`` are rl-baselines3-zoo's scripts with sb3-meta's algorithms and envs
-registered (``sb3_meta.zoo``), so every rl-zoo flag works and the logs are rl-zoo's::
-
-    LOGS/ALGO/ENV_N/best_model.zip, evaluations.npz, ENV.zip (final model), ENV/config.yml, ENV/args.yml
-
-where ``ENV`` is the env id with ``/`` replaced by ``-``. ``adapt`` reads a model back from that layout (``calibrate``
-first for ``adapt --mode auto``); ``study`` and ``report`` run and report consistency studies.
-
-An error in the input (a bad argument, an unknown env id, split or hyper-parameter, malformed YAML, a missing file)
-exits with status 2 and one line on stderr; ``sb3-meta --verbose COMMAND ...`` prints its traceback too.
+The ``sb3-meta`` command: rl-zoo's ``train``, ``enjoy`` and ``record-video`` with sb3-meta's algorithms, and
+``adapt``, ``calibrate``, ``study`` and ``report``.
 """
 
 from __future__ import annotations

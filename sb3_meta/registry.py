@@ -1,16 +1,6 @@
 """
 The registry: which algorithms, adaptation modes and meta-envs exist, and what the rest of the package needs to know
-about each. Adding an algorithm or an env is one entry here (``docs/contributing.md`` says what else it needs).
-
-- ``ALGORITHMS``: per algorithm name (the CLI's ``--algo``, a study's ``algorithms`` key), its class as an import
-  path, its adaptation modes, its display name and the paper's names of its modes, and its rl-zoo file.
-- ``ENVS``: per meta-env id, its task family, its default inner episodes per trial and whether ``make_meta_vec_env``
-  builds it natively vectorised.
-
-Where it sits: below everything (it imports nothing from sb3_meta), so that every layer reads it downward, from
-``common`` (the default episodes per trial) to the CLI. The algorithms are named by import path rather than imported,
-as gymnasium's registry names entry points: importing their classes would put the registry above the algorithms, out
-of ``common``'s reach. The layers above the algorithms resolve the path (``sb3_meta.consistency.zoo.algorithm_class``).
+about each.
 """
 
 from __future__ import annotations

@@ -1,18 +1,6 @@
 """
-RL², VariBAD and MAML in rl-baselines3-zoo: importing this module registers them in ``rl_zoo3.ALGOS`` (keys ``rl2``,
-``varibad``, ``maml``, the names of ``sb3_meta.registry.ALGORITHMS``), their hyper-parameter samplers for
-``-optimize`` in rl_zoo3's ``HYPERPARAMS_SAMPLER`` (and converters, to reload a trial with ``--trial-id``), and the
-meta-envs with gymnasium.
-
-rl_zoo3's ``train`` and ``enjoy`` scripts read ``--algo`` against ``ALGOS`` when they parse their arguments, before
-``--gym-packages`` is imported, so the algorithms must be registered before the script starts::
-
-    python -m sb3_meta.zoo train --algo rl2 --env sb3_meta/PointNav-v0  # the packaged presets; -conf FILE for others
-    python -m sb3_meta.zoo enjoy --algo rl2 --env sb3_meta/PointNav-v0 -f logs --no-render
-
-(``sb3-meta train`` and ``sb3-meta enjoy`` are the same scripts.) rl-zoo's own algorithms need only the env ids and an
-entry for them: ``python -m rl_zoo3.train --algo ppo --env sb3_meta/PointNav-v0 --gym-packages sb3_meta.envs -conf
-my_ppo.yml``.
+RL², VariBAD and MAML in rl-baselines3-zoo: importing this module registers them, their hyper-parameter samplers
+and the meta-envs.
 """
 
 from __future__ import annotations

@@ -1,24 +1,6 @@
 """
-``adapt_ood``: adapt a meta-trained model to an out-of-distribution task or split and record its learning curve
-(paper section 3).
-
-- ``"in_context"``: weights frozen; the recurrent state adapts within each trial (RL², VariBAD "default"); for MAML its
-  meta-test procedure (the inner steps it was meta-trained with). Nothing is learnt, so the curve is flat: one
-  evaluation, at frame 0 and at the budget.
-- ``"gradient"`` (GA): keep training every component on the single test task (RL²'s whole network, VariBAD's VAE and
-  policy, MAML's inner-loop policy gradient from the meta-learned initialisation); the recurrent state still resets
-  at every trial.
-- ``"cmt"``: continue the algorithm's own meta-training on the test split; evaluations use fresh test tasks.
-- ``"auto"``: in context first, for the interaction trials of the OOD detector calibrated on held-in tasks
-  (``sb3_meta.adaptation.auto``, ``model.calibrate_ood``); if it finds the task out of distribution, ``"gradient"``
-  for the rest of the budget, from the frame of the switch (``AdaptationResult.switch_frame``); if not, the flat
-  in-context curve. ``info["auto"]`` records the statistics, the threshold and the decision.
-
-The baselines of the consistency metrics are adaptations too: the "expert" is a freshly initialised model adapted
-with ``"gradient"`` on the test task, "scratch" meta-learning a fresh model adapted with ``"cmt"`` on the test split,
-and the untrained return is the first point of either curve.
-
-The model is adapted in place, as ``learn()`` trains in place: load the checkpoint again for another test task.
+``adapt_ood``: adapt a meta-trained model out of distribution in one of the modes of ``sb3_meta.registry`` and
+record its learning curve (paper section 3).
 """
 
 from __future__ import annotations

@@ -1,36 +1,6 @@
 """
-The OOD detector of ``adapt_ood(..., mode="auto")``: adapt in context, and switch to gradient adaptation when the test
-task looks out of the meta-training distribution. Gradient adaptation must otherwise be started by someone who knows
-the task is OOD, and always updating dips the return on in-distribution tasks (paper section 6).
-
-Per trial, each algorithm gives its OOD statistics (``ood_statistics``), oriented so that larger is more surprising:
-
-- RL²: the negative trial return, and the value-prediction error (the critic's mean absolute error against the
-  discounted return-to-go, in the RL loss's reward units);
-- VariBAD: its belief surprise: the ELBO's reward reconstruction error and the KL between consecutive posteriors,
-  over the trial;
-- MAML: the negative return after its meta-test inner steps on the task.
-
-Calibration (``calibrate``), on ``n_tasks`` held-in tasks drawn from the meta-training split, ``max_trials``
-interaction trials each, with the weights frozen::
-
-    center[j], scale[j] = median and 1.4826 * MAD of statistic j over every held-in trial
-                          (scale at least SCALE_FLOOR * max(1, |center[j]|))
-    z[t, j] = (s[t, j] - center[j]) / scale[j]
-    D[t]    = max_j mean(z[1..t, j])                    # running mean of each standardised statistic, the largest
-    M       = max(D[t] for min_trials <= t <= max_trials)   # one value per held-in task
-    threshold = the k-th smallest of the n_tasks values M, k = ceil((n_tasks + 1) * (1 - false_alarm_rate))
-
-The sequential test on a test task: after trial ``t`` (``min_trials <= t <= max_trials``), switch if ``D[t] >
-threshold``; no switch after ``max_trials`` trials means in distribution for the rest of the budget.
-
-False-alarm rate: the threshold is the conformal quantile of the held-in maxima, so a held-in task exchangeable with
-the calibration tasks (drawn from the same split) switches with probability at most ``false_alarm_rate`` (Vovk et al.
-2005), up to the centres and scales being fitted on the same tasks; hence ``false_alarm_rate >= 1 / (n_tasks + 1)``.
-``benchmarks/auto_mode.py`` measures it on fresh held-in tasks.
-
-The trials of the in-context phase are independent given the frozen weights, so they run together (one per env) and
-the test reads them in order; the frames charged to the budget are those of the trials up to the decision.
+The OOD detector of ``adapt_ood(mode="auto")``: adapt in context, and switch to gradient adaptation when a
+sequential test on the model's OOD statistics, calibrated on held-in tasks, finds the task out of distribution.
 """
 
 from __future__ import annotations

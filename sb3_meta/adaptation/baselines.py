@@ -1,12 +1,6 @@
 """
-The baselines of the consistency metrics (paper section 3.2), with the same components and budget as the adapted
-model: a freshly initialised model of its algorithm and hyper-parameters, trained from scratch.
-
-- ``train_baseline``: the one way to train a baseline, from a freshly initialised model: the study passes one built
-  from its rl-zoo entry, the two functions below an untrained copy of the adapted model;
-- ``expert_baseline``: the single-task setting's baseline, trained on the single test task (mode ``"gradient"``);
-- ``scratch_baseline``: the multi-task setting's baseline, meta-learning on the test split (mode ``"cmt"``);
-- ``init_return``: ``R_init``, the untrained policy's evaluation return: the first point of either curve.
+The baselines of the consistency metrics (paper section 3.2): the same algorithm and hyper-parameters as the adapted
+model, freshly initialised and trained from scratch with the same budget.
 """
 
 from __future__ import annotations

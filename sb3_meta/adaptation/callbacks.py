@@ -1,12 +1,6 @@
 """
-Callbacks that evaluate a meta-RL model while it trains: the adapter that records an adaptation's learning curve,
-and the meta-training callback that keeps the best checkpoint (the paper adapts the best model, appendix A).
-
-Both evaluate through the algorithm's ``evaluate_return`` (``MetaAlgorithmMixin``) on an env of their own, with the
-weights frozen for the evaluation: no update runs inside it, and training resumes where it was. Every evaluation of a
-callback runs on common random numbers (``sb3_meta.common.evaluation``): the same evaluation tasks, start states and
-noise from its ``eval_seed``, so that the points of a curve differ by what training changed, not by the tasks they
-happened to draw, and the best checkpoint is not the luckiest draw.
+Callbacks that evaluate a model while it trains: the adapter that records an adaptation's learning curve, and the
+meta-training callback that keeps the best checkpoint (the paper adapts the best model, its appendix A).
 """
 
 from __future__ import annotations

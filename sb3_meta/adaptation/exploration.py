@@ -1,36 +1,6 @@
 """
-``ExplorationReset``: give a meta-trained policy back the exploration that meta-training took away, when gradient
-adaptation starts (paper section 6, future work: "agents that, when faced with an OOD task, start exploring more
-widely again").
-
-Meta-training shrinks the policy's action noise to what its own tasks need. On an OOD task with sparse rewards that
-noise is too small to ever reach the reward, so gradient adaptation gets no signal (the paper's sparse-navigation
-failure, its appendix on sparse navigation: MAML's gradients stay zero throughout). The callback, passed to
-``adapt_ood(model, env, "gradient", budget, callback=ExplorationReset(...))``, acts when the adaptation's training
-starts:
-
-- it resets the policy's log standard deviation (the state-independent ``log_std`` of SB3's diagonal Gaussian) to
-  its initial value, the policy's ``log_std_init`` (0 unless ``policy_kwargs`` said otherwise), or to a given value,
-  and clears the optimiser's moments of it, so that Adam's momentum from meta-training does not pull it back down;
-- for PPO-trained models (RL², VariBAD), it raises the entropy coefficient to ``ent_coef`` for the updates of the
-  first ``warmup_timesteps`` frames and then restores the model's own (at the end of training at the latest).
-- with ``action_net=True``, it re-initialises the policy's action layer (``policy.action_net``, the last layer of the
-  action mean) as the policy's own initialisation does. Meta-training turns the mean towards the meta-training tasks
-  (on navigation: towards its quarter, from every point), and noise around that mean still walks away from an OOD
-  goal; with the layer re-initialised the mean starts near what an untrained policy's is, while the layers below keep
-  their meta-trained features.
-
-MAML adapts by its REINFORCE inner step, which has no entropy term: only the log-std reset applies to it, and
-``ent_coef`` raises an error there rather than doing nothing.
-
-The callback acts at ``_on_training_start``, not at frame 0 of a longer run: passed to a training that starts later
-(the gradient phase of an adaptation that switches mode), it acts when that training starts, and counts its warm-up
-from there.
-
-``NoveltyBonus`` is the other route, an intrinsic reward: wrapped around the adaptation env, it adds to every reward
-a bonus for reaching states unlike those seen so far (random network distillation, Burda et al. 2019), so that the
-policy gradient has something to follow before the task's own reward is ever found. It rewards going far: on sparse
-navigation, where the goal lies close by in an unvisited direction, it overshoots (``docs/exploration.md``).
+Exploration given back to a meta-trained policy for gradient adaptation: ``ExplorationReset`` (action noise,
+entropy, the action layer) and ``NoveltyBonus`` (a random-network-distillation bonus).
 """
 
 from __future__ import annotations

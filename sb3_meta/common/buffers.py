@@ -1,13 +1,6 @@
 """
-The trial-aligned rollout buffer shared by the context-based algorithms (RL², VariBAD).
-
-``TrialRolloutBuffer`` is SB3's ``RolloutBuffer`` (returns and GAE cut at SB3 episode ends, which for a trial env are
-the trial ends: an inner episode end is no terminal) plus the recurrent state that was fed to the policy at every step
-and, optionally, a cut of GAE at every inner episode's time-limit end. Its minibatches are whole sequences: each env's
-column of the rollout is cut where a trial starts (and, optionally, every ``sequence_length`` steps), so an episode
-start can only be a sequence's first step. A minibatch is then processed by one recurrent call
-(``sb3_meta.common.recurrent.process_sequences``) from the stored state at each sequence start, masked by
-``1 - episode_start``.
+``TrialRolloutBuffer``: SB3's rollout buffer with the recurrent state of every step, GAE cut at time-limit ends on
+request, and minibatches of whole sequences cut at trial starts.
 """
 
 from __future__ import annotations

@@ -1,11 +1,4 @@
-"""
-Logging of trials: the trial return and the return of each episode index within the trial.
-
-``TrialLoggerCallback`` reads ``info["trial_episode_returns"]``, which ``TrialWrapper`` and the native
-``PointNavVecEnv`` give at every trial end, and records at each rollout end ``rollout/trial_return_mean`` and
-``rollout/episode_{i}_return_mean`` (means over the last ``stats_window_size`` trials, as SB3's ``ep_rew_mean``).
-``TrialRecurrentPPO`` adds it to every ``learn()``; any SB3 algorithm trained on trials can use it too.
-"""
+"""``TrialLoggerCallback``: the trial return and the return of each episode index within a trial, in SB3's logger."""
 
 from __future__ import annotations
 

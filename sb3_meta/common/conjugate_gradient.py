@@ -1,9 +1,4 @@
-"""
-Conjugate gradient for TRPO's natural-gradient step (Schulman et al. 2015, appendix C).
-
-It lives in ``common`` as sb3-contrib's solver lives in ``sb3_contrib.common.utils``: it knows nothing of policies,
-only products with a symmetric positive definite matrix.
-"""
+"""Conjugate gradient for TRPO's natural-gradient step (Schulman et al. 2015, appendix C)."""
 
 from __future__ import annotations
 

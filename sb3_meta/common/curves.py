@@ -1,10 +1,4 @@
-"""
-Learning curves and atomic JSON files: what adaptation records and the consistency metrics and studies read.
-
-They live below ``adaptation`` and ``consistency`` (``docs/contributing.md``) so that both import them downward: an
-adaptation result holds a ``LearningCurve``, a study stores results with ``write_json_atomic``, and the metrics are
-functions of curves (``sb3_meta.consistency.metrics``, which exports ``LearningCurve`` too).
-"""
+"""Learning curves and atomic JSON files: what adaptation records and the metrics and studies read."""
 
 from __future__ import annotations
 

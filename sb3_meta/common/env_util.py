@@ -1,12 +1,4 @@
-"""
-How the context-based algorithms get their trial env.
-
-The rule (``make_trial_env``): an env id is built with ``make_meta_vec_env(..., episodes_per_trial=...)``; an env that
-already runs trials (a ``TrialWrapper`` inside, or the native ``PointNavVecEnv`` with trials) is used as it is, never
-wrapped twice; a single gymnasium meta-env without trials is wrapped in ``Monitor(TrialWrapper(env))``. A VecEnv
-without trials cannot be re-wrapped (a gymnasium wrapper goes inside each env), so it is an error that says how to
-build one.
-"""
+"""``make_trial_env``: how RL² and VariBAD get their trial env from an env id, a trial env or a gymnasium meta-env."""
 
 from __future__ import annotations
 

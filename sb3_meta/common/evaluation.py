@@ -1,15 +1,6 @@
 """
-Evaluation of meta-RL models: ``evaluate_meta`` (the return of each episode index within a trial, the measure of
-in-context adaptation), the ``Evaluation`` the algorithms' ``evaluate_return`` gives, and ``common_random_numbers``.
-
-``evaluate_meta`` works with any model whose ``predict(obs, state, episode_start, deterministic)`` follows SB3's
-recurrent convention (RL², VariBAD; a feed-forward SB3 model ignores the state) and any trial VecEnv, and reads the
-per-episode returns from ``info["trial_episode_returns"]``.
-
-Common random numbers: an evaluation given a ``seed`` reseeds its env before its first reset and runs with torch's
-random generator seeded apart (restored afterwards), so that every evaluation of a curve sees the same tasks, start
-states and action noise, and evaluating one model twice gives one value. The differences along a curve are then the
-model's, not the draw's.
+Evaluation of meta-RL models: ``evaluate_meta`` (the return of each episode index within a trial), ``Evaluation``
+and ``common_random_numbers``.
 """
 
 from __future__ import annotations

@@ -1,9 +1,4 @@
-"""
-Reading the user's files with errors that say where: YAML specs and hyper-parameter files, JSON results, checkpoints.
-
-Each error is a ``ValueError`` whose message starts with the file (and, for YAML, its line and column), so that the
-command line can print it as one line.
-"""
+"""Reading the user's files (YAML, JSON, checkpoints) with errors that start with the file and, for YAML, the line."""
 
 from __future__ import annotations
 

@@ -1,29 +1,4 @@
-"""
-A GRU whose training is fast on CPU, with ``nn.GRU``'s parameters and arithmetic.
-
-On CPU, PyTorch trains ``nn.GRU`` through autograd on the cell's operations at every step: the backward pass
-accumulates the recurrent weight gradient by one small matrix product per step and runs about twenty autograd nodes per
-step. ``GRU`` computes the same function as ``nn.GRU`` (PyTorch's gate equations, the reset gate applied to
-``W_hn h + b_hn``) with each layer in one ``torch.autograd.Function``:
-
-- the input projections of all steps are one matrix product, written with both biases into the workspace of the
-  gates that the loop then completes in place;
-- forward loops over time with one ``h @ W_hh^T`` product and four element-wise operations per step, keeping the gates;
-- backward first computes, for all steps at once, the local derivatives that do not depend on the incoming gradient,
-  then loops back over time with one element-wise product (in place on those derivatives), one fused multiply-add and
-  one matrix product per step, and finally computes the gradients of the input, the weights and the biases as one
-  matrix product or one sum over all steps each.
-
-The workspaces are few (the gates in forward, the local derivatives in backward): on CPU, each workspace of several MiB
-is page-faulted in again at every call, the allocator having returned it to the system.
-
-The backward pass is not itself differentiable (no second-order gradients through the recurrence).
-
-``GRU`` subclasses ``nn.GRU``: it has the same parameters (and state dict), and runs ``nn.GRU``'s own forward where the
-fast path does not apply: without autograd (in inference, ``nn.GRU``'s loop in C++ is faster), and for bidirectional
-layers, layers without bias, packed or unbatched input, or a device other than the CPU (where ``nn.GRU`` has fused
-kernels).
-"""
+"""``GRU``: ``nn.GRU``'s parameters and arithmetic with a hand-written backward pass that trains fast on CPU."""
 
 from __future__ import annotations
 

@@ -1,11 +1,6 @@
 """
-What every sb3-meta algorithm adds to its SB3 base class: ``adapt_ood`` with the hooks it runs through, the OOD
-calibration of ``mode="auto"`` (``calibrate_ood``, saved with the checkpoint), and loading that refuses a checkpoint of
-another algorithm; ``Adaptable``, the contract that ``adapt_ood`` relies on; ``record_trials``, the interaction trials
-from which RL² and VariBAD compute their OOD statistics (``ood_statistics``).
-
-``class RL2(MetaAlgorithmMixin, TrialRecurrentPPO)``: the mixin comes first so that its methods run before SB3's.
-The hooks' defaults fit the algorithms trained on trials by SB3's ``learn`` (RL², VariBAD); MAML overrides them.
+``MetaAlgorithmMixin``: what every sb3-meta algorithm adds to its SB3 base class (``adapt_ood`` and its hooks, the
+OOD calibration, ``from_preset``, checked loading); ``Adaptable``, the contract ``adapt_ood`` relies on.
 """
 
 from __future__ import annotations

@@ -1,9 +1,6 @@
 """
-Reward normalisation for the RL loss only, as the VariBAD reference code does for RL² and VariBAD.
-
-The policy still sees the raw previous reward in its trial observation and the logs report raw returns; only the
-rewards stored for the PPO update are divided by the running standard deviation of the discounted return (the scheme
-of SB3's ``VecNormalize``). The scaler is part of the algorithm, so it is saved and loaded with the model.
+``ReturnScaler``: rewards of the RL loss divided by the running deviation of the discounted return, as the VariBAD
+reference code does for RL² and VariBAD.
 """
 
 from __future__ import annotations

@@ -1,17 +1,4 @@
-"""
-Policy parts shared by the context-based algorithms (RL², VariBAD).
-
-``TrialEmbedding`` embeds the parts of a trial observation ``[obs, previous action, previous reward, done]``
-separately, as the VariBAD reference code does for its encoder and for RL².
-
-``RecurrentTrialPolicy`` is the actor-critic interface ``TrialRecurrentPPO`` trains: the SB3 ``ActorCriticPolicy``
-methods with a recurrent state (see ``sb3_meta.common.recurrent``). Subclasses build their recurrent part and
-implement two hooks: ``initial_state(n_envs)`` and ``_latents(obs, state, episode_starts)``, which maps
-observation sequences ``(n_seq, seq_len, *obs_shape)`` to the actor and critic latents ``(n_seq * seq_len, dim)``
-and the state after the sequences. Collection calls it with sequences of one step, training with whole sequences.
-For padded envs (cheetah <-> ant), ``set_action_mask`` makes log-probabilities and entropies count the meaningful
-action dimensions only.
-"""
+"""Policy parts shared by RL² and VariBAD: ``TrialEmbedding`` and ``RecurrentTrialPolicy``."""
 
 from __future__ import annotations
 

@@ -1,14 +1,6 @@
 """
-Recurrent state handling shared by the context-based algorithms (RL², VariBAD).
-
-A recurrent state is a tuple of tensors, each shaped ``(num_layers, batch, hidden_size)`` as torch's recurrent modules
-keep them: ``(h,)`` for a GRU, ``(h, c)`` for an LSTM. The state persists across the inner episodes of a trial and is
-zeroed where a trial starts (an SB3 episode start).
-
-``process_sequences`` runs a batch-first recurrent module over whole sequences in one call. It relies on the
-invariant that ``TrialRolloutBuffer`` guarantees: an episode (trial) start can only be the first step of a sequence,
-so the state needs masking once, before the call, and never inside it. During collection the sequences are one step
-long and the same function applies.
+Recurrent states (tuples of ``(num_layers, batch, hidden_size)`` tensors) and whole-sequence recurrent calls shared by
+RL² and VariBAD.
 """
 
 from __future__ import annotations

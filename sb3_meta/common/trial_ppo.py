@@ -1,25 +1,6 @@
 """
-``TrialRecurrentPPO``: sb3-contrib's ``RecurrentPPO`` trained on trials, the base of RL² and VariBAD.
-
-What it changes, and why:
-
-- the env is a trial env (``sb3_meta.common.env_util.make_trial_env``): an SB3 episode is a trial, so returns and GAE
-  run over the whole trial and cut only at its end, and the recurrent state is reset at trial starts only;
-- the policy is a ``RecurrentTrialPolicy`` whose recurrent state is any tuple of tensors (GRU or LSTM, or a VAE
-  encoder's), stored by ``TrialRolloutBuffer``;
-- training processes each minibatch of whole sequences with one recurrent call (``process_sequences``) instead of
-  RecurrentPPO's Python loop over time whenever a sequence holds an episode start;
-- rewards for the RL loss can be normalised (``ReturnScaler``), as in the reference code;
-- the PPO loss is the VariBAD reference code's by default: advantages normalised once over the whole rollout (not per
-  minibatch), a Huber value loss clipped in PPO2's pessimistic form and halved (``0.5 * max(...)``) before
-  ``vf_coef``; ``advantage_normalization="minibatch"``, ``value_loss="mse"``, ``clip_range_vf=None`` and
-  ``value_loss_scale=1.0`` give SB3's;
-- gradients are clipped over the parameters the RL optimiser owns only (``RecurrentTrialPolicy.gradient_clip_groups``),
-  so that another optimiser's parameters (VariBAD's VAE) never enter the norm;
-- on a padded env (``pad_to``), log-probabilities and entropies count the meaningful action dimensions only;
-- every ``learn()`` logs per-episode-index returns (``TrialLoggerCallback``).
-
-Subclasses set ``policy_aliases`` and their defaults; VariBAD adds its VAE update after ``train()``.
+``TrialRecurrentPPO``: sb3-contrib's ``RecurrentPPO`` trained on trials, with the VariBAD reference code's PPO loss;
+the base of RL² and VariBAD.
 """
 
 from __future__ import annotations

@@ -1,18 +1,6 @@
 """
-Aggregates of consistency over a study's out-of-distribution pairs with honest uncertainty, computed with rliable
-(Agarwal et al., 2021, "Deep Reinforcement Learning at the Edge of the Statistical Precipice"), the library the field
-uses for this:
-
-- the mean and the interquartile mean (IQM) over OOD pairs, with 95% stratified-bootstrap confidence intervals: the
-  seeds are resampled within each pair;
-- the probability that gradient adaptation improves on in-context adaptation, per algorithm (``P(GA > in context)``:
-  the chance that, on a random OOD pair, a random seed of GA scores above a random seed of in context);
-- performance profiles: the fraction of (pair, seed) scores above each threshold.
-
-A metric's values form a ``seeds x pairs`` matrix. A pair with an undefined value (NaN: its baseline learnt nothing,
-the rate of a flagged pair, an adaptation from a meta-training that learnt nothing) in any seed is left out of the
-aggregates of that method and counted; so is a seed missing a pair. With a single seed there is no interval: the
-bounds are NaN and the tables print "n/a".
+Aggregates of consistency over a study's OOD pairs with rliable's intervals (Agarwal et al. 2021): means, IQM,
+probability of improvement, performance profiles.
 """
 
 from __future__ import annotations

@@ -1,12 +1,4 @@
-"""
-Where a study's jobs run, and ``run_study``, which feeds them to a backend in dependency order.
-
-- ``LocalBackend`` (default): a process pool over the machine's cores, one torch thread per worker.
-- ``RayBackend``: Ray tasks of ``num_cpus`` each, retried when their worker dies; on a cluster the output folder must
-  be on a filesystem that every node sees.
-
-Workers write each result themselves (``execute_job``), so a result survives the driver, and a rerun skips it.
-"""
+"""Where a study's jobs run (a local process pool or Ray), and ``run_study``, which feeds them in dependency order."""
 
 from __future__ import annotations
 

@@ -1,13 +1,6 @@
 """
-What a study will cost before it runs (``sb3-meta study SPEC --dry-run``): its jobs per algorithm and kind, their
-frames, and the core-hours they need at the speeds measured on this machine by a short calibration.
-
-The calibration trains each algorithm on each env id of the study for two of its updates (one torch thread, the
-study's hyper-parameters) and times one evaluation of ``n_eval_trials`` with its meta-test procedure. A job's
-estimate is ``frames / frames_per_second`` plus ``(n_evaluations + 1)`` evaluations. The figures are per core: the
-local backend runs one job per core, Ray one per CPU it reserves. They are estimates from a few seconds of
-measurement: speeds change with the load of the machine, the early updates of some algorithms (VariBAD's VAE buffer
-filling up) and, for MAML, the evaluations of single-task curves, which skip the meta-test and cost less than timed.
+What a study will cost before it runs (``sb3-meta study SPEC --dry-run``): jobs, frames and core-hours from a short
+calibration on this machine.
 """
 
 from __future__ import annotations

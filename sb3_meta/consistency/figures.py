@@ -1,13 +1,6 @@
 """
-The report's figures, drawn for print: heatmaps of score and rate (a panel per method, one colour scale for all
-panels, the in-distribution diagonal outlined), adaptation curves (mean over seeds with their spread, against the
-baseline and the in-context level; ``adaptation_figure``: the curves of single ``adapt_ood`` results, an auto
-mode's switch marked), and score and rate against a measure of distribution shift (a point per pair, a
-colour per method). Each is written as a 150 dpi PNG and a PDF beside it.
-
-Colour scales: the score diverges at 0 (no gain over the untrained policy) with 1 (as good as the baseline) marked
-on the colour bar; the rate is on a log scale centred on 1 (as fast as the baseline) over its range [0.01, 100].
-Cell text is black or white, whichever reads better on the cell's colour.
+The report's figures: score and rate heatmaps, adaptation curves, performance profiles, trajectories and
+score against shift, saved as PNG and PDF.
 """
 
 from __future__ import annotations
@@ -118,20 +111,33 @@ def outside_texts(figure: Any) -> list[str]:
 
 
 def fit_texts(figure: Any) -> None:
-    """Wrap every text of ``figure`` that is wider than the figure (a long title, a legend entry) onto more lines."""
-    renderer = _renderer(figure)
+    """Wrap every title, axis label and legend text of ``figure`` wider than the figure onto more lines."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    # A text's width needs a renderer but no layout pass: measuring costs no draw.
+    canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
+    renderer = canvas.get_renderer()
+    tick_labels = {
+        id(label)
+        for axes in figure.axes
+        for axis in (axes.xaxis, axes.yaxis)
+        for tick in axis.get_major_ticks() + axis.get_minor_ticks()
+        for label in (tick.label1, tick.label2)
+    }
     width = figure.bbox.width
-    for text in _texts(figure):
-        for _ in range(4):  # each pass narrows the lines by the overflow measured after the last layout
-            box = text.get_window_extent(renderer)
-            if box.width <= 0.96 * width:
-                break
+    for text in figure.findobj(Text):
+        if id(text) in tick_labels or not text.get_text().strip():
+            continue
+        for _ in range(4):  # each pass narrows the lines by the overflow measured on the last
             content = text.get_text()
+            measured = text.get_window_extent(renderer).width
+            if measured <= 0.96 * width:
+                break
             longest = max(len(line) for line in content.splitlines())
             text.set_text(
-                textwrap.fill(" ".join(content.split()), width=max(12, int(longest * 0.9 * width / box.width)))
+                textwrap.fill(" ".join(content.split()), width=max(12, int(longest * 0.9 * width / measured)))
             )
-            renderer = _renderer(figure)
 
 
 def save(figure: Any, path: Path) -> list[Path]:

@@ -1,13 +1,4 @@
-"""
-The jobs of a study (``sb3_meta.consistency.study`` describes the protocol): the conditions they run on, the jobs
-themselves, the store of their results, and ``run_job``, which runs one.
-
-- ``Condition``: a task distribution, an env id and a split.
-- ``Job``: one unit of work, identified by a hash of its whole configuration.
-- ``ResultStore``: ``ROOT/results/KIND/NAME.json``, written atomically, and the meta-trained checkpoints.
-- ``run_job``: meta-trains, trains a baseline (``train_baseline``) or adapts (``adapt_ood``); ``execute_job`` runs it
-  in a worker and stores the result.
-"""
+"""The jobs of a study: ``Condition``, ``Job``, ``ResultStore`` (results written atomically) and ``run_job``."""
 
 from __future__ import annotations
 

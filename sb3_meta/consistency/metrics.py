@@ -1,33 +1,6 @@
-"""Practical-consistency metrics: consistency score and rate (paper section 3.1 and appendix A).
-
-A learning curve is evaluated from frame 0 to the budget ``F``. Every metric first smooths it with a trailing moving
-average over the last ``SMOOTHING_WINDOW`` evaluations (fewer at the start)::
-
-    smoothed[i] = mean(returns[max(0, i - 4) : i + 1])
-    R = max(smoothed)                                              # peak return
-    t = min(1, frames[i] / F)  for the first i with  smoothed[i] >= R_init + 0.98 * (R - R_init)
-
-The paper writes the threshold as ``0.98 * R``; that is the same when ``R_init = 0`` and is never reached when
-returns are negative (as in navigation), so the threshold is 98% of the improvement over the untrained policy. ``t``
-is a fraction of the budget: the last evaluation lands at the first rollout boundary at or past ``F``, and frames past
-the budget count as the budget, so ``t <= 1``.
-
-    score = (R_adapted - R_init) / (R_scratch - R_init)
-    rate  = t_scratch / (t_adapted + 0.01)                         # at most 1 / 0.01 = 100
-
-Edge cases:
-
-- The baseline learnt nothing when ``R_scratch - R_init <= noise``, where ``noise`` is the larger of the standard error
-  of the baseline's frame-0 evaluation (when its curve carries ``stderrs``) and ``LEARNT_NOTHING_TOLERANCE * max(1,
-  |R_init|, |R_scratch|)``. The relative tolerance stands in for the evaluation noise when the curve has no standard
-  errors, and keeps an exactly repeatable evaluation (standard error 0) from turning a rounding-sized improvement into
-  a huge ratio; the 1 keeps it from vanishing for returns near 0 (sparse rewards). Then score AND rate are undefined:
-  NaN, never 0.
-- ``never_above_init``: no evaluation of the adapted curve exceeds ``R_init``. Its time to peak is the time to reach
-  its own start, so its rate says nothing about adaptation speed.
-- ``fast_without_gain``: score <= 0 with rate > 1, a curve that peaks early because it then falls.
-
-The last two are flags for the report (``sb3_meta.consistency.report``), not changes to the values.
+"""
+Practical-consistency metrics: consistency score and rate (paper section 3.1 and appendix A), pure functions of
+learning curves.
 """
 
 from __future__ import annotations

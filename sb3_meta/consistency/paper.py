@@ -1,13 +1,4 @@
-"""
-The paper's published results, to print beside a study's own: the mean consistency scores over OOD pairs of its
-Tables 1 (single-task setting) and 2 (multi-task setting), and the frame budgets of its Table 3, per domain.
-
-A study is one of the paper's domains when its train and test env ids are (``paper_domain``): navigation (PointNav),
-sparse navigation (SparsePointNav), cheetah velocity (HalfCheetahVel to HalfCheetahVel), cheetah velocity to direction
-(HalfCheetahVel to HalfCheetahDir) and cheetah direction <-> ant direction (HalfCheetahDir and AntDir both ways). The
-paper averages 3 seeds over its 4 x 4 (navigation) or 6 x 6 (cheetah velocity) grids; a study of another grid, budget
-or seed count is comparable only loosely, which ``budget_comparison`` says.
-"""
+"""The paper's published results (its Tables 1 to 3), to print beside a study's own."""
 
 from __future__ import annotations
 

@@ -1,52 +1,6 @@
 """
-The report of a study: consistency score and rate of every train x test pair, their heatmaps, the summary tables of
-the paper (Tables 1 and 2: the mean over out-of-distribution pairs), the adaptation curves, and an index page.
-
-Per seed and pair, the single-task modes compare each test task's adaptation curve with that task's expert, whose
-first evaluation (frame 0, untrained) is ``R_init``; the pair's value is the mean over the test tasks. The multi-task
-mode compares with meta-learning from scratch on the test split. Summaries average, per seed, the pairs whose train and
-test conditions differ, then report the mean over seeds with a bootstrap interval (``summarize``). Rates are not
-computed for in-context adaptation, whose curve is flat by construction (the paper omits them too).
-
-What the means leave out, and count in the tables:
-
-- undefined values: score and rate are NaN when the baseline learnt nothing (``metrics.learnt_nothing``);
-- the rates of flagged pairs: a pair is flagged when one of its test tasks has an adapted curve that never rises above
-  ``R_init`` (``metrics.never_above_init``) or a score <= 0 with a rate > 1 (``metrics.fast_without_gain``). Their
-  rates time no adaptation, so they are not averaged as fast adaptation; their scores (no gain, or a loss) are true
-  scores and stay in the score means. ``pairs.csv`` keeps every value with its flags;
-- adaptations from a meta-training that learnt nothing (its best checkpoint is its untrained start, or within the
-  evaluation noise of it: ``BestModelCallback.learnt_nothing``): they adapt an untrained model, so their scores of
-  about 1 (GA, like the expert) or 0 (in context) say nothing of meta-learning. Both their metrics are left out of the
-  means and counted in the tables' ``meta-learnt nothing`` column; the report lists those meta-trainings and the
-  heatmaps mark their cells with ``†``.
-
-The tables, heatmaps and curves show the paper's rows; ``MAML-frozen`` (MAML's ``in_context`` mode: the meta-learned
-initialisation evaluated with its meta-test inner steps, no test-time training) is not one of them (its registry
-entry's ``non_paper_modes``, ``sb3_meta.registry``) and is shown only when asked for (``write_report(...,
-paper_rows_only=False)``); the paper's "MAML" of Table 1 adapts with its own inner-loop steps on the test task, our
-``gradient`` mode (its Table 1).
-
-Files written under the study folder (``report/`` by default)::
-
-    index.html            links everything, shows the tables and heatmaps
-    summary.md            the summary tables, per setting (single-task, multi-task), and the shift correlations
-    overview.md           the tables alone, as the ``study`` and ``report`` commands print them
-    summary.csv           the same numbers, one row per algorithm x mode x metric
-    pairs.csv             per pair and seed: score, rate, R_adapted, R_baseline, R_init, flags,
-                          meta_learnt_nothing, and the shift measures (``SHIFT_MEASURES``)
-    learned-shift.json    the learned shifts computed so far (``learned_shifts``), read again by the next report
-    heatmaps/SETTING-METRIC.png (.pdf)   a panel per method on one colour scale (``sb3_meta.consistency.figures``)
-    heatmaps/METRIC-ALGORITHM-MODE.png (.pdf)   one method
-    curves/ALGORITHM-MODE.png (.pdf)   adaptation curves of every pair with their baselines and the in-context level
-    trajectories/ALGORITHM.png (.pdf)  navigation: paths to a test goal in context, adapted, and the expert's
-    shift/ALGORITHM.png (.pdf)   score and rate of each OOD pair against its task-space and learned shift, a colour
-                                 per mode, with Spearman's rank correlations (also a table of summary.md)
-
-Distribution shift (the paper's finding 3; ``sb3_meta.consistency.shift`` gives the measures): every pair gets the
-task-space shift between its train and test splits and, where the study meta-trained VariBAD on its train split, the
-learned shift of that VariBAD (the same seed's), whatever the pair's algorithm; summary.md correlates each method's
-score and rate with them over its OOD pairs.
+The report of a study: score and rate of every pair, the paper's summary tables, heatmaps, curves, shift
+correlations and an index page.
 """
 
 from __future__ import annotations

@@ -1,46 +1,6 @@
 """
-Distribution shift between a train split and a test split, measured without adapting (the paper's finding 3: the
-smaller the shift, the better and faster adaptation; its conclusion asks for a measure of it).
-
-Task-space shift: the 1-Wasserstein distance between the uniform task distributions ``P`` (train) and ``Q`` (test)
-of two splits, with the Euclidean distance between task vectors (a goal velocity, a running direction, a goal
-``(x, y)`` on the plane)::
-
-    W1(P, Q) = min over couplings of P and Q of  E ||x - y||
-             = integral_0^1 |F_P^-1(u) - F_Q^-1(u)| du                 # scalar tasks (Interval, DiscreteChoice)
-    normalised = W1(P, Q) / D                                           # D: diameter of the env's named splits
-    outside_support = Q(test task not in the train split)
-
-- Scalar tasks: exact. The quantile functions of a uniform interval (linear) and of a uniform choice (steps) are
-  piecewise linear in ``u``; on each piece the difference is linear, and ``|.|`` of a linear function from ``p`` to
-  ``q`` has the mean ``(|p| + |q|) / 2``, or ``(p^2 + q^2) / (2 (|p| + |q|))`` when it changes sign. Equal-width
-  intervals give the distance between their midpoints.
-- Arcs of goals (navigation): the exact W1 between ``n`` equally weighted goals at the arcs' quantiles (angles
-  ``low + (i + 1/2) (high - low) / n``), by optimal assignment (an optimal coupling of two uniform n-point measures is
-  a permutation). Each discretisation lies within ``L / (4 n)`` of its arc of length ``L`` in W1, so the value is
-  within ``(L_P + L_Q) / (4 n)`` of the continuous one: 0.003 for two quarters at ``ARC_QUANTILES = 256``. For two
-  quarters the distance of the means is a lower bound that a reflection attains: ``W1 = 4 / pi`` between neighbouring
-  quarters and ``4 sqrt(2) / pi`` between opposite ones.
-- ``D`` is the largest distance between two tasks of the union of the env's named splits (``MetaEnv.splits``): 2 on
-  the goal circle, 6 for the velocities ``[-3, 3]``, 2 for the directions ``{-1, 1}``. Normalised values lie in
-  ``[0, 1]`` for splits within that range, 1 meaning every task moved as far as the domain allows, so that domains
-  can be set side by side; within one domain the normalisation is a constant factor and leaves ranks unchanged.
-- ``outside_support``: exact for a discrete test split, on the ``n`` quantiles of a continuous one (within ``1 / n``).
-- Conditions of different envs (another body, another reward: cheetah to ant, velocity to direction): the tasks'
-  numbers do not measure that shift, and all three are NaN.
-
-Learned shift: how well the belief model of a VariBAD meta-trained on the train split explains trials of the test
-split, relative to trials of its own split. Both sets of trials are collected by the meta-trained agent itself (its
-stochastic actions, as in meta-training), on common random numbers::
-
-    elbo_ratio         = mean negative ELBO of test trials / mean negative ELBO of train trials
-    reward_error_ratio = the same ratio of the reward-reconstruction terms
-
-with the ELBO the model minimised (its KL weight, state-loss weight and ELBO subsampling, the subsample and latent
-noise drawn from a fixed seed). 1: the test tasks are as well explained as the training tasks; larger: the model's
-beliefs do not cover them. Unlike the task-space distance it also measures shifts across envs with the same spaces.
-
-``spearman`` gives the rank correlation of a metric with a shift measure over pairs, leaving out undefined values.
+Distribution shift between a train and a test split, measured without adapting: task-space Wasserstein distances and
+VariBAD's negative-ELBO ratio, and their rank correlations with score and rate.
 """
 
 from __future__ import annotations

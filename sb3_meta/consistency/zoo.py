@@ -1,11 +1,4 @@
-"""
-rl-baselines3-zoo hyper-parameter entries made into models and envs, for the study and the CLI alike.
-
-A zoo file (``sb3_meta.common.presets``) maps env ids to entries: ``policy``, ``n_timesteps``, the env keys
-(``n_envs``, ``env_kwargs``: the meta-env's ``gym.make`` options, ``episodes_per_trial`` among them) and the
-algorithm's constructor arguments. The algorithm's class comes from its registry entry (``sb3_meta.registry``),
-imported here, above the algorithms' layer.
-"""
+"""rl-zoo hyper-parameter entries made into models and envs, for the study and the CLI alike."""
 
 from __future__ import annotations
 

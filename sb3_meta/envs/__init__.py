@@ -1,8 +1,6 @@
 """
-The paper's meta-env suite: task spaces and splits, meta-envs, trials, padding and vectorised envs.
-
-Importing it registers the ids of ``META_ENVS`` with gymnasium, trials and padding being env options:
-``gym.make("sb3_meta/PointNav-v0", split="left", episodes_per_trial=3, pad_to=...)``.
+The paper's meta-env suite: task spaces and splits, meta-envs, trials, padding and vectorised envs, registered with
+gymnasium on import.
 """
 
 from sb3_meta.envs.core import KEEP_TASK, MetaEnv

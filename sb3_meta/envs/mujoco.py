@@ -1,8 +1,4 @@
-"""MuJoCo meta-envs on gymnasium's v5 bodies: cheetah velocity, cheetah direction, ant direction.
-
-The reference implementations used old gym bodies; these keep the v5 observations, with the reward formulas given in
-each class's docstring (``docs/reference.md`` lists the differences).
-"""
+"""MuJoCo meta-envs on gymnasium's v5 bodies: cheetah velocity, cheetah direction, ant direction."""
 
 from __future__ import annotations
 

@@ -1,8 +1,4 @@
-"""A small numpy rasteriser for the navigation envs' ``rgb_array`` frames: discs, rings, arcs and polylines.
-
-Drawing with numpy alone keeps plotting libraries out of the envs; shapes are filled where pixel centres fall, without
-anti-aliasing, which is enough to watch a policy and save an animation.
-"""
+"""A small numpy rasteriser for the navigation envs' ``rgb_array`` frames."""
 
 from __future__ import annotations
 

@@ -1,11 +1,6 @@
 """
 Registration of the meta-envs, ``make_meta_env``, and ``make_meta_vec_env``, the one way to build their vectorised
 envs.
-
-Every id is registered with a ``MetaEnvEntryPoint``, so that trials and padding are env options:
-``gym.make("sb3_meta/PointNav-v0", split="left", episodes_per_trial=3)`` is a trial env, and so is what any tool that
-makes envs from an id and env kwargs builds (SB3's ``make_vec_env(env_id, env_kwargs=...)``, the RL Zoo). SB3's
-``make_vec_env`` puts ``Monitor`` outermost, so its episodes are trials.
 """
 
 from __future__ import annotations

@@ -1,16 +1,6 @@
 """
-The actor's outputs on a fixed batch around fixed parameters, with the Jacobian and Hessian products that MAML's
-meta-gradient and KL Hessian-vector products are made of.
-
-For outputs ``f(theta)`` (the Gaussian's mean on the batch and its log_std) and a scalar loss ``l`` of the outputs, the
-Hessian of ``l(f(theta))`` is ``G^T H_out G + R``: ``G`` the Jacobian of ``f``, ``H_out`` the Hessian of ``l`` in the
-outputs and ``R = sum_i c_i * d2 f_i`` the network's own curvature weighted by the loss gradient ``c`` in the outputs.
-The output-space parts (``c``, ``H_out``) are tiny and come from the loss itself (``OutputLoss.curvature``: autograd on
-the loss alone, or a closed form); the network parts have two implementations: autograd on retained graphs for any
-actor, and forward-over-reverse by hand, on the activations of one forward pass, for the usual MLP actor (a chain of
-``Linear`` layers with ``Tanh`` or ``ReLU``), which does the same products with fewer and fused operations and no
-graph: about 1.4 times faster per KL Hessian-vector product at pytorch-maml-rl's navigation sizes
-(``benchmarks/maml.py``).
+The actor's outputs around fixed parameters with the Jacobian and Hessian products of MAML's meta-gradient and of
+TRPO's KL, in closed form for MLP actors.
 """
 
 from __future__ import annotations
@@ -68,7 +58,7 @@ class OutputLoss(ABC):
 def _matmul(a: th.Tensor, b: th.Tensor, accumulate: th.Tensor | None = None) -> th.Tensor:
     """
     ``a @ b``, or ``accumulate += a @ b`` in place. A product of many rows and a few columns (an action-sized layer) is
-    computed as ``(b^T a^T)^T``: BLAS (MKL) fills a few rows about 3 times faster than a few columns.
+    computed as ``(b^T a^T)^T``: BLAS (MKL) fills a few rows faster than a few columns (``benchmarks/maml.py``).
     """
     if b.shape[1] < 8 <= a.shape[0]:
         product = (b.T @ a.T).T

@@ -1,12 +1,4 @@
-"""
-MAML's losses as functions of the actor's outputs (``OutputLoss``), with their derivatives in closed form, and the
-inner step (``inner_update``) that acting, test-time adaptation and ``MetaObjective``'s line search take.
-
-``ReinforceLoss`` is the inner loop's policy-gradient loss on one task's episodes (``TaskSamples``);
-``KLToCurrentLoss`` is the KL to the policy the derivatives are taken at, whose Hessian is TRPO's metric.
-``MetaObjective`` (``sb3_meta.maml.objective``) differentiates both through the adaptation. Closed forms rather than
-``OutputLoss``'s autograd: ``curvature`` is called for every Hessian-vector product.
-"""
+"""MAML's losses as functions of the actor's outputs, with their derivatives in closed form, and the inner step."""
 
 from __future__ import annotations
 

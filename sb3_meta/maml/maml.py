@@ -1,11 +1,4 @@
-"""
-MAML-TRPO (Finn et al. 2017) on an SB3 ``ActorCriticPolicy``, with the defaults of pytorch-maml-rl
-(``docs/reference.md``).
-
-``MAML`` collects the episodes, adapts and takes the TRPO step; the maths it calls lives beside it: returns and GAE in
-``returns``, the inner loss and step in ``losses``, the TRPO problem through the adaptation in ``objective`` (on the
-linearised actor of ``linearization``), and the conjugate gradient in ``sb3_meta.common.conjugate_gradient``.
-"""
+"""MAML-TRPO (Finn et al. 2017) on an SB3 ``ActorCriticPolicy``, with pytorch-maml-rl's defaults."""
 
 from __future__ import annotations
 

@@ -1,10 +1,4 @@
-"""
-``MetaObjective``: the TRPO problem of one MAML meta-iteration, differentiated through the inner steps.
-
-``MAML.train`` asks it for the post-adaptation surrogate and its meta-gradient, hands its KL Hessian-vector products to
-the conjugate gradient and evaluates the line search's candidates with it; ``MAML.meta_objective_class`` lets a
-subclass replace it (``benchmarks/maml.py`` keeps an earlier computation that way).
-"""
+"""``MetaObjective``: the TRPO problem of one MAML meta-iteration, differentiated through the inner steps."""
 
 from __future__ import annotations
 

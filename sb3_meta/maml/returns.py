@@ -1,15 +1,4 @@
-"""
-Discounted returns and GAE over MAML's episode batches, as pytorch-maml-rl computes them.
-
-Tensors are ``(n_tasks, n_steps, n_episodes)``, one episode per env, with a mask that is 1 on the steps of an episode
-and 0 after its end. Within an episode, for rewards ``r``, baseline values ``V`` and the mask ``m``::
-
-    R_t     = m_t * (r_t + gamma * R_{t+1})                           # reward-to-go, R_T = 0
-    delta_t = r_t + gamma * m_{t+1} * V_{t+1} - V_t                   # an episode's end is a terminal
-    A_t     = m_t * (delta_t + gamma * gae_lambda * A_{t+1})          # A_T = 0
-
-so both are 0 on masked-out steps, and ``gae_lambda = 1`` gives ``A_t = R_t - V_t`` on the steps of an episode.
-"""
+"""Discounted returns and GAE over MAML's episode batches, as pytorch-maml-rl computes them."""
 
 from __future__ import annotations
 

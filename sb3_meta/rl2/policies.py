@@ -24,10 +24,8 @@ class RL2Policy(RecurrentTrialPolicy):
     (128, tanh) read that. The RL loss trains everything, and PPO clips the gradient of the recurrent part (embedding,
     GRU, latent layer) and of the rest each on its own, as the reference code clips its encoder and its policy.
 
-    ``rnn_type="lstm"`` builds PyTorch's LSTM instead, which trains through a fused oneDNN kernel: an update is about
-    1.7x cheaper than with sb3_meta's ``GRU`` at the reference sizes (``benchmarks/recurrent.py``: 0.26 s per update of
-    9,600 frames with the LSTM, 0.45 s with sb3_meta's GRU, 0.86 s with ``nn.GRU``; 18,500, 14,100 and 8,800
-    frames/s in all, one thread), but it is not the reference architecture.
+    ``rnn_type="lstm"`` builds PyTorch's LSTM instead, which trains through a fused oneDNN kernel and is cheaper per
+    update (``benchmarks/recurrent.py`` measures both), but it is not the reference architecture.
 
     :param observation_space: the trial observation space
     :param action_space: the env's action space

@@ -30,19 +30,12 @@ class RL2(MetaAlgorithmMixin, TrialRecurrentPPO):
     Defaults are the RL² settings of the VariBAD reference code for the point robot: a GRU of 128 units (see
     ``RL2Policy``), 16 envs of 600 steps per update, 2 epochs of 8 minibatches (``batch_size=1200``), clip 0.1, lr 7e-4,
     gamma 0.99, GAE lambda 0.9, entropy coefficient 1e-3, reward normalisation, and the reference's PPO loss (Huber
-    value loss clipped by 0.1 and halved, advantages normalised over the rollout, Adam eps 1e-8). For MuJoCo the
-    reference uses ``n_steps=800`` (ant 200), 4 minibatches, ``gamma=0.97`` and entropy 1e-2 (``zoo_configs/rl2.yml``).
+    value loss clipped by 0.1 and halved, advantages normalised over the rollout, Adam eps 1e-8, GAE cut at every
+    inner episode's time limit). ``RL2.from_preset(env_id)`` gives the reference's settings of any env of the suite.
 
-    The parameters are ``TrialRecurrentPPO``'s, whose defaults are these settings; in short:
-
-    :param policy: ``"MlpRL2Policy"`` or a ``RecurrentTrialPolicy`` class (``policy_kwargs=dict(rnn_type="lstm")``
-        gives a faster LSTM, see ``RL2Policy``)
-    :param env: an env id of the suite (built by ``make_meta_vec_env`` with ``episodes_per_trial``, ``n_envs``,
-        ``seed`` and ``env_kwargs``), a trial env, or a gymnasium meta-env (wrapped in trials); ``None`` when loading
-    :param kwargs: PPO hyper-parameters (``n_steps``, ``batch_size`` in steps, ``n_epochs``, ``gamma``...),
-        ``normalize_reward``, ``value_loss``, ``clip_range_vf``, ``value_loss_scale`` and ``advantage_normalization``
-        (the reference code's PPO loss by default),
-        ``sequence_length`` (truncated backpropagation through time; ``None``: whole trial segments, as the reference)
+    The constructor is ``TrialRecurrentPPO``'s, whose defaults are these settings: the policy (``"MlpRL2Policy"`` or
+    a ``RecurrentTrialPolicy`` class), the env (an env id of the suite, a trial env, or a gymnasium meta-env, wrapped
+    in trials; ``None`` when loading) and the PPO hyper-parameters.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpRL2Policy": MlpRL2Policy}

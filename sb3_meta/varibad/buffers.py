@@ -1,12 +1,6 @@
 """
-Whole trials for VariBAD's VAE: ``TrialBuffer`` keeps them first-in first-out, ``TrialBatch`` pads a sample of them
-into the time-major tensors the encoder and the decoders read. ``EncoderStateRolloutBuffer`` is the rollout buffer of
-the PPO update, which also keeps the encoder's state after each step.
-
-A trial is stored as its trial observations ``[obs, previous action, previous reward, done flag]`` from the first to
-the terminal one, which hold every transition of the trial, and the trial observations that ended its inner episodes,
-where known (``TrialWrapper``'s ``info["inner_terminal_observation"]``): without them the last step of an inner
-episode cannot be decoded, its next observation being already the next episode's first one.
+Whole trials for VariBAD's VAE (``TrialBuffer``, ``TrialBatch``), and the rollout buffer that keeps the encoder's
+state after each step (``EncoderStateRolloutBuffer``).
 """
 
 from __future__ import annotations

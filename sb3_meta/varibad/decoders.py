@@ -1,13 +1,6 @@
 """
-VariBAD's decoders (Zintgraf et al. 2020, section 3): MLPs that reconstruct a trial's rewards (``RewardDecoder``) and
-optionally its transitions (``StateDecoder``) from latent samples, evaluated on every (latent, step) pair the ELBO asks
-for (``sb3_meta.varibad.vae``).
-
-``PairwiseDecoder.pair_loss`` computes the pairs' loss without materialising them: the first decoder layer is linear
-in (latent, step input), so its two halves are computed once per latent and once per step and added by broadcasting,
-and the rest of the network runs forward and backward chunk by chunk, each chunk small enough to stay in cache, with
-the gradients written in closed form (the loss is a sum of squares, so no graph is kept): the autograd function
-``_PairwiseSquaredError``.
+VariBAD's reward and state decoders, evaluated on every (latent, step) pair the ELBO asks for without materialising
+the pairs.
 """
 
 from __future__ import annotations

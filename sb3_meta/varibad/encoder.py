@@ -1,11 +1,4 @@
-"""
-VariBAD's belief encoder (Zintgraf et al. 2020, section 3): the Gaussian posterior over the task latent after every
-step of a trial.
-
-``VariBADPolicy`` steps it along the rollout (its hidden state is the policy's recurrent state) and the ELBO runs it
-over whole stored trials (``BeliefEncoder.posteriors``): both read the same transitions, so both give the same
-posteriors.
-"""
+"""VariBAD's belief encoder: the Gaussian posterior over the task latent after every step of a trial."""
 
 from __future__ import annotations
 

@@ -1,20 +1,4 @@
-"""
-The VariBAD policy's collection step in a third of the operations: ``FusedStep``.
-
-A collection step runs the encoder and the actor-critic on a handful of envs, where each torch operation costs more in
-dispatch than in arithmetic. ``FusedStep`` computes the function of ``VariBADPolicy.forward`` with about 20 operations
-instead of about 60 (``python benchmarks/varibad.py`` measures the effect):
-
-- the encoder's three embeddings as one layer whose weight is block-diagonal (as ``TrialEmbedding`` does for RL²);
-- the GRU step as ``torch.gru_cell``, the posterior heads as one product;
-- both normalisers as one subtraction and one division, both embeddings as one block-diagonal layer;
-- the first layers of actor and critic as one product and their later layers as one batched product (when both MLPs
-  have the same widths, as every preset);
-- the Gaussian's sample and log-probability from the precomputed standard deviation and constant.
-
-The merged weights are detached copies of the weights when the step is made, so a ``FusedStep`` serves only while the
-weights do not change and autograd is off: ``VariBADPolicy.fused_steps()`` makes one for each rollout.
-"""
+"""``FusedStep``: the VariBAD policy's collection step in a fraction of the torch operations."""
 
 from __future__ import annotations
 

@@ -1,15 +1,4 @@
-"""
-VariBAD policies: the VAE's belief encoder is the recurrent part; an MLP reads the observation and the posterior.
-
-The recurrent state is the encoder's GRU hidden state ``(h,)``, ``(1, n_envs, hidden_size)``. At a trial's first
-observation the hidden state is zero and the posterior is the prior; every later trial observation
-``[obs, previous action, previous reward, done]`` is one encoder step on (previous action, obs, previous reward),
-exactly the transitions the ELBO encodes (``sb3_meta.varibad.vae``).
-
-Two shortcuts, with the same results: in a rollout (``fused_steps``) a step runs as a ``FusedStep``, in a third of the
-operations; and trial observations with the encoder's hidden state after each step appended (the samples of
-``EncoderStateRolloutBuffer``) give their posteriors from those states, without running the encoder.
-"""
+"""VariBAD policies: the VAE's belief encoder is the recurrent part; an MLP reads the observation and the posterior."""
 
 from __future__ import annotations
 

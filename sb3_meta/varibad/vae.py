@@ -1,13 +1,6 @@
 """
-The VariBAD belief model (Zintgraf et al. 2020, section 3): ``VariBADVAE``, a recurrent encoder giving a Gaussian
-posterior over a task latent after every step of a trial (``sb3_meta.varibad.encoder``), decoders that reconstruct the
-trial's rewards and optionally its transitions from latent samples (``sb3_meta.varibad.decoders``), and the ELBO over
-every prefix of stored trials (``sb3_meta.varibad.buffers``), with ``sample_elbo_indices`` to subsample it and
-``sequential_kl`` for its KL terms. Everything here is plain torch, independent of PPO.
-
-The ELBO term ``t`` decodes all steps of the trial (past and future) from a sample of the posterior after ``t``
-steps, so a trial of ``T`` steps gives ``(T + 1) x T`` decoder evaluations: 1.35M per update for 15 pointrobot trials
-of 300 steps, which ``PairwiseDecoder.pair_loss`` computes without materialising the pairs.
+The VariBAD belief model (Zintgraf et al. 2020, section 3): ``VariBADVAE`` and the ELBO over every prefix of stored
+trials.
 """
 
 from __future__ import annotations

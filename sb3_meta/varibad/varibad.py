@@ -1,17 +1,6 @@
 """
-``VariBAD`` (Zintgraf et al. 2020): recurrent PPO on trials whose recurrent part is a VAE encoder, trained by the ELBO.
-
-Each iteration collects a rollout (whole trials also go to the VAE's ``TrialBuffer``), runs the PPO update of
-``TrialRecurrentPPO`` with the posterior detached, then ``vae_updates`` VAE updates on ``vae_batch_trials`` trials
-each, with its own Adam optimiser, as the reference code orders them. A model that has never been updated (meta-training
-or a baseline from scratch) first collects ``vae_precollect_frames`` frames with the untrained policy; the adaptation
-of a trained model updates from its first rollout. After a VAE update the running trials are encoded again by the
-new encoder before the next rollout, as the reference code does at every iteration.
-
-Since the encoder changes only in the VAE updates, the PPO update reads the encoder's states recorded at collection
-(``EncoderStateRolloutBuffer``) instead of running the encoder on every minibatch: the same posteriors, as the
-reference code's policy update reads the latents it stored at collection. With ``rl_loss_through_encoder`` the encoder
-runs on the minibatches, whose gradient it needs. The rollout's steps run fused (``VariBADPolicy.fused_steps``).
+``VariBAD`` (Zintgraf et al. 2020): recurrent PPO on trials whose recurrent part is a VAE encoder trained by the
+ELBO.
 """
 
 from __future__ import annotations
