@@ -386,7 +386,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
 
 
 def markdown_table(results: list[dict[str, Any]]) -> str:
-    """The results as the Markdown table of ``docs/results/reproduction.md``, best curve point and gap closed at it included."""
+    """The results as the Markdown table of ``docs/results/reproduction.md``, with the best curve point and its gap."""
     lines = [
         "| algorithm | env | split | frames | hyper-parameters | seed | untrained (per episode) "
         "| trained (per episode) | best curve point | reference | gap closed (final) | gap closed (best point) "
