@@ -325,7 +325,21 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
         "seconds": seconds,
         "eval_trials": n_eval_trials,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch 1 thread",
+        "commit": source_commit(),
     }
+
+
+def source_commit() -> str:
+    """:return: the commit of the sources this benchmark runs from (``git describe``), or ``"unknown"``"""
+    import subprocess
+
+    try:
+        described = subprocess.run(
+            ["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent, capture_output=True, text=True
+        )
+    except OSError:
+        return "unknown"
+    return described.stdout.strip() or "unknown"
 
 
 def _run_and_save(args: tuple[Run, Path, int, int, bool, tuple[int, int, str]]) -> dict[str, Any]:
@@ -390,8 +404,8 @@ def markdown_table(results: list[dict[str, Any]]) -> str:
     lines = [
         "| algorithm | env | split | frames | hyper-parameters | seed | untrained (per episode) "
         "| trained (per episode) | best curve point | reference | gap closed (final) | gap closed (best point) "
-        "| minutes |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| minutes | commit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for result in results:
         run = _run_of(result["run"])
@@ -405,7 +419,8 @@ def markdown_table(results: list[dict[str, Any]]) -> str:
             f"| {run.seed} | {' / '.join(f'{v:.1f}' for v in result['untrained']['returns'])} "
             f"| {' / '.join(f'{v:.1f}' for v in result['trained']['returns'])} "
             f"| {returns[best]:.1f} at {result['curve']['frames'][best] / 1e6:.1f}M | {reference:.1f} "
-            f"| {gap_closed(result):.0%} | {best_gap:.0%} | {result['seconds'] / 60:.0f} |"
+            f"| {gap_closed(result):.0%} | {best_gap:.0%} | {result['seconds'] / 60:.0f} "
+            f"| {result.get('commit', 'unknown')} |"
         )
     return "\n".join(lines)
 

@@ -734,7 +734,7 @@ def write_report(
     (out / "summary.md").write_text(markdown)
     brief = summary_markdown(study["name"], rows, untrained, domain, comparison, improvements, brief=True)
     (out / "overview.md").write_text(
-        brief + "The budgets, what each column counts, the shift correlations: summary.md\n"
+        brief + "\nThe budgets, what each column counts, the shift correlations: summary.md\n"
     )
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high", "iqm", "iqm_low", "iqm_high"]
     columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
