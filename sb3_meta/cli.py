@@ -20,8 +20,8 @@ import numpy as np
 import yaml
 
 from sb3_meta.adaptation import adapt_ood
+from sb3_meta.common.checkpoints import checkpoint_algorithm
 from sb3_meta.common.curves import write_json_atomic
-from sb3_meta.common.meta_algorithm import checkpoint_algorithm
 from sb3_meta.consistency.backends import BACKENDS, run_study
 from sb3_meta.consistency.estimate import estimate_study, estimate_table
 from sb3_meta.consistency.jobs import Condition

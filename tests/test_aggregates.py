@@ -9,7 +9,7 @@ import pytest
 
 from sb3_meta.consistency.aggregates import aggregate, performance_profile, probability_of_improvement, value_matrix
 from sb3_meta.consistency.jobs import Condition
-from sb3_meta.consistency.report import PairValue
+from sb3_meta.consistency.values import PairValue
 
 NAV = "sb3_meta/PointNav-v0"
 PAIRS = [(Condition(NAV, a), Condition(NAV, b)) for a, b in [("left", "right"), ("right", "left"), ("up", "left")]]

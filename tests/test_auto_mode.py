@@ -19,7 +19,7 @@ from sb3_meta.adaptation.auto import (
     running_statistic,
 )
 from sb3_meta.cli import main
-from sb3_meta.common.meta_algorithm import discounted_return_to_go
+from sb3_meta.common.evaluation import discounted_return_to_go
 from sb3_meta.common.presets import load_zoo_hyperparams
 from sb3_meta.consistency.zoo import make_env, make_model
 from sb3_meta.envs import make_meta_vec_env

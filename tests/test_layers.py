@@ -16,17 +16,16 @@ LAYERS = {
     "sb3_meta.version": 0,
     "sb3_meta.envs": 1,
     "sb3_meta.common": 2,
-    "sb3_meta.rl2": 3,
-    "sb3_meta.varibad": 3,
-    "sb3_meta.maml": 3,
-    "sb3_meta.adaptation": 4,
+    "sb3_meta.adaptation": 3,
+    "sb3_meta.rl2": 4,
+    "sb3_meta.varibad": 4,
+    "sb3_meta.maml": 4,
     "sb3_meta.consistency": 5,
     "sb3_meta.cli": 6,
+    "sb3_meta.zoo": 6,
     "sb3_meta.__main__": 6,
     "sb3_meta": 6,
 }
-#: The one allowed upward import (docs/contributing.md): the algorithms' ``adapt_ood`` delegates to adaptation.
-ALLOWED = {("sb3_meta.common.meta_algorithm", "sb3_meta.adaptation")}
 
 
 def module_name(path: Path) -> str:
@@ -66,15 +65,47 @@ def test_no_module_imports_from_a_layer_above_it(module):
     upward = []
     for target in sorted(imported_modules(module, MODULES[module])):
         target_part, target_level = layer(target)
-        if target_level > level and (module, target_part) not in ALLOWED:
+        if target_level > level:
             upward.append(f"{target} (layer {target_part}, {target_level} > {level})")
     assert not upward, f"{module} (layer {part}) imports from above it: {', '.join(upward)}"
 
 
-def test_the_allowed_exception_is_still_needed():
-    # An exception nobody uses any more would let a new upward import in unnoticed.
-    for module, target in ALLOWED:
-        assert any(layer(name)[0] == target for name in imported_modules(module, MODULES[module])), (module, target)
+def import_cycles() -> list[list[str]]:
+    """
+    :return: the cycles of the import graph of the package's modules (function-local imports included; a package's
+        ``__init__`` importing its own modules is no edge back to it), each as the list of its modules
+    """
+    graph = {
+        module: {
+            target
+            for target in imported_modules(module, MODULES[module])
+            if target in MODULES
+            and target != module
+            and not target.startswith(module + ".")
+            and not module.startswith(target + ".")
+        }
+        for module in MODULES
+    }
+    cycles, state = [], {}
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = "open"
+        for target in sorted(graph[module]):
+            if state.get(target) == "open":
+                cycles.append([*path[path.index(target) :], target])
+            elif target not in state:
+                visit(target, [*path, target])
+        state[module] = "done"
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    return cycles
+
+
+def test_no_import_cycles():
+    # A cycle inside a layer is as hard to follow as an upward import, and a function-local import cannot hide one.
+    assert import_cycles() == []
 
 
 def test_every_module_has_a_layer():

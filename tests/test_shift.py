@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from sb3_meta.common.meta_algorithm import record_trials
+from sb3_meta.common.evaluation import record_trials
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.jobs import Condition, job_env
 from sb3_meta.consistency.report import SHIFT_MEASURES, write_report

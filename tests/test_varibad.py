@@ -129,7 +129,7 @@ def test_fused_step_equals_the_modules(policy_kwargs, deterministic, masked):
     model = VariBAD("MlpVariBADPolicy", short_trials(), seed=0, **{**kwargs, "n_steps": 230})
     model.learn(model.n_steps * model.n_envs)  # trained weights and normalisers
     policy = model.policy
-    assert FusedStep.supports(policy) == (policy_kwargs is not FUSED_POLICIES["unfusable"])
+    assert FusedStep.supports(policy.mlp_extractor) == (policy_kwargs is not FUSED_POLICIES["unfusable"])
     if masked:
         policy.set_action_mask(np.array([True, False]))
     buffer = model.rollout_buffer
@@ -152,7 +152,7 @@ def test_rollouts_step_fused_with_the_weights_of_their_start(monkeypatch):
     policy = model.policy
     built, calls = [], []
     monkeypatch.setattr(
-        FusedStep, "__init__", lambda self, policy, init=FusedStep.__init__: built.append(1) or init(self, policy)
+        FusedStep, "__init__", lambda self, *args, init=FusedStep.__init__: built.append(1) or init(self, *args)
     )
     monkeypatch.setattr(
         FusedStep, "__call__", lambda self, *args, call=FusedStep.__call__: calls.append(1) or call(self, *args)

@@ -4,7 +4,8 @@ OOD detector of ``mode="auto"`` (``calibrate``, ``detect``).
 """
 
 from sb3_meta.adaptation.adapt import adapt_ood, adaptation_env, check_adaptation_spaces
-from sb3_meta.adaptation.auto import CalibrateOODCallback, OODCalibration, OODDetection, calibrate, detect
+from sb3_meta.adaptation.adaptable import Adaptable
+from sb3_meta.adaptation.auto import CalibrateOODCallback, OODDetection, calibrate, detect
 from sb3_meta.adaptation.baselines import (
     BASELINE_MODES,
     expert_baseline,
@@ -13,11 +14,11 @@ from sb3_meta.adaptation.baselines import (
     train_baseline,
     untrained_copy,
 )
+from sb3_meta.adaptation.calibration import OODCalibration
 from sb3_meta.adaptation.callbacks import AdaptationCallback, BestModelCallback
 from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import write_json_atomic
-from sb3_meta.common.meta_algorithm import Adaptable
 from sb3_meta.registry import ADAPT_OOD_MODES, ADAPTATION_MODES, AUTO_MODE
 
 __all__ = [

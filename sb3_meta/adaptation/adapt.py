@@ -13,11 +13,11 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.adaptation.adaptable import Adaptable
 from sb3_meta.adaptation.auto import calibration_of, detect
 from sb3_meta.adaptation.callbacks import AdaptationCallback, default_eval_seed
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import LearningCurve
-from sb3_meta.common.meta_algorithm import Adaptable
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
 from sb3_meta.registry import AUTO_MODE
 

@@ -6,14 +6,15 @@ sequential test on the model's OOD statistics, calibrated on held-in tasks, find
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.common.meta_algorithm import Adaptable
+from sb3_meta.adaptation.adaptable import Adaptable
+from sb3_meta.adaptation.calibration import OODCalibration
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
 
 #: The MAD of a normal sample times this is its standard deviation.
@@ -79,56 +80,6 @@ def first_alarm(running: np.ndarray, threshold: float, min_trials: int = 1) -> i
     """
     above = np.flatnonzero(np.asarray(running)[min_trials - 1 :] > threshold)
     return None if above.size == 0 else int(above[0]) + min_trials
-
-
-@dataclass(frozen=True)
-class OODCalibration:
-    """
-    The calibration of the OOD detector on held-in tasks, stored on the model (``set_ood_calibration``) as a dict.
-
-    :param algorithm: the algorithm's class name
-    :param statistic_names: the algorithm's ``ood_statistic_names``
-    :param center: per statistic, the held-in median
-    :param scale: per statistic, the held-in robust scale
-    :param threshold: the sequential test's threshold on ``D``
-    :param false_alarm_rate: the rate it was calibrated for
-    :param min_trials: the first trial after which the test may switch
-    :param max_trials: trials of the in-context phase
-    :param held_in_maxima: per held-in task, the largest ``D`` over the test's trials
-    :param env_id: the env of the held-in tasks
-    :param split: the split they were drawn from
-    :param seed: the seed of the calibration
-    """
-
-    algorithm: str
-    statistic_names: tuple[str, ...]
-    center: tuple[float, ...]
-    scale: tuple[float, ...]
-    threshold: float
-    false_alarm_rate: float
-    min_trials: int
-    max_trials: int
-    held_in_maxima: tuple[float, ...]
-    env_id: str
-    split: str
-    seed: int | None
-
-    def standardize(self, values: np.ndarray) -> np.ndarray:
-        """:return: ``(values - center) / scale`` for ``(n_trials, n_statistics)`` values"""
-        return (np.asarray(values, dtype=np.float64) - np.array(self.center)) / np.array(self.scale)
-
-    def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        for key in ("statistic_names", "center", "scale", "held_in_maxima"):
-            data[key] = list(data[key])
-        return data
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> OODCalibration:
-        fields = dict(data)
-        for key in ("statistic_names", "center", "scale", "held_in_maxima"):
-            fields[key] = tuple(fields[key])
-        return cls(**fields)
 
 
 @dataclass(frozen=True)

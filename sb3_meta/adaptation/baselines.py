@@ -12,8 +12,8 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.adaptation.adapt import adapt_ood
+from sb3_meta.adaptation.adaptable import Adaptable
 from sb3_meta.adaptation.result import AdaptationResult
-from sb3_meta.common.meta_algorithm import Adaptable
 
 #: The adaptation mode that trains each baseline: on the single test task, or meta-learning on the test split.
 BASELINE_MODES = {"expert": "gradient", "scratch": "cmt"}

@@ -14,6 +14,7 @@ import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.env_util import episodes_per_trial_of
+from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env
 
 
 class Evaluation(NamedTuple):
@@ -151,3 +152,106 @@ def record_paths(model: Any, env: VecEnv, seed: int | None = None, deterministic
                 paths.append(np.array(path))
                 path = []
             path.append(observations[0, part].copy())
+
+
+class OODStatistics(NamedTuple):
+    """
+    Per-trial OOD statistics of a model on one task (``ood_statistics``), each oriented so that larger is more
+    surprising for a model meta-trained on another distribution.
+
+    :param values: ``(n_trials, n_statistics)``, in the order of the algorithm's ``ood_statistic_names``
+    :param frames: ``(n_trials,)`` env steps each trial took
+    """
+
+    values: np.ndarray
+    frames: np.ndarray
+
+
+class TrialRecord(NamedTuple):
+    """
+    One trial per env of a trial VecEnv (``record_trials``), as the policy acted in it.
+
+    :param observations: per trial, ``(steps + 1, obs_dim)`` trial observations from the first to the terminal one
+    :param inner_terminals: per trial, ``(n_inner_ends, obs_dim)`` the trial observations that ended its inner episodes
+    :param rewards: per trial, ``(steps,)`` the raw rewards
+    :param values: per trial, ``(steps,)`` the critic's value before each step (in the units of the RL loss's rewards)
+    :param episode_returns: ``(n_trials, episodes_per_trial)`` the return of each inner episode
+    """
+
+    observations: list[np.ndarray]
+    inner_terminals: list[np.ndarray]
+    rewards: list[np.ndarray]
+    values: list[np.ndarray]
+    episode_returns: np.ndarray
+
+
+def discounted_return_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """
+    ``G[t] = sum_k gamma^k rewards[t + k]`` over the rest of one trial (no bootstrap: the trial ends).
+
+    :param rewards: ``(steps,)``
+    :param gamma: the discount factor
+    """
+    returns = np.zeros(len(rewards))
+    running = 0.0
+    for step in range(len(rewards) - 1, -1, -1):
+        running = rewards[step] + gamma * running
+        returns[step] = running
+    return returns
+
+
+def record_trials(model: Any, env: VecEnv, n_trials: int, seed: int | None = None) -> TrialRecord:
+    """
+    Run ``n_trials`` trials on the tasks of ``env`` (one in each of ``n_trials`` new envs like it, stepped together)
+    with the policy's stochastic actions, as it acts when it collects experience, and record them. The weights are
+    not changed. Sampled rather than deterministic actions: on a deterministic env (navigation starts at the origin) the
+    trials of one task would otherwise all be the same trial.
+
+    :param model: an RL² or VariBAD model (a ``RecurrentTrialPolicy`` whose ``forward`` gives the values)
+    :param env: a trial env made by ``make_meta_vec_env``, usually pinned to one task
+    :param n_trials: trials to run
+    :param seed: run on common random numbers (``sb3_meta.common.evaluation.common_random_numbers``): the same trials
+        at every call
+    """
+    if not isinstance(n_trials, int | np.integer) or n_trials < 1:
+        raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
+    policy = model.policy
+    policy.set_training_mode(False)
+    trial_env = make_meta_vec_env(**describe_meta_vec_env(env), n_envs=int(n_trials), seed=seed)
+    low, high = trial_env.action_space.low, trial_env.action_space.high
+    inner_terminals: list[list[np.ndarray]] = [[] for _ in range(n_trials)]
+    rewards: list[list[float]] = [[] for _ in range(n_trials)]
+    values: list[list[float]] = [[] for _ in range(n_trials)]
+    episode_returns: list[list[float]] = [[] for _ in range(n_trials)]
+    with common_random_numbers(trial_env, seed), th.no_grad():
+        obs = trial_env.reset()
+        observations: list[list[np.ndarray]] = [[item] for item in obs]
+        state = policy.initial_state(n_trials)
+        starts = th.ones(n_trials, device=policy.device)
+        running = np.ones(n_trials, dtype=bool)
+        while running.any():
+            actions, value, _, state = policy.forward(
+                th.as_tensor(obs, dtype=th.float32, device=policy.device), state, starts
+            )
+            obs, reward, dones, infos = trial_env.step(np.clip(actions.cpu().numpy(), low, high))
+            for index in np.flatnonzero(running):
+                rewards[index].append(float(reward[index]))
+                values[index].append(float(value[index, 0]))
+                if "inner_terminal_observation" in infos[index]:
+                    inner_terminals[index].append(np.asarray(infos[index]["inner_terminal_observation"]))
+                if dones[index]:
+                    observations[index].append(np.asarray(infos[index]["terminal_observation"]))
+                    episode_returns[index] = list(infos[index]["trial_episode_returns"])
+                    running[index] = False
+                else:
+                    observations[index].append(obs[index])
+            starts = th.as_tensor(dones, dtype=th.float32, device=policy.device)
+    trial_env.close()
+    obs_size = trial_env.observation_space.shape[0]
+    return TrialRecord(
+        [np.array(trial) for trial in observations],
+        [np.array(ends).reshape(len(ends), obs_size) for ends in inner_terminals],
+        [np.array(trial) for trial in rewards],
+        [np.array(trial) for trial in values],
+        np.array(episode_returns),
+    )

@@ -17,7 +17,8 @@ from torch import nn
 from sb3_meta.common.recurrent import RecurrentState
 from sb3_meta.envs.wrappers import TrialObsLayout
 
-_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+#: ``log(2 pi) / 2``, the constant of a Gaussian's log-density per dimension.
+HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class TrialEmbedding(BaseFeaturesExtractor):
@@ -153,7 +154,7 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
             else:
                 noise = th.randn_like(mean)
                 actions = mean + noise * self.log_std.exp()
-            log_prob_per_dim = -0.5 * noise.square() - self.log_std - _HALF_LOG_2PI
+            log_prob_per_dim = -0.5 * noise.square() - self.log_std - HALF_LOG_2PI
             if self.action_mask is not None:
                 log_prob_per_dim = log_prob_per_dim * self.action_mask
             return actions, values, log_prob_per_dim.sum(dim=1), state

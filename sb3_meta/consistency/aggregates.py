@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from sb3_meta.consistency.report import PairValue
+    from sb3_meta.consistency.values import PairValue
 
 #: Bootstrap resamples of the confidence intervals (rliable's recommendation is at least 2,000).
 N_RESAMPLES = 2000

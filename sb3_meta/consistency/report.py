@@ -44,6 +44,7 @@ from sb3_meta.consistency.metrics import (
 )
 from sb3_meta.consistency.paper import budget_comparison, paper_domain, paper_score
 from sb3_meta.consistency.shift import ELBO_TRIALS, Correlation, ELBOShift, elbo_shifts, spearman, task_shift
+from sb3_meta.consistency.values import PairValue
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs.tasks import Arc
 from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
@@ -78,45 +79,6 @@ def paper_row(algorithm: str, mode: str) -> bool:
 
 def setting_of(mode: str) -> str:
     return "multi-task" if mode in MULTI_TASK_MODES else "single-task"
-
-
-@dataclass(frozen=True)
-class PairValue:
-    """The consistency of one algorithm x mode on one train -> test pair for one seed (mean over its test tasks)."""
-
-    algorithm: str
-    mode: str
-    train: Condition
-    test: Condition
-    seed: int
-    score: float
-    rate: float
-    adapted_return: float
-    baseline_return: float
-    init_return: float
-    n_tasks: int
-    never_above_init: bool
-    fast_without_gain: bool
-    meta_learnt_nothing: bool = False
-
-    @property
-    def ood(self) -> bool:
-        """Whether the pair is out of distribution (train and test conditions differ)."""
-        return self.train != self.test
-
-    @property
-    def flagged(self) -> bool:
-        """Whether one of the pair's test tasks is flagged (``FLAGS``)."""
-        return self.never_above_init or self.fast_without_gain
-
-    def averaged(self, metric: str) -> float:
-        """
-        The metric as the means take it: NaN (left out) for the rate of a flagged pair, and for both metrics of a pair
-        whose meta-training learnt nothing.
-        """
-        if self.meta_learnt_nothing or (metric == "rate" and self.flagged):
-            return math.nan
-        return getattr(self, metric)
 
 
 def _nanmean(values: Sequence[float]) -> float:

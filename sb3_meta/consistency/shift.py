@@ -18,7 +18,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist, pdist
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.common.meta_algorithm import record_trials
+from sb3_meta.common.evaluation import record_trials
 from sb3_meta.consistency.jobs import Condition
 from sb3_meta.envs import Arc, DiscreteChoice, Interval, TaskSpace, unwrapped_meta_env
 from sb3_meta.varibad import VariBAD

@@ -19,9 +19,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from sb3_meta.adaptation.mixin import MetaAlgorithmMixin
 from sb3_meta.common.conjugate_gradient import conjugate_gradient
-from sb3_meta.common.evaluation import Evaluation, common_random_numbers, standard_error
-from sb3_meta.common.meta_algorithm import MetaAlgorithmMixin, OODStatistics
+from sb3_meta.common.evaluation import Evaluation, OODStatistics, common_random_numbers, standard_error
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
 from sb3_meta.maml.baseline import LinearFeatureBaseline
 from sb3_meta.maml.losses import TaskSamples, inner_update

@@ -13,11 +13,12 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 from torch.func import functional_call, vmap
 
+from sb3_meta.common.policies import HALF_LOG_2PI
+
 Params = dict[str, th.Tensor]
 #: per ``Linear`` layer of an MLP actor's mean: the names of its weight and bias, and the activation after it
 MlpLayers = list[tuple[str, str, type[nn.Module] | None]]
 
-_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _ACTIVATIONS = {nn.Tanh: th.tanh, nn.ReLU: th.relu}
 
 
@@ -199,7 +200,7 @@ def gaussian_log_prob(
     """
     log_std = log_std.expand_as(mean)
     z = (actions - mean) * th.exp(-log_std)
-    return _masked(-0.5 * z * z - log_std - _HALF_LOG_2PI, action_mask).sum(-1)
+    return _masked(-0.5 * z * z - log_std - HALF_LOG_2PI, action_mask).sum(-1)
 
 
 def gaussian_entropy(log_std: th.Tensor, action_mask: th.Tensor | None = None) -> th.Tensor:
@@ -210,7 +211,7 @@ def gaussian_entropy(log_std: th.Tensor, action_mask: th.Tensor | None = None) -
     :param action_mask: as for ``gaussian_log_prob``
     :return: entropies ``(...)``
     """
-    return _masked(log_std + 0.5 + _HALF_LOG_2PI, action_mask).sum(-1)
+    return _masked(log_std + 0.5 + HALF_LOG_2PI, action_mask).sum(-1)
 
 
 def gaussian_kl(

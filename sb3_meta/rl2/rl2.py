@@ -9,12 +9,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_meta.common.meta_algorithm import (
-    MetaAlgorithmMixin,
-    OODStatistics,
-    discounted_return_to_go,
-    record_trials,
-)
+from sb3_meta.adaptation.mixin import MetaAlgorithmMixin
+from sb3_meta.common.evaluation import OODStatistics, discounted_return_to_go, record_trials
 from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 from sb3_meta.rl2.policies import MlpRL2Policy, RL2Policy
 

@@ -3,17 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import torch as th
-from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.torch_layers import MlpExtractor
 from torch import nn
 
-from sb3_meta.common.policies import _HALF_LOG_2PI
+from sb3_meta.common.policies import HALF_LOG_2PI
 from sb3_meta.common.recurrent import RecurrentState
-
-if TYPE_CHECKING:
-    from sb3_meta.varibad.policies import VariBADPolicy
+from sb3_meta.envs.wrappers import TrialObsLayout
+from sb3_meta.varibad.encoder import BeliefEncoder
 
 #: In-place forms of the usual activations (the step owns its intermediate tensors).
 _IN_PLACE_ACTIVATIONS: dict[type[nn.Module], Callable[[th.Tensor], th.Tensor]] = {nn.Tanh: th.tanh_, nn.ReLU: th.relu_}
@@ -25,13 +23,37 @@ def _linear_layers(network: nn.Sequential) -> list[nn.Linear]:
 
 class FusedStep:
     """
-    One step of a ``VariBADPolicy`` (``forward`` without autograd) from merged copies of its weights.
+    One step of a VariBAD policy (``VariBADPolicy.forward`` without autograd) from merged copies of the weights of the
+    modules it fuses: the encoder's embeddings, GRU and heads, the normalisers, the two embeddings before the MLPs,
+    the MLPs (actor and critic of the same widths, ``FusedStep.supports``) and the heads of a diagonal Gaussian.
 
-    :param policy: the ``VariBADPolicy``; ``FusedStep.supports(policy)`` must hold
+    :param layout: where the parts of a trial observation lie
+    :param encoder: the VAE's belief encoder
+    :param normalizers: the observation's and the posterior's normalisers (``nn.Identity`` where disabled)
+    :param embeddings: the observation's and the posterior's embeddings (a ``Linear`` layer then the activation)
+    :param mlp_extractor: the actor and critic MLPs
+    :param action_net: the layer of the Gaussian's mean
+    :param value_net: the value head
+    :param log_std: the Gaussian's log standard deviation
+    :param action_mask: the meaningful action dimensions of a padded env (``None``: all)
+    :param activation_fn: the activation of the embeddings and MLPs
+    :param tanh_action_mean: squash the mean by ``tanh``
     """
 
-    def __init__(self, policy: VariBADPolicy) -> None:
-        layout, encoder = policy.layout, policy.vae.encoder
+    def __init__(
+        self,
+        layout: TrialObsLayout,
+        encoder: BeliefEncoder,
+        normalizers: tuple[nn.Module, nn.Module],
+        embeddings: tuple[nn.Sequential, nn.Sequential],
+        mlp_extractor: MlpExtractor,
+        action_net: nn.Linear,
+        value_net: nn.Linear,
+        log_std: th.Tensor,
+        action_mask: th.Tensor | None,
+        activation_fn: type[nn.Module],
+        tanh_action_mean: bool = False,
+    ) -> None:
         self.done, self.obs = layout.done, layout.obs
         with th.no_grad():
             # The encoder's embeddings of (action, obs, reward), in the GRU's input order, from [obs, action, reward].
@@ -55,10 +77,7 @@ class FusedStep:
             )
             # Normalisers: (x - mean) / sqrt(var + eps) over [obs, posterior] at once; identity where disabled.
             shifts, scales = [], []
-            for normalizer, size in (
-                (policy.obs_normalizer, layout.obs_dim),
-                (policy.latent_normalizer, len(self.heads[0])),
-            ):
+            for normalizer, size in zip(normalizers, (layout.obs_dim, len(self.heads[0])), strict=True):
                 if isinstance(normalizer, nn.Identity):
                     shifts.append(weight.new_zeros(size))
                     scales.append(weight.new_ones(size))
@@ -66,14 +85,12 @@ class FusedStep:
                     shifts.append(normalizer.mean)
                     scales.append(th.sqrt(normalizer.var + normalizer.epsilon))
             self.normalizer = (th.cat(shifts), th.cat(scales))
-            embeddings = (policy.obs_embedding[0], policy.latent_embedding[0])
+            layers = tuple(embedding[0] for embedding in embeddings)
             self.features = (
-                th.cat([layer.bias for layer in embeddings]),
-                th.block_diag(*(layer.weight for layer in embeddings)).t().contiguous(),
+                th.cat([layer.bias for layer in layers]),
+                th.block_diag(*(layer.weight for layer in layers)).t().contiguous(),
             )
-            actor, critic = (
-                _linear_layers(net) for net in (policy.mlp_extractor.policy_net, policy.mlp_extractor.value_net)
-            )
+            actor, critic = (_linear_layers(net) for net in (mlp_extractor.policy_net, mlp_extractor.value_net))
             self.width = actor[0].out_features
             self.first = (
                 th.cat([actor[0].bias, critic[0].bias]),
@@ -83,24 +100,19 @@ class FusedStep:
                 (th.stack([pi.bias, vf.bias])[:, None], th.stack([pi.weight.t(), vf.weight.t()]).contiguous())
                 for pi, vf in zip(actor[1:], critic[1:], strict=True)
             ]
-            self.action_head = (policy.action_net.bias.clone(), policy.action_net.weight.t().contiguous())
-            self.tanh_action_mean = policy.tanh_action_mean
-            self.value_head = (policy.value_net.bias.clone(), policy.value_net.weight.t().contiguous())
-            mask = th.ones_like(policy.log_std) if policy.action_mask is None else policy.action_mask
-            self.std = policy.log_std.exp()
+            self.action_head = (action_net.bias.clone(), action_net.weight.t().contiguous())
+            self.tanh_action_mean = tanh_action_mean
+            self.value_head = (value_net.bias.clone(), value_net.weight.t().contiguous())
+            mask = th.ones_like(log_std) if action_mask is None else action_mask
+            self.std = log_std.exp()
             # log N(mean + std * noise; mean, std) = -0.5 * sum(mask * noise^2) - sum(mask * (log_std + log(2 pi) / 2))
-            self.log_prob = (-(mask * (policy.log_std + _HALF_LOG_2PI)).sum(), -0.5 * mask)
-        self.activation = _IN_PLACE_ACTIVATIONS.get(policy.activation_fn) or policy.activation_fn()
+            self.log_prob = (-(mask * (log_std + HALF_LOG_2PI)).sum(), -0.5 * mask)
+        self.activation = _IN_PLACE_ACTIVATIONS.get(activation_fn) or activation_fn()
 
     @staticmethod
-    def supports(policy: VariBADPolicy) -> bool:
-        """:return: whether ``policy``'s step can be fused: a Gaussian policy whose actor and critic MLPs have the same
-        widths, at least one layer"""
-        if not isinstance(policy.action_dist, DiagGaussianDistribution) or policy.squash_output:
-            return False
-        actor, critic = (
-            _linear_layers(net) for net in (policy.mlp_extractor.policy_net, policy.mlp_extractor.value_net)
-        )
+    def supports(mlp_extractor: MlpExtractor) -> bool:
+        """:return: whether these MLPs can be fused: actor and critic of the same widths, at least one layer each"""
+        actor, critic = (_linear_layers(net) for net in (mlp_extractor.policy_net, mlp_extractor.value_net))
         widths = [[layer.out_features for layer in layers] for layers in (actor, critic)]
         return bool(widths[0]) and widths[0] == widths[1]
 

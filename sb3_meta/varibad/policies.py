@@ -8,6 +8,7 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.torch_layers import MlpExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
@@ -183,7 +184,26 @@ class VariBADPolicy(RecurrentTrialPolicy):
         same function, about three times faster at collection sizes. For stretches in which the weights do not
         change, such as a rollout (``VariBAD.collect_rollouts``).
         """
-        self._fused_step = FusedStep(self) if FusedStep.supports(self) else None
+        fusable = (
+            isinstance(self.action_dist, DiagGaussianDistribution)
+            and not self.squash_output
+            and FusedStep.supports(self.mlp_extractor)
+        )
+        self._fused_step = None
+        if fusable:
+            self._fused_step = FusedStep(
+                self.layout,
+                self.vae.encoder,
+                (self.obs_normalizer, self.latent_normalizer),
+                (self.obs_embedding, self.latent_embedding),
+                self.mlp_extractor,
+                self.action_net,
+                self.value_net,
+                self.log_std,
+                self.action_mask,
+                self.activation_fn,
+                self.tanh_action_mean,
+            )
         try:
             yield
         finally:
