@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -110,3 +112,11 @@ def test_no_import_cycles():
 
 def test_every_module_has_a_layer():
     assert all(layer(module) for module in MODULES)
+
+
+def test_import_loads_the_algorithms_and_envs_only():
+    # The study application, the simulator, plotting, Ray and rl-zoo load when they are used, not on import.
+    heavy = ["mujoco", "scipy", "matplotlib", "ray", "rl_zoo3", "sb3_meta.consistency.report", "sb3_meta.cli"]
+    code = f"import sys, sb3_meta; print([name for name in {heavy!r} if name in sys.modules])"
+    loaded = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout.strip()
+    assert loaded == "[]"

@@ -4,7 +4,6 @@ gymnasium on import.
 """
 
 from sb3_meta.envs.core import KEEP_TASK, MetaEnv
-from sb3_meta.envs.mujoco import AntDirEnv, HalfCheetahDirEnv, HalfCheetahVelEnv
 from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import (
     DIRECTION_SPLITS,
@@ -32,6 +31,18 @@ from sb3_meta.envs.vec_env import (
 from sb3_meta.envs.wrappers import PadObservationAction, TrialObsLayout, TrialWrapper, trial_observation_space
 
 register_envs()
+
+#: The MuJoCo meta-envs, imported when first named: MuJoCo loads its simulator only for them.
+_MUJOCO_ENVS = ("AntDirEnv", "HalfCheetahDirEnv", "HalfCheetahVelEnv")
+
+
+def __getattr__(name: str) -> type:
+    if name in _MUJOCO_ENVS:
+        from sb3_meta.envs import mujoco
+
+        return getattr(mujoco, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "DIRECTION_SPLITS",

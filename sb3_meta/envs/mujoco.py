@@ -14,10 +14,6 @@ from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 from sb3_meta.envs.core import MetaEnv
 from sb3_meta.envs.tasks import DIRECTION_SPLITS, VELOCITY_SPLITS, Interval, TaskSpace
 
-#: Episode length of the MuJoCo tasks (paper appendix A).
-MAX_EPISODE_STEPS = 200
-
-
 #: MuJoCo warnings known to be harmless here: MuJoCo 4 deprecates the ``settotalmass`` compiler attribute of
 #: gymnasium's v5 XML files, and says so each time a body is built (once per env and per worker); the masses are the
 #: same either way.

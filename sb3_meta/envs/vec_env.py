@@ -6,6 +6,7 @@ envs.
 from __future__ import annotations
 
 import functools
+import importlib
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -17,8 +18,6 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sb3_meta.envs.core import MetaEnv
-from sb3_meta.envs.mujoco import MAX_EPISODE_STEPS as MUJOCO_STEPS
-from sb3_meta.envs.mujoco import AntDirEnv, HalfCheetahDirEnv, HalfCheetahVelEnv
 from sb3_meta.envs.navigation import MAX_EPISODE_STEPS as NAVIGATION_STEPS
 from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import TaskSpace
@@ -38,6 +37,10 @@ class InnerTimeLimit(TimeLimit):
         return self.env.spec
 
 
+#: Steps of an episode of the MuJoCo meta-envs (the paper's appendix A: 200 for MuJoCo, 100 for navigation).
+MUJOCO_EPISODE_STEPS = 200
+
+
 class MetaEnvEntryPoint:
     """
     The gymnasium entry point of a meta-env id: ``TrialWrapper(PadObservationAction(InnerTimeLimit(env)))``, without
@@ -48,15 +51,27 @@ class MetaEnvEntryPoint:
     ``None``, because gymnasium applies that limit outermost: ``gym.make(env_id, max_episode_steps=m)`` adds such a
     limit, on trials when trials are asked for.
 
-    :param env_class: the meta-env class
+    :param env_class: the meta-env class, or its import path ``"module:Class"``, imported when an env is made (MuJoCo
+        loads its simulator only then)
     :param max_episode_steps: length of the meta-env's episodes (the inner episodes of a trial)
     """
 
-    def __init__(self, env_class: type[gym.Env], max_episode_steps: int) -> None:
-        self.env_class = env_class
+    def __init__(self, env_class: type[gym.Env] | str, max_episode_steps: int) -> None:
+        self._env_class = env_class
         self.max_episode_steps = max_episode_steps
-        # gymnasium's make reads the entry point's render modes to add HumanRendering or RenderCollection on request.
-        self.metadata = env_class.metadata
+
+    @functools.cached_property
+    def env_class(self) -> type[gym.Env]:
+        """The meta-env class (imported on first use when given as a path)."""
+        if not isinstance(self._env_class, str):
+            return self._env_class
+        module, name = self._env_class.split(":")
+        return getattr(importlib.import_module(module), name)
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """The env class's metadata: gymnasium's make reads its render modes to add a render wrapper on request."""
+        return self.env_class.metadata
 
     def __call__(
         self, episodes_per_trial: int | None = None, pad_to: str | Sequence[int] | None = None, **env_kwargs: Any
@@ -75,14 +90,15 @@ class MetaEnvEntryPoint:
         return env
 
     def __repr__(self) -> str:
-        return f"MetaEnvEntryPoint({self.env_class.__name__}, max_episode_steps={self.max_episode_steps})"
+        name = self._env_class if isinstance(self._env_class, str) else self._env_class.__name__
+        return f"MetaEnvEntryPoint({name}, max_episode_steps={self.max_episode_steps})"
 
 
 point_nav = MetaEnvEntryPoint(PointNavEnv, NAVIGATION_STEPS)
 sparse_point_nav = MetaEnvEntryPoint(SparsePointNavEnv, NAVIGATION_STEPS)
-half_cheetah_vel = MetaEnvEntryPoint(HalfCheetahVelEnv, MUJOCO_STEPS)
-half_cheetah_dir = MetaEnvEntryPoint(HalfCheetahDirEnv, MUJOCO_STEPS)
-ant_dir = MetaEnvEntryPoint(AntDirEnv, MUJOCO_STEPS)
+half_cheetah_vel = MetaEnvEntryPoint("sb3_meta.envs.mujoco:HalfCheetahVelEnv", MUJOCO_EPISODE_STEPS)
+half_cheetah_dir = MetaEnvEntryPoint("sb3_meta.envs.mujoco:HalfCheetahDirEnv", MUJOCO_EPISODE_STEPS)
+ant_dir = MetaEnvEntryPoint("sb3_meta.envs.mujoco:AntDirEnv", MUJOCO_EPISODE_STEPS)
 
 #: id -> (entry point, episode length) of every meta-env of the suite; the entry points are the
 #: ``MetaEnvEntryPoint`` objects above.
