@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import csv
 from typing import Any
 
 import numpy as np
+import torch as th
+
+from sb3_meta import MAML, RL2, VariBAD
+from sb3_meta.common.presets import ZOO_CONFIG_DIR as ZOO
+from sb3_meta.consistency.jobs import Job, ResultStore
+from sb3_meta.envs import make_meta_vec_env
 
 
 def assert_same(left: Any, right: Any, path: str = "") -> None:
@@ -33,3 +40,102 @@ def without_wall_time(infos: list[dict]) -> list[dict]:
             info["episode"] = {key: value for key, value in info["episode"].items() if key != "t"}
         out.append(info)
     return out
+
+
+NAV = "sb3_meta/PointNav-v0"
+TRIAL_KWARGS = dict(n_steps=200, batch_size=400, n_epochs=1)
+SMALL = {
+    "rl2": (RL2, "MlpRL2Policy", {**TRIAL_KWARGS, "policy_kwargs": dict(net_arch=[32], hidden_size=32)}),
+    "varibad": (
+        VariBAD,
+        "MlpVariBADPolicy",
+        {
+            **TRIAL_KWARGS,
+            "vae_batch_trials": 4,
+            "vae_updates": 1,
+            "vae_precollect_frames": 0,
+            "policy_kwargs": dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16)),
+        },
+    ),
+    "maml": (MAML, "MlpPolicy", {"meta_batch_size": 2, "fast_batch_size": 2}),
+}
+
+
+def nav_env(algorithm: str, n_envs: int = 4, seed: int = 0, **kwargs):
+    trials = {} if algorithm == "maml" else {"episodes_per_trial": 2}
+    return make_meta_vec_env(NAV, n_envs=n_envs, seed=seed, **trials, **kwargs)
+
+
+def small_model(algorithm: str, env=None, seed: int = 0):
+    cls, policy, kwargs = SMALL[algorithm]
+    return cls(policy, env or nav_env(algorithm, split="left"), seed=seed, **kwargs)
+
+
+def tensors(model) -> dict[str, th.Tensor]:
+    """Every parameter of every component, by component and name."""
+    return {
+        f"{component}.{name}": value.detach().clone()
+        for component, state in model.get_parameters().items()
+        if not component.endswith("optimizer")
+        for name, value in state.items()
+    }
+
+
+#: Small VariBAD settings: 50-step rollouts, a small encoder.
+VARIBAD_SMALL = dict(
+    n_steps=50,
+    batch_size=100,
+    vae_batch_trials=4,
+    vae_updates=1,
+    vae_precollect_frames=0,
+    policy_kwargs=dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16)),
+)
+
+#: Small settings of each algorithm as rl-zoo's --hyperparams (values are Python expressions, as rl-zoo reads them).
+TINY = {
+    "rl2": ["n_envs:2", "n_steps:100", "batch_size:200", "policy_kwargs:dict(hidden_size=16)"],
+    "varibad": [
+        "n_envs:2",
+        "n_steps:50",
+        "batch_size:100",
+        "vae_batch_trials:2",
+        "vae_updates:1",
+        "vae_precollect_frames:0",
+        "policy_kwargs:dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16))",
+    ],
+    "maml": ["n_envs:4", "meta_batch_size:2", "fast_batch_size:2"],
+}
+
+
+def small_spec(**changes) -> dict:
+    spec = {
+        "name": "small",
+        "train": {"env": "sb3_meta/PointNav-v0", "splits": ["right", "left"]},
+        "algorithms": {"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
+        "seeds": [0, 1],
+        "budgets": {"meta_train": 1000, "adaptation": 500, "multi_task": "1e3"},
+        "n_evaluations": 4,
+        "zoo_config": str(ZOO),
+    }
+    spec.update(changes)
+    return spec
+
+
+def fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """A deterministic stand-in for training: a curve that depends on the job only; logs each call."""
+    with open(store.root / "calls.log", "a") as log:
+        log.write(job.name + "\n")
+    if job.kind == "meta_train":
+        store.checkpoint(job.name).parent.mkdir(parents=True, exist_ok=True)
+        store.checkpoint(job.name).write_text(job.name)
+        return {"checkpoint": job.name}
+    assert job.kind != "adapt" or store.checkpoint(job.parent).exists(), "adaptation started before its checkpoint"
+    level = int(job.key[:4], 16) / 0xFFFF
+    frames = [job.budget * i / 4 for i in range(5)]
+    return {"curve": {"frames": frames, "returns": [-10.0 + 8.0 * level * min(1.0, i / 2) for i in range(5)]}}
+
+
+def read_csv(path: Any) -> list[dict[str, str]]:
+    """:return: the rows of a CSV file as dicts"""
+    with open(path) as file:
+        return list(csv.DictReader(file))

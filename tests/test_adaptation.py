@@ -13,44 +13,7 @@ from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood
 from sb3_meta.consistency import LearningCurve
 from sb3_meta.envs import NAVIGATION_SPLITS, make_meta_vec_env
-
-NAV = "sb3_meta/PointNav-v0"
-TRIAL_KWARGS = dict(n_steps=200, batch_size=400, n_epochs=1)
-SMALL = {
-    "rl2": (RL2, "MlpRL2Policy", {**TRIAL_KWARGS, "policy_kwargs": dict(net_arch=[32], hidden_size=32)}),
-    "varibad": (
-        VariBAD,
-        "MlpVariBADPolicy",
-        {
-            **TRIAL_KWARGS,
-            "vae_batch_trials": 4,
-            "vae_updates": 1,
-            "vae_precollect_frames": 0,
-            "policy_kwargs": dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16)),
-        },
-    ),
-    "maml": (MAML, "MlpPolicy", {"meta_batch_size": 2, "fast_batch_size": 2}),
-}
-
-
-def nav_env(algorithm: str, n_envs: int = 4, seed: int = 0, **kwargs):
-    trials = {} if algorithm == "maml" else {"episodes_per_trial": 2}
-    return make_meta_vec_env(NAV, n_envs=n_envs, seed=seed, **trials, **kwargs)
-
-
-def small_model(algorithm: str, env=None, seed: int = 0):
-    cls, policy, kwargs = SMALL[algorithm]
-    return cls(policy, env or nav_env(algorithm, split="left"), seed=seed, **kwargs)
-
-
-def tensors(model) -> dict[str, th.Tensor]:
-    """Every parameter of every component, by component and name."""
-    return {
-        f"{component}.{name}": value.detach().clone()
-        for component, state in model.get_parameters().items()
-        if not component.endswith("optimizer")
-        for name, value in state.items()
-    }
+from tests.helpers import NAV, SMALL, nav_env, small_model, tensors
 
 
 @pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])

@@ -24,8 +24,7 @@ from sb3_meta.common.presets import load_zoo_hyperparams
 from sb3_meta.consistency.zoo import make_env, make_model
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import ADAPT_OOD_MODES, ADAPTATION_MODES, AUTO_MODE
-from tests.test_adaptation import NAV, SMALL, nav_env, small_model, tensors
-from tests.test_study import ZOO
+from tests.helpers import NAV, SMALL, ZOO, nav_env, small_model, tensors
 
 ALGORITHMS = ["rl2", "varibad", "maml"]
 

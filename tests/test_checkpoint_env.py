@@ -7,7 +7,7 @@ import pytest
 
 from sb3_meta.adaptation import adaptation_env
 from sb3_meta.envs import make_meta_vec_env, pinned_task
-from tests.test_adaptation import SMALL
+from tests.helpers import SMALL
 
 NAV = "sb3_meta/PointNav-v0"
 

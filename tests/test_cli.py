@@ -14,8 +14,7 @@ from sb3_meta.common.presets import ZOO_CONFIG_DIR
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.study import StudySpec
 from sb3_meta.zoo import SCRIPTS, with_default_config
-from tests.test_rl_zoo import NAV, TINY
-from tests.test_study import ZOO, fake_job, small_spec
+from tests.helpers import NAV, TINY, ZOO, fake_job, small_spec
 
 #: rl-zoo's train arguments of a MAML run on NAV from its zoo file, of one meta-iteration on 4 envs.
 TRAIN_MAML = ["--algo", "maml", "--env", NAV, "-conf", str(ZOO / "maml.yml"), "-params", *TINY["maml"], "-n", "800"]

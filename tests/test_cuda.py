@@ -17,7 +17,7 @@ from sb3_meta.maml import MAML
 from sb3_meta.rl2 import RL2
 from sb3_meta.varibad import VariBAD
 from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
-from tests.test_varibad import SMALL as VARIBAD_SMALL
+from tests.helpers import VARIBAD_SMALL
 
 NAV = "sb3_meta/PointNav-v0"
 DEVICES = [

@@ -10,7 +10,7 @@ import torch as th
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import AdaptationCallback, adapt_ood
 from sb3_meta.envs import make_meta_vec_env
-from tests.test_varibad import SMALL as VARIBAD_SMALL
+from tests.helpers import VARIBAD_SMALL
 
 NAV = "sb3_meta/PointNav-v0"
 

@@ -6,7 +6,7 @@ import pytest
 
 from sb3_meta.consistency.estimate import Speed, calibrate, estimate_study, estimate_table, update_frames
 from sb3_meta.consistency.study import StudySpec
-from tests.test_study import small_spec
+from tests.helpers import small_spec
 
 NAV = "sb3_meta/PointNav-v0"
 

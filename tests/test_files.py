@@ -8,8 +8,7 @@ from sb3_meta import RL2
 from sb3_meta.common.files import read_json, read_yaml
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.study import ResultStore, StudySpec
-from tests.test_adaptation import small_model
-from tests.test_study import fake_job, small_spec
+from tests.helpers import fake_job, small_model, small_spec
 
 
 def test_malformed_yaml_names_file_line_and_column(tmp_path):

@@ -10,8 +10,7 @@ from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.paper import PAPER_SCORES, budget_comparison, paper_domain, paper_score
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import StudySpec
-from tests.test_report import read_csv
-from tests.test_study import fake_job, small_spec
+from tests.helpers import fake_job, read_csv, small_spec
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 

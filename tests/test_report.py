@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import math
 
 import numpy as np
@@ -14,7 +13,7 @@ from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.metrics import LearningCurve, consistency_rate, consistency_score
 from sb3_meta.consistency.report import method_name, write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
-from tests.test_study import fake_job, small_spec
+from tests.helpers import fake_job, read_csv, small_spec
 
 
 def flat_left_expert(job: Job, store: ResultStore, progress_bar: bool) -> dict:
@@ -33,11 +32,6 @@ def study(tmp_path_factory):
     )
     run_study(spec, root, backend=LocalBackend(1), job_fn=flat_left_expert, progress_bar=False)
     return root, spec, write_report(root)
-
-
-def read_csv(path):
-    with open(path) as file:
-        return list(csv.DictReader(file))
 
 
 def test_report_files(study):

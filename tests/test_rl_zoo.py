@@ -22,25 +22,12 @@ from sb3_meta.cli import main
 from sb3_meta.common.presets import load_zoo_hyperparams
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.registry import ALGORITHMS, ENVS
+from tests.helpers import TINY
 
 REPO = Path(__file__).resolve().parents[1]
 NAV = "sb3_meta/PointNav-v0"
 #: rl-zoo's folder name of NAV.
 NAV_NAME = "sb3_meta-PointNav-v0"
-#: Small settings of each algorithm as rl-zoo's --hyperparams (values are Python expressions, as rl-zoo reads them).
-TINY = {
-    "rl2": ["n_envs:2", "n_steps:100", "batch_size:200", "policy_kwargs:dict(hidden_size=16)"],
-    "varibad": [
-        "n_envs:2",
-        "n_steps:50",
-        "batch_size:100",
-        "vae_batch_trials:2",
-        "vae_updates:1",
-        "vae_precollect_frames:0",
-        "policy_kwargs:dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16))",
-    ],
-    "maml": ["n_envs:4", "meta_batch_size:2", "fast_batch_size:2"],
-}
 #: What rl-zoo writes in a run's ENV folder.
 RUN_FILES = ("config.yml", "args.yml", "command.txt")
 #: Frames of each tiny training: two updates of RL² and VariBAD, one meta-iteration of MAML (2 x 2 episodes, before

@@ -14,7 +14,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.envs import make_meta_vec_env
-from tests.test_varibad import SMALL
+from tests.helpers import VARIBAD_SMALL as SMALL
 
 NAV = "sb3_meta/PointNav-v0"
 

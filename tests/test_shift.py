@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 
@@ -34,7 +33,7 @@ from sb3_meta.envs import (
     make_meta_vec_env,
 )
 from sb3_meta.varibad import VariBAD
-from tests.test_study import fake_job, small_spec
+from tests.helpers import fake_job, read_csv, small_spec
 
 NAV, VEL, DIR = "sb3_meta/PointNav-v0", "sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0"
 #: The accuracy of the discretised W1 between two quarters (``ARC_QUANTILES`` goals each): (L_P + L_Q) / (4 n).
@@ -165,11 +164,6 @@ def test_learned_shift_grows_with_the_task_space_shift():
     shifts = elbo_shifts(model, trials_env("right"), [trials_env(split) for split in splits], n_trials=8, seed=100)
     ratios = dict(zip(splits, (shift.elbo_ratio for shift in shifts), strict=True))
     assert ratios["right"] == 1.0 and ratios["left"] > ratios["up"] > 1.2 and ratios["left"] > 2.0
-
-
-def read_csv(path):
-    with open(path) as file:
-        return list(csv.DictReader(file))
 
 
 @pytest.mark.slow

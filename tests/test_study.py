@@ -29,37 +29,9 @@ from sb3_meta.envs import (
     unwrapped_meta_env,
 )
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS, ENVS
+from tests.helpers import ZOO, fake_job, small_spec
 
 REPO = Path(__file__).resolve().parents[1]
-ZOO = REPO / "zoo_configs"
-
-
-def small_spec(**changes) -> dict:
-    spec = {
-        "name": "small",
-        "train": {"env": "sb3_meta/PointNav-v0", "splits": ["right", "left"]},
-        "algorithms": {"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
-        "seeds": [0, 1],
-        "budgets": {"meta_train": 1000, "adaptation": 500, "multi_task": "1e3"},
-        "n_evaluations": 4,
-        "zoo_config": str(ZOO),
-    }
-    spec.update(changes)
-    return spec
-
-
-def fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
-    """A deterministic stand-in for training: a curve that depends on the job only; logs each call."""
-    with open(store.root / "calls.log", "a") as log:
-        log.write(job.name + "\n")
-    if job.kind == "meta_train":
-        store.checkpoint(job.name).parent.mkdir(parents=True, exist_ok=True)
-        store.checkpoint(job.name).write_text(job.name)
-        return {"checkpoint": job.name}
-    assert job.kind != "adapt" or store.checkpoint(job.parent).exists(), "adaptation started before its checkpoint"
-    level = int(job.key[:4], 16) / 0xFFFF
-    frames = [job.budget * i / 4 for i in range(5)]
-    return {"curve": {"frames": frames, "returns": [-10.0 + 8.0 * level * min(1.0, i / 2) for i in range(5)]}}
 
 
 def slow_fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:

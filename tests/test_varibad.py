@@ -3,7 +3,6 @@
 import contextlib
 import copy
 import functools
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,16 +16,7 @@ from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer
 from sb3_meta.varibad.fused_step import FusedStep
 from sb3_meta.varibad.vae import VariBADVAE
 from sb3_meta.varibad.varibad import VariBAD
-
-ZOO_DIR = Path(__file__).parents[1] / "zoo_configs"
-SMALL = dict(
-    n_steps=50,
-    batch_size=100,
-    vae_batch_trials=4,
-    vae_updates=1,
-    vae_precollect_frames=0,
-    policy_kwargs=dict(net_arch=[32], vae_kwargs=dict(encoder_hidden_size=16)),
-)
+from tests.helpers import VARIBAD_SMALL as SMALL
 
 
 def short_trials(n_envs=4, seed=0, **kwargs):
