@@ -1,0 +1,85 @@
+"""Every benchmark script still runs: each at a tiny budget, in a subprocess, as a user would call it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+#: Per script, the arguments of a run that takes seconds (its numbers mean nothing); ``{out}`` is a scratch folder.
+TINY_RUNS = {
+    "envs.py": ["--seconds", "0.1"],
+    "elbo.py": ["--repeats", "1", "--threads", "1"],
+    "maml.py": ["--rounds", "1"],
+    "recurrent.py": ["--rounds", "1", "--rows", "RL2 (GRU)"],
+    "varibad.py": ["--rounds", "1"],
+    "reproduce.py": [
+        "--runs",
+        "rl2:PointNav-v0:left",
+        "--frames",
+        "2000",
+        "--eval-trials",
+        "2",
+        "--curve-points",
+        "2",
+        "--out",
+        "{out}",
+    ],
+    "auto_mode.py": [
+        "--algorithms",
+        "rl2",
+        "--meta-train",
+        "2000",
+        "--budget",
+        "1200",
+        "--evaluations",
+        "1",
+        "--eval-trials",
+        "2",
+        "--calibration-tasks",
+        "2",
+        "--max-trials",
+        "1",
+        "--alpha",
+        "0.4",
+        "--detect-tasks",
+        "1",
+    ],
+    "exploration.py": [
+        "--out",
+        "{out}",
+        "--algorithms",
+        "rl2",
+        "--meta-frames",
+        "rl2=2000",
+        "--adapt-frames",
+        "1200",
+        "--tasks",
+        "1",
+        "--evaluations",
+        "1",
+        "--eval-trials",
+        "2",
+        "--warmup-frames",
+        "600",
+    ],
+}
+
+
+def test_every_script_has_a_tiny_run():
+    assert sorted(TINY_RUNS) == sorted(path.name for path in BENCHMARKS.glob("*.py"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", sorted(TINY_RUNS))
+def test_benchmark_runs(script, tmp_path):
+    arguments = [argument.format(out=tmp_path) for argument in TINY_RUNS[script]]
+    done = subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *arguments], capture_output=True, text=True, timeout=1800
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "|" in done.stdout or "---" in done.stdout, done.stdout[-2000:]  # it printed its table
