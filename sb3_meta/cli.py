@@ -29,7 +29,7 @@ from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.spec import SETTINGS, StudySpec
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
-from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE
+from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE, GRADIENT_MODES
 
 #: What a wrong input raises besides a bad argument (``UsageError``): rl-zoo's checks (``ValueError`` and asserts), the
 #: algorithms (``TypeError`` for an unknown hyper-parameter) and the Python expressions rl-zoo evaluates in
@@ -70,7 +70,7 @@ def _algorithm_of(path: Path) -> str:
 
 def _logs_env(args: argparse.Namespace, env_id: str, hyperparams: dict[str, Any], task: Any) -> Any:
     """The test env of a model without a recorded env, from its rl-zoo run's config (trials and padding)."""
-    if task is None and args.mode in ("gradient", AUTO_MODE):
+    if task is None and args.mode in (*GRADIENT_MODES, AUTO_MODE):
         # Gradient (and auto) adaptation needs one task: draw it from the test split, as a study does.
         space = Condition(env_id, args.split).task_space()
         task = [float(x) for x in space.sample(np.random.default_rng(args.seed))]
@@ -102,6 +102,7 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
         "n_eval_trials": args.eval_trials,
         "progress_bar": args.progress,
         "seed": args.seed,
+        "switch_to": args.switch_to,
     }
     if model.meta_env is not None and args.n_envs is None and args.pad_to is None:
         result = adapt_ood(model, None, args.mode, args.budget, split=args.split, task=task, env_id=args.env, **options)
@@ -207,6 +208,9 @@ def make_parser() -> argparse.ArgumentParser:
         help="auto calibrates on the meta-training split if the model has no calibration (sb3-meta calibrate)",
     )
     command.add_argument("--budget", required=True, type=_number, help="adaptation frames, e.g. 2e6")
+    command.add_argument(
+        "--switch-to", choices=GRADIENT_MODES, default="gradient", help="the mode --mode auto switches to"
+    )
     command.add_argument(
         "--task",
         default=None,

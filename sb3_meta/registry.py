@@ -8,18 +8,24 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-#: The adaptation modes, in the paper's order (paper section 3).
-ADAPTATION_MODES = ("in_context", "gradient", "cmt")
+#: The adaptation modes: the paper's (section 3), in its order, and ``gradient_reset``, gradient adaptation with the
+#: policy's action layer re-initialised first (``ExplorationReset(action_net=True)``), which escapes actions that
+#: meta-training saturated beyond their bounds.
+ADAPTATION_MODES = ("in_context", "gradient", "gradient_reset", "cmt")
 #: Modes of the single-task setting, compared with the expert baseline on single test tasks.
-SINGLE_TASK_MODES = ("in_context", "gradient")
+SINGLE_TASK_MODES = ("in_context", "gradient", "gradient_reset")
+#: The paper's modes, those of a study that names none.
+PAPER_MODES = ("in_context", "gradient", "cmt")
+#: Single-task modes that train on the test task by gradient, as ``gradient`` does.
+GRADIENT_MODES = ("gradient", "gradient_reset")
 #: Modes of the multi-task setting, compared with meta-learning from scratch on the test split.
 MULTI_TASK_MODES = ("cmt",)
 #: The paper's names of the modes: an algorithm's row is ``NAME-MODE`` (``RL²-GA``) unless its entry names it.
-MODE_NAMES = {"in_context": "default", "gradient": "GA", "cmt": "CMT"}
-#: The mode that adapts in context and switches to gradient adaptation when it detects an out-of-distribution task
-#: (``sb3_meta.adaptation.auto``; paper section 6). Every algorithm with both single-task modes has it. It is no study
-#: mode (not in ``ADAPTATION_MODES``): a study's jobs, baselines and report know the single- and multi-task modes only,
-#: and its meta-training jobs make no OOD calibration.
+MODE_NAMES = {"in_context": "default", "gradient": "GA", "gradient_reset": "GA+reset", "cmt": "CMT"}
+#: The mode that adapts in context and switches to gradient adaptation (or to ``gradient_reset``) when it detects an
+#: out-of-distribution task (``sb3_meta.adaptation.auto``; paper section 6). Every algorithm with the paper's two
+#: single-task modes has it. It is no study mode (not in ``ADAPTATION_MODES``): a study's jobs, baselines and report
+#: know the single- and multi-task modes only, and its meta-training jobs make no OOD calibration.
 AUTO_MODE = "auto"
 #: Every mode ``adapt_ood`` and ``sb3-meta adapt --mode`` accept.
 ADAPT_OOD_MODES = (*ADAPTATION_MODES, AUTO_MODE)
@@ -77,7 +83,7 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
         "sb3_meta.maml:MAML",
         "MAML",
         "maml.yml",
-        method_names={"gradient": "MAML", "in_context": "MAML-frozen"},
+        method_names={"gradient": "MAML", "gradient_reset": "MAML+reset", "in_context": "MAML-frozen"},
         non_paper_modes=frozenset({"in_context"}),
     ),
 }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood
+from sb3_meta.adaptation.diagnostics import action_saturation
 from sb3_meta.consistency import LearningCurve
 from sb3_meta.envs import NAVIGATION_SPLITS, make_meta_vec_env
 from tests.helpers import NAV, SMALL, nav_env, small_model, tensors
@@ -226,3 +228,48 @@ def test_baselines_start_from_an_untrained_copy(algorithm):
     assert init_return(expert) == expert.curve.returns[0]
     for name, value in tensors(model).items():  # the adapted model itself is left as it was
         th.testing.assert_close(value, trained[name], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
+def test_gradient_reset_trains_from_a_reinitialised_action_layer(algorithm):
+    # GA+reset is gradient adaptation whose policy's action layer is initialised again first: its frame-0 evaluation
+    # already sees the new layer, and the rest of the weights start from the meta-trained ones.
+    runs, weights = {}, {}
+    for mode in ("gradient", "gradient_reset"):
+        model = small_model(algorithm)
+        runs[mode] = model.adapt_ood(nav_env(algorithm, task=[0.0, -1.0]), mode, 800, n_eval_trials=2, seed=0)
+        weights[mode] = tensors(model)
+    reset = runs["gradient_reset"]
+    assert reset.mode == "gradient_reset" and reset.task == [0.0, -1.0]
+    # The runs are seeded alike: what differs is the reset (and what training did from it).
+    action_layer = [name for name in weights["gradient"] if "action_net" in name]
+    assert action_layer and any(
+        not th.equal(weights["gradient"][n], weights["gradient_reset"][n]) for n in action_layer
+    )
+    if algorithm != "maml":  # MAML (zero biases) has a zero mean at the origin with either layer: it never moves
+        assert reset.curve.returns[0] != runs["gradient"].curve.returns[0]
+    # Both record the saturation of the actions at every evaluation.
+    for result in runs.values():
+        saturation = result.info["action_saturation"]
+        assert saturation["frames"] == list(result.curve.frames)
+        assert all(0 <= value <= 1 for value in saturation["clipped_fraction"])
+        assert all(value <= 1 for value in saturation["mean_margin"])
+
+
+def test_action_saturation_of_a_mean_beyond_the_bound():
+    # A MAML policy whose mean is 2 for an action bound of 1, standard deviation 0.6: the env clips every sample above
+    # 1, P(2 + 0.6 z > 1) = Phi(1 / 0.6), and the mean lies one half-width beyond the bound.
+    model = small_model("maml")
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.fill_(2.0)
+        model.policy.log_std.fill_(np.log(0.6))
+    measured = action_saturation(model, nav_env("maml", task=[1.0, 0.0]), n_trials=2, seed=0)
+    assert measured.clipped_fraction == pytest.approx(0.5 * (1 + math.erf(1 / 0.6 / math.sqrt(2))), rel=1e-5)
+    assert measured.mean_margin == pytest.approx(-1.0, rel=1e-6)
+
+
+def test_unknown_switch_target_is_named():
+    model = small_model("rl2")
+    with pytest.raises(ValueError, match="Unknown switch_to 'cmt'; accepted: gradient, gradient_reset"):
+        model.adapt_ood(nav_env("rl2", task=[1.0, 0.0]), "auto", 1000, switch_to="cmt")

@@ -247,3 +247,14 @@ def test_trained_rl2_does_not_switch_held_in_and_switches_out_of_distribution():
             detection = detect(model, env, seed=2000 + index)
             assert detection.switched == switches, (split, index, detection.running, detection.threshold)
             assert not switches or detection.switch_trial <= 2
+
+
+def test_auto_can_switch_to_gradient_adaptation_with_the_reset():
+    model = small_model("rl2")
+    model.calibrate_ood(n_tasks=2, max_trials=2, min_trials=1, false_alarm_rate=0.4, seed=0)
+    with_threshold(model, -np.inf)
+    env = nav_env("rl2", task=[0.0, -1.0])
+    result = model.adapt_ood(env, AUTO_MODE, 1600, n_eval_trials=2, seed=0, switch_to="gradient_reset")
+    assert result.info["auto"]["switched"] and result.info["auto"]["switch_to"] == "gradient_reset"
+    # The saturation of the gradient phase, on the curve's frames from the switch on.
+    assert result.info["action_saturation"]["frames"] == list(result.curve.frames[1:])

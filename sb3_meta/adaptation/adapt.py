@@ -16,10 +16,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.adaptation.adaptable import Adaptable
 from sb3_meta.adaptation.auto import calibration_of, detect
 from sb3_meta.adaptation.callbacks import AdaptationCallback, default_eval_seed
+from sb3_meta.adaptation.exploration import ExplorationReset
 from sb3_meta.adaptation.result import AdaptationResult
 from sb3_meta.common.curves import LearningCurve
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
-from sb3_meta.registry import AUTO_MODE
+from sb3_meta.registry import AUTO_MODE, GRADIENT_MODES
 
 #: Evaluations over the budget when ``eval_freq`` is not given.
 DEFAULT_EVALUATIONS = 20
@@ -63,7 +64,7 @@ def adaptation_env(
     (``model.meta_env``: env id, split, trials, padding), with as many envs as the model trains on.
 
     :param model: a meta-trained model
-    :param mode: the adaptation mode: ``"gradient"`` and ``"auto"`` pin the env to one task
+    :param mode: the adaptation mode: ``"gradient"``, ``"gradient_reset"`` and ``"auto"`` pin the env to one task
     :param split: the test split (``None``: the meta-training split)
     :param task: the test task of ``"gradient"`` and ``"auto"`` (``None``: one drawn from ``split`` with ``seed``);
         with another mode, pins the env to it
@@ -80,7 +81,7 @@ def adaptation_env(
     split = split or record["split"]
     options: dict[str, Any] = {"episodes_per_trial": record["episodes_per_trial"], "pad_to": record["pad_to"]}
     env = make_meta_vec_env(env_id, split=split, n_envs=model.n_envs, seed=seed, **options)
-    if mode in ("gradient", AUTO_MODE) and task is None:
+    if mode in (*GRADIENT_MODES, AUTO_MODE) and task is None:
         # One task of the split, the same for a given seed, as a study draws its test tasks.
         task = env.get_attr("task_space", indices=[0])[0].sample(np.random.default_rng(seed))
     if task is not None:
@@ -102,6 +103,7 @@ def adapt_ood(
     split: str | None = None,
     task: Any = None,
     env_id: str | None = None,
+    switch_to: str = "gradient",
 ) -> AdaptationResult:
     """
     Adapt ``model`` on ``env`` and return the learning curve.
@@ -115,8 +117,9 @@ def adapt_ood(
     :param env: the test env, with the model's spaces: pinned to one test task (``make_meta_vec_env(..., task=...)``)
         for ``"gradient"`` and ``"auto"``, drawing from the test split for ``"cmt"``, either for ``"in_context"``;
         ``None``: built by ``adaptation_env`` from ``split``, ``task`` and ``env_id``
-    :param mode: ``"in_context"``, ``"gradient"``, ``"cmt"`` or ``"auto"`` (calibrated by ``model.calibrate_ood()``;
-        a model without a calibration is calibrated first on held-in tasks of its meta-training split)
+    :param mode: ``"in_context"``, ``"gradient"``, ``"gradient_reset"`` (gradient adaptation with the policy's action
+        layer re-initialised first), ``"cmt"`` or ``"auto"`` (calibrated by ``model.calibrate_ood()``; a model without
+        a calibration is calibrated first on held-in tasks of its meta-training split)
     :param total_timesteps: the adaptation budget in frames (for ``"auto"``, the in-context trials included)
     :param eval_freq: frames between evaluations (``None``: ``DEFAULT_EVALUATIONS`` over the budget)
     :param n_eval_trials: trials (episodes for MAML) per evaluation
@@ -127,6 +130,7 @@ def adapt_ood(
     :param split: without ``env``: the test split (``None``: the meta-training split)
     :param task: without ``env``: the test task (``None``: for ``"gradient"`` one drawn from ``split`` with ``seed``)
     :param env_id: without ``env``: the test env id (``None``: the meta-training env's)
+    :param switch_to: the mode ``"auto"`` switches to: ``"gradient"`` or ``"gradient_reset"``
     :param seed: seed of the adaptation: the model's random generators and the evaluation seed (``seed +
         EVAL_SEED_OFFSET``, ``sb3_meta.adaptation.callbacks``), from which every evaluation of the curve draws the
         same tasks, start states and noise (common random numbers; ``None``: an evaluation seed drawn once)
@@ -149,10 +153,12 @@ def adapt_ood(
         raise TypeError(f"adapt_ood needs a VecEnv (sb3_meta.envs.make_meta_vec_env), got {type(env).__name__}")
     check_adaptation_spaces(model, env)
     task = pinned_task(env)
-    if mode in ("gradient", AUTO_MODE) and task is None:
+    if switch_to not in GRADIENT_MODES:
+        raise ValueError(f"Unknown switch_to {switch_to!r}; accepted: {', '.join(GRADIENT_MODES)}")
+    if mode in (*GRADIENT_MODES, AUTO_MODE) and task is None:
         what = (
             "Gradient adaptation trains"
-            if mode == "gradient"
+            if mode in GRADIENT_MODES
             else "mode='auto' switches to gradient adaptation, which trains"
         )
         raise ValueError(
@@ -177,30 +183,95 @@ def adapt_ood(
 
     if mode == AUTO_MODE:
         result = _adapt_auto(
-            model, env, total_timesteps, eval_freq, n_eval_trials, callback, progress_bar, eval_env, seed, eval_seed
+            model,
+            env,
+            total_timesteps,
+            eval_freq,
+            n_eval_trials,
+            callback,
+            progress_bar,
+            eval_env,
+            seed,
+            eval_seed,
+            switch_to,
         )
         result.info["auto"]["calibrated_now"] = calibrated_now
         return result
     started = time.perf_counter()
-    if mode != "in_context":
-        model.prepare_adaptation(env, mode)
-    if seed is not None:
-        model.set_random_seed(seed)
     if mode == "in_context":
+        if seed is not None:
+            model.set_random_seed(seed)
         value, per_episode, stderr = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
         curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
         episode_returns = [[float(item) for item in per_episode]] * 2
-        frames_used = 0
-    else:
-        adapter = AdaptationCallback(eval_env, eval_freq, n_eval_trials, meta_test=mode == "cmt", eval_seed=eval_seed)
-        callbacks = [adapter, *(callback if isinstance(callback, list) else [callback] if callback else [])]
-        model.adaptation_learn(total_timesteps, callbacks, progress_bar, mode)
-        curve = adapter.curve
-        episode_returns = adapter.episode_returns
-        frames_used = int(adapter.frames[-1])
-    return _result(
-        model, env, mode, total_timesteps, curve, episode_returns, seed, started, frames_used, eval_freq, eval_seed
+        return _result(
+            model, env, mode, total_timesteps, curve, episode_returns, seed, started, 0, eval_freq, eval_seed
+        )
+    adapter = _train(
+        model, env, mode, total_timesteps, eval_env, eval_freq, n_eval_trials, callback, progress_bar, seed, eval_seed
     )
+    return _result(
+        model,
+        env,
+        mode,
+        total_timesteps,
+        adapter.curve,
+        adapter.episode_returns,
+        seed,
+        started,
+        int(adapter.frames[-1]),
+        eval_freq,
+        eval_seed,
+        **_saturation_info(adapter),
+    )
+
+
+def _train(
+    model: Adaptable,
+    env: VecEnv,
+    mode: str,
+    total_timesteps: int,
+    eval_env: VecEnv,
+    eval_freq: int,
+    n_eval_trials: int,
+    callback: BaseCallback | list[BaseCallback] | None,
+    progress_bar: bool,
+    seed: int | None,
+    eval_seed: int,
+) -> AdaptationCallback:
+    """
+    Train ``model`` for an adaptation in a training mode (``GRADIENT_MODES`` or ``"cmt"``) and record its curve.
+
+    :return: the adapter callback, with the curve and, for the gradient modes, the actions' saturation
+    """
+    # gradient_reset is gradient adaptation from a re-initialised action layer.
+    base = "gradient" if mode in GRADIENT_MODES else mode
+    model.prepare_adaptation(env, base)
+    if seed is not None:
+        model.set_random_seed(seed)
+    adapter = AdaptationCallback(
+        eval_env, eval_freq, n_eval_trials, meta_test=mode == "cmt", eval_seed=eval_seed, saturation=base == "gradient"
+    )
+    resets = [ExplorationReset(log_std=None, action_net=True)] if mode == "gradient_reset" else []
+    given = callback if isinstance(callback, list) else [callback] if callback else []
+    # The reset runs first, so that the adapter's frame-0 evaluation sees the re-initialised layer.
+    model.adaptation_learn(total_timesteps, [*resets, adapter, *given], progress_bar, base)
+    return adapter
+
+
+def _saturation_info(adapter: AdaptationCallback, start_frame: float = 0.0) -> dict[str, Any]:
+    """
+    :param start_frame: the curve's frame at which the adapter's training started (auto mode's switch)
+    :return: the ``info`` of a result with the adapter's measures of the actions' saturation, if any
+    """
+    if not adapter.saturation:
+        return {}
+    records = {
+        "frames": [start_frame + frame for frame in adapter.frames[: len(adapter.saturation)]],
+        "clipped_fraction": [item.clipped_fraction for item in adapter.saturation],
+        "mean_margin": [item.mean_margin for item in adapter.saturation],
+    }
+    return {"info": {"action_saturation": records}}
 
 
 def _calibrate_if_needed(model: Adaptable, seed: int | None) -> bool:
@@ -273,11 +344,13 @@ def _adapt_auto(
     eval_env: VecEnv,
     seed: int | None,
     eval_seed: int,
+    switch_to: str,
 ) -> AdaptationResult:
     """
     ``mode="auto"``: the in-context phase (``sb3_meta.adaptation.auto.detect``, its trials seeded apart: common random
-    numbers), then, if the test switched and budget is left, gradient adaptation for the rest of the budget, its curve
-    shifted to start at the switch. Without a switch the curve is the in-context one, flat over the budget.
+    numbers), then, if the test switched and budget is left, ``switch_to`` (gradient adaptation) for the rest of the
+    budget, its curve shifted to start at the switch. Without a switch the curve is the in-context one, flat over the
+    budget.
     """
     started = time.perf_counter()
     detection = detect(model, env, seed=seed)
@@ -286,17 +359,26 @@ def _adapt_auto(
     in_context = [float(item) for item in per_episode]
     switch_frame = detection.frames if detection.switched else None
     remaining = total_timesteps - detection.frames
+    info: dict[str, Any] = {"auto": {**detection.to_dict(calibration), "switch_to": switch_to}}
     if switch_frame is None or remaining < 1:
         curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
         episode_returns, frames_used = [in_context, in_context], min(detection.frames, int(total_timesteps))
     else:
-        # Seeded as gradient mode is: from the switch on, the run is gradient mode's on a budget shorter by the switch.
-        model.prepare_adaptation(env, "gradient")
-        if seed is not None:
-            model.set_random_seed(seed)
-        adapter = AdaptationCallback(eval_env, eval_freq, n_eval_trials, meta_test=False, eval_seed=eval_seed)
-        callbacks = [adapter, *(callback if isinstance(callback, list) else [callback] if callback else [])]
-        model.adaptation_learn(remaining, callbacks, progress_bar, "gradient")
+        # Seeded as the gradient mode is: from the switch on, the run is that mode's on a budget shorter by the switch.
+        adapter = _train(
+            model,
+            env,
+            switch_to,
+            remaining,
+            eval_env,
+            eval_freq,
+            n_eval_trials,
+            callback,
+            progress_bar,
+            seed,
+            eval_seed,
+        )
+        info.update(_saturation_info(adapter, float(switch_frame)).get("info", {}))
         # The in-context evaluation at frame 0, then the gradient phase's evaluations from the switch on (its first
         # evaluates the weights as the in-context phase left them, as gradient mode's first point does).
         gradient = adapter.curve
@@ -321,5 +403,5 @@ def _adapt_auto(
         eval_freq,
         eval_seed,
         switch_frame=None if switch_frame is None else float(switch_frame),
-        info={"auto": detection.to_dict(calibration)},
+        info=info,
     )

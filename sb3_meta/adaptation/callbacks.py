@@ -12,10 +12,13 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.adaptation.diagnostics import ActionSaturation, action_saturation
 from sb3_meta.common.curves import LearningCurve, within_noise
 
 #: The default evaluation seed of a model of seed ``s`` is ``s + EVAL_SEED_OFFSET``: its tasks are not training's.
 EVAL_SEED_OFFSET = 10_000
+#: Trials of each measure of the actions' saturation (``AdaptationCallback(saturation=True)``).
+SATURATION_TRIALS = 4
 
 
 def default_eval_seed(model_seed: int | None) -> int:
@@ -115,7 +118,9 @@ class _EvaluationCallback(BaseCallback):
 class AdaptationCallback(_EvaluationCallback):
     """
     Record the learning curve of an adaptation: the evaluation return at frame 0 (before any update), every
-    ``eval_freq`` frames, and at the end of the budget.
+    ``eval_freq`` frames, and at the end of the budget; with ``saturation``, at each evaluation also how saturated the
+    policy's actions are (``sb3_meta.adaptation.diagnostics.action_saturation``), which shows why a gradient
+    adaptation's curve stays flat when its samples are clipped.
 
     :param eval_env: env of the test task(s) to evaluate on, apart from the training env
     :param eval_freq: frames between evaluations
@@ -125,6 +130,9 @@ class AdaptationCallback(_EvaluationCallback):
     :param verbose: 1 prints each evaluation
     :param eval_seed: seed of the evaluation tasks, start states and noise, the same at every evaluation (``None``:
         ``default_eval_seed`` of the model's seed); it reseeds ``eval_env`` at each evaluation
+    :param saturation: measure the actions' saturation at each evaluation, on ``SATURATION_TRIALS`` trials of the
+        evaluation tasks (``saturation`` holds the records; the logger's ``adaptation/clipped_fraction`` and
+        ``adaptation/mean_margin``)
     """
 
     def __init__(
@@ -135,8 +143,22 @@ class AdaptationCallback(_EvaluationCallback):
         meta_test: bool = True,
         verbose: int = 0,
         eval_seed: int | None = None,
+        saturation: bool = False,
     ) -> None:
         super().__init__(eval_env, eval_freq, n_eval_trials, meta_test, verbose, eval_seed)
+        self.measure_saturation = saturation
+        #: at each evaluation, when measured: the expected fraction of clipped samples and the mean's margin
+        self.saturation: list[ActionSaturation] = []
+
+    def _on_evaluation(self, value: float) -> None:
+        if not self.measure_saturation:
+            return
+        measured = action_saturation(
+            self.model, self.eval_env, min(SATURATION_TRIALS, self.n_eval_trials), self.eval_seed
+        )
+        self.saturation.append(measured)
+        self.logger.record("adaptation/clipped_fraction", measured.clipped_fraction)
+        self.logger.record("adaptation/mean_margin", measured.mean_margin)
 
 
 class BestModelCallback(_EvaluationCallback):

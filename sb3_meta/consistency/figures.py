@@ -298,7 +298,13 @@ def curves_figure(
 
 
 #: Colours of ``adaptation_figure``'s curves, by mode (the baseline's is dashed blue, as in ``curves_figure``).
-MODE_COLOURS = {"in_context": "tab:grey", "gradient": "tab:orange", "cmt": "tab:green", "auto": "tab:purple"}
+MODE_COLOURS = {
+    "in_context": "tab:grey",
+    "gradient": "tab:orange",
+    "gradient_reset": "tab:red",
+    "cmt": "tab:green",
+    "auto": "tab:purple",
+}
 
 
 def adaptation_figure(

@@ -47,7 +47,7 @@ from sb3_meta.consistency.shift import ELBO_TRIALS, Correlation, ELBOShift, elbo
 from sb3_meta.consistency.values import PairValue
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs.tasks import Arc
-from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
+from sb3_meta.registry import MULTI_TASK_MODES, SINGLE_TASK_MODES, algorithm_entry
 
 METRICS = ("score", "rate")
 #: Flags of a pair (``metrics.never_above_init``, ``metrics.fast_without_gain``): columns of ``pairs.csv``.
@@ -614,11 +614,11 @@ def _trajectory_panels(records: list[tuple[Job, dict]], algorithm: str, layout: 
         last = result["paths"][-1]
         if job.kind == "expert":
             experts.setdefault((job.test, job.seed, tuple(job.task)), last)
-        elif job.kind == "adapt" and job.mode in ("in_context", "gradient"):
+        elif job.kind == "adapt" and job.mode in SINGLE_TASK_MODES:
             entry = found.setdefault((job.train, job.test), {"seed": job.seed, "task": tuple(job.task), "paths": {}})
             if (job.seed, tuple(job.task)) == (entry["seed"], entry["task"]):
-                label = "in context" if job.mode == "in_context" else "gradient adaptation"
-                entry["paths"][label] = last
+                labels = {"in_context": "in context", "gradient": "gradient adaptation"}
+                entry["paths"][labels.get(job.mode, method_name(algorithm, job.mode))] = last
     panels = []
     for row in train:
         panel_row = []

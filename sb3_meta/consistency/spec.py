@@ -21,7 +21,7 @@ from sb3_meta.common.files import read_yaml
 from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
 from sb3_meta.consistency.jobs import Condition, Job
 from sb3_meta.envs import check_env_id
-from sb3_meta.registry import MULTI_TASK_MODES, SINGLE_TASK_MODES, algorithm_entry
+from sb3_meta.registry import MULTI_TASK_MODES, PAPER_MODES, SINGLE_TASK_MODES, algorithm_entry
 
 
 def _parse_number(value: Any, what: str) -> float:
@@ -366,7 +366,7 @@ def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir:
         unknown = set(options) - {"modes", "budgets"}
         if unknown:
             raise ValueError(f"Unknown keys {sorted(unknown)} for algorithm {name!r}; accepted: modes, budgets")
-        modes = options.get("modes", list(entry.modes))
+        modes = options.get("modes", [mode for mode in entry.modes if mode in PAPER_MODES])
         if isinstance(modes, str) or not modes:
             raise ValueError(f"modes of {name!r} must be a non-empty list, got {modes!r}")
         for mode in modes:
