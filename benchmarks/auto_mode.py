@@ -12,7 +12,7 @@ meta-trained on dense PointNav's ``--train`` quarter for ``--meta-train`` frames
 - Scores: on one task of each quarter, ``in_context``, ``gradient`` and ``auto`` for ``--budget`` frames, each from the
   meta-trained checkpoint, and the expert baseline (``train_baseline("expert", ...)``: a fresh model trained on the
   task for the same budget), with the same seed and evaluation seed; the consistency score
-  (``sb3_meta.consistency.metrics.consistency_score``) of each against the expert. The goals: auto within 0.05 of
+  (``sb3_meta.metrics.consistency.consistency_score``) of each against the expert. The goals: auto within 0.05 of
   gradient on the OOD pairs and within 0.05 of in_context on the in-distribution pair (means over pairs).
 
     python benchmarks/auto_mode.py [--algorithms rl2 varibad maml] [--meta-train 3e5] [--budget 1e5]
@@ -32,9 +32,9 @@ import torch as th
 from sb3_meta.adaptation import adapt_ood, detect, train_baseline
 from sb3_meta.common.presets import load_zoo_hyperparams
 from sb3_meta.consistency.figures import adaptation_figure
-from sb3_meta.consistency.metrics import consistency_score
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import NAVIGATION_SPLITS, make_meta_vec_env
+from sb3_meta.metrics import consistency_score
 
 ENV_ID = "sb3_meta/PointNav-v0"
 ZOO = Path(__file__).resolve().parent.parent / "zoo_configs"

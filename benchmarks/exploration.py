@@ -21,7 +21,7 @@ The table gives, per algorithm and arm:
   step of the adaptation (the sparse reward is positive only within the goal's radius: it reached the goal);
 - ``reached (evaluation)``: the fraction on which any evaluation of the adaptation curve (deterministic actions)
   had a positive return;
-- ``score``: the mean consistency score over goals (``sb3_meta.consistency.metrics.consistency_score``), over the
+- ``score``: the mean consistency score over goals (``sb3_meta.metrics.consistency.consistency_score``), over the
   goals whose expert learnt something (the others' score is undefined: ``n/a`` counts them);
 - ``std at start``: the policy's mean action standard deviation when the adaptation's training starts (after the
   reset);
@@ -52,11 +52,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood, init_return, train_baseline
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
-from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.files import write_json_atomic
 from sb3_meta.common.presets import load_zoo_hyperparams
-from sb3_meta.consistency.metrics import consistency_score
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.metrics import consistency_score
 
 ZOO_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
 ENV_ID = "sb3_meta/SparsePointNav-v0"

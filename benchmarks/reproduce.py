@@ -149,8 +149,8 @@ def _ppo_expert_curve(env_id: str, task: list[float], frames: int, n_points: int
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from sb3_meta.common.curves import LearningCurve
     from sb3_meta.common.evaluation import common_random_numbers, standard_error
+    from sb3_meta.metrics import LearningCurve
 
     env = VecNormalize(make_vec_env(env_id, n_envs=PPO_EXPERT_ENVS, seed=seed, env_kwargs={"task": task}))
     eval_env = VecNormalize(make_vec_env(env_id, n_envs=10, env_kwargs={"task": task}), norm_reward=False)
@@ -196,11 +196,11 @@ def expert_return(
     import torch as th
 
     from sb3_meta.adaptation import train_baseline
-    from sb3_meta.common.curves import write_json_atomic
+    from sb3_meta.common.files import write_json_atomic
     from sb3_meta.common.presets import load_zoo_hyperparams
-    from sb3_meta.consistency.metrics import peak_return
     from sb3_meta.consistency.zoo import make_env, make_model
     from sb3_meta.envs.tasks import DiscreteChoice
+    from sb3_meta.metrics import peak_return
 
     th.set_num_threads(1)
     space = gym.make(env_id, split=split).unwrapped.task_space
@@ -347,7 +347,7 @@ def _run_and_save(args: tuple[Run, Path, int, int, bool, tuple[int, int, str]]) 
     path = out / f"{run.name}.json"
     if path.exists():
         return json.loads(path.read_text())
-    from sb3_meta.common.curves import write_json_atomic
+    from sb3_meta.common.files import write_json_atomic
 
     result = run_one(run, n_eval_trials, n_curve_points, progress_bar)
     result["reference"] = reference_of(run, n_eval_trials, expert, out)

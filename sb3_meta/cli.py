@@ -21,7 +21,7 @@ import yaml
 
 from sb3_meta.adaptation import adapt_ood
 from sb3_meta.common.checkpoints import checkpoint_algorithm
-from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.files import write_json_atomic
 from sb3_meta.consistency.backends import BACKENDS, run_study
 from sb3_meta.consistency.estimate import estimate_study, estimate_table
 from sb3_meta.consistency.jobs import Condition
@@ -157,12 +157,12 @@ def study(args: argparse.Namespace) -> Path | None:
     spec = StudySpec.from_yaml(args.spec)
     if args.seeds is not None or args.setting is not None:
         spec = spec.restricted(args.seeds, args.setting)
+    out = Path(args.output or Path("runs") / spec.name)
     if args.dry_run:
-        estimates = estimate_study(spec, progress=True)
+        estimates = estimate_study(spec, progress=True, root=out if out.exists() else None)
         print(f"Study {spec.name}: {len(spec.jobs())} jobs")
         print(estimate_table(estimates, args.workers or os.cpu_count() or 1))
         return None
-    out = Path(args.output or Path("runs") / spec.name)
     print(f"Study {spec.name}: {len(spec.jobs())} jobs, results under {out}")
     run_study(
         spec, out, backend=args.backend, n_workers=args.workers, address=args.address, progress_bar=not args.no_progress

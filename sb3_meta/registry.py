@@ -59,17 +59,20 @@ class AlgorithmEntry:
 @dataclass(frozen=True)
 class EnvEntry:
     """
-    What the package knows of one meta-env id, besides its gymnasium registration (``sb3_meta.envs.META_ENVS``).
+    What the package knows of one meta-env id; ``register_envs`` registers it with gymnasium.
 
     :param task_family: what a task is: ``"navigation"`` (a goal on the unit circle), ``"velocity"`` (a target
         speed) or ``"direction"`` (forward or backward)
     :param episodes_per_trial: inner episodes per trial of the context-based algorithms when the env is built from its
         id (``sb3_meta.common.make_trial_env``)
+    :param entry_point: the import path of its gymnasium entry point (a ``sb3_meta.envs.MetaEnvEntryPoint``), so that
+        registering the id imports neither the env nor SB3
     :param native_vec_env: ``make_meta_vec_env`` builds it as one numpy VecEnv (``PointNavVecEnv``) when unpadded
     """
 
     task_family: str
     episodes_per_trial: int
+    entry_point: str
     native_vec_env: bool = False
 
 
@@ -91,12 +94,29 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
 #: Meta-env id -> entry. Trials of 3 episodes for navigation and 2 for MuJoCo, as in the VariBAD reference code
 #: (``docs/reference.md``).
 ENVS: dict[str, EnvEntry] = {
-    "sb3_meta/PointNav-v0": EnvEntry("navigation", episodes_per_trial=3, native_vec_env=True),
-    "sb3_meta/SparsePointNav-v0": EnvEntry("navigation", episodes_per_trial=3, native_vec_env=True),
-    "sb3_meta/HalfCheetahVel-v0": EnvEntry("velocity", episodes_per_trial=2),
-    "sb3_meta/HalfCheetahDir-v0": EnvEntry("direction", episodes_per_trial=2),
-    "sb3_meta/AntDir-v0": EnvEntry("direction", episodes_per_trial=2),
+    "sb3_meta/PointNav-v0": EnvEntry("navigation", 3, "sb3_meta.envs.vec_env:point_nav", native_vec_env=True),
+    "sb3_meta/SparsePointNav-v0": EnvEntry(
+        "navigation", 3, "sb3_meta.envs.vec_env:sparse_point_nav", native_vec_env=True
+    ),
+    "sb3_meta/HalfCheetahVel-v0": EnvEntry("velocity", 2, "sb3_meta.envs.vec_env:half_cheetah_vel"),
+    "sb3_meta/HalfCheetahDir-v0": EnvEntry("direction", 2, "sb3_meta.envs.vec_env:half_cheetah_dir"),
+    "sb3_meta/AntDir-v0": EnvEntry("direction", 2, "sb3_meta.envs.vec_env:ant_dir"),
 }
+
+
+def register_envs() -> None:
+    """
+    Register the meta-env ids with gymnasium (done on ``import sb3_meta``; calling again is harmless). The entry points
+    are import paths: ``gym.make`` imports the env when it makes one.
+
+    The registrations have no ``max_episode_steps``: the entry point applies the episode length itself, under the
+    trial wrapper (``sb3_meta.envs.MetaEnvEntryPoint``); ``sb3_meta.envs.META_ENVS`` gives it.
+    """
+    import gymnasium as gym
+
+    for env_id, entry in ENVS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry.entry_point)
 
 
 def algorithm_entry(name: str) -> AlgorithmEntry:

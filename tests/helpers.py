@@ -113,7 +113,8 @@ def small_spec(**changes) -> dict:
         "train": {"env": "sb3_meta/PointNav-v0", "splits": ["right", "left"]},
         "algorithms": {"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
         "seeds": [0, 1],
-        "budgets": {"meta_train": 1000, "adaptation": 500, "multi_task": "1e3"},
+        # A multi-task budget apart from the meta-training's: the scratch baselines are jobs of their own.
+        "budgets": {"meta_train": 1000, "adaptation": 500, "multi_task": "8e2"},
         "n_evaluations": 4,
         "zoo_config": str(ZOO),
     }

@@ -13,8 +13,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood
 from sb3_meta.adaptation.diagnostics import action_saturation
-from sb3_meta.consistency import LearningCurve
 from sb3_meta.envs import NAVIGATION_SPLITS, make_meta_vec_env
+from sb3_meta.metrics import LearningCurve
 from tests.helpers import NAV, SMALL, nav_env, small_model, tensors
 
 

@@ -1,4 +1,5 @@
-"""Aggregates over OOD pairs with rliable: mean, IQM, stratified-bootstrap intervals, probability of improvement."""
+"""Aggregates over seeds x pairs with rliable: mean, IQM, stratified-bootstrap intervals, probability of improvement;
+and the matrices a study's pair values give them."""
 
 from __future__ import annotations
 
@@ -7,18 +8,18 @@ import math
 import numpy as np
 import pytest
 
-from sb3_meta.consistency.aggregates import aggregate, performance_profile, probability_of_improvement, value_matrix
 from sb3_meta.consistency.jobs import Condition
-from sb3_meta.consistency.values import PairValue
+from sb3_meta.consistency.values import PairValue, paired_matrices, value_matrix
+from sb3_meta.metrics import aggregate, complete_pairs, performance_profile, probability_of_improvement
 
 NAV = "sb3_meta/PointNav-v0"
 PAIRS = [(Condition(NAV, a), Condition(NAV, b)) for a, b in [("left", "right"), ("right", "left"), ("up", "left")]]
 
 
-def values(matrix, mode="gradient", rate=1.0):
+def values(matrix, mode="gradient", rate=1.0, flagged=False):
     """PairValues of a seeds x pairs matrix of scores."""
     return [
-        PairValue("rl2", mode, *PAIRS[j], seed, float(score), rate, 0.0, 0.0, 0.0, 1, False, False)
+        PairValue("rl2", mode, *PAIRS[j], seed, float(score), rate, 0.0, 0.0, 0.0, 1, flagged, False)
         for seed, row in enumerate(matrix)
         for j, score in enumerate(row)
     ]
@@ -26,41 +27,68 @@ def values(matrix, mode="gradient", rate=1.0):
 
 def test_mean_iqm_and_intervals():
     matrix = np.array([[0.1, 0.5, 0.9], [0.2, 0.6, 1.0], [0.3, 0.4, 0.8], [0.0, 0.7, 1.1]])
-    result = aggregate(values(matrix), "score")
+    result = aggregate(matrix)
     assert result.mean == pytest.approx(matrix.mean()) and (result.n_seeds, result.n_pairs) == (4, 3)
     middle = np.sort(matrix.ravel())[3:9]  # the IQM drops the lowest and highest quarter of the 12 values
     assert result.iqm == pytest.approx(middle.mean())
     assert result.mean_low < result.mean < result.mean_high and result.iqm_low <= result.iqm <= result.iqm_high
     # Reproducible, and numpy's global generator is left as it was.
     state = np.random.get_state()[1].copy()
-    assert aggregate(values(matrix), "score") == result
+    assert aggregate(matrix) == result
     assert np.array_equal(np.random.get_state()[1], state)
+    assert aggregate(matrix, seed=1) != result
 
 
 def test_one_seed_has_no_interval():
-    result = aggregate(values([[0.2, 0.4, 0.6]]), "score")
+    result = aggregate(np.array([[0.2, 0.4, 0.6]]))
     assert result.mean == pytest.approx(0.4) and math.isnan(result.mean_low) and math.isnan(result.iqm_high)
 
 
 def test_a_pair_undefined_in_one_seed_is_left_out():
     matrix = np.array([[0.1, math.nan, 0.9], [0.2, 0.6, 1.0]])
-    kept, left_out = value_matrix(values(matrix), "score")
-    assert left_out == 1 and kept.shape == (2, 2)
-    result = aggregate(values(matrix), "score")
+    kept, left_out = complete_pairs(matrix)
+    assert left_out == 1 and kept.tolist() == [[0.1, 0.9], [0.2, 1.0]]
+    result = aggregate(matrix)
     assert result.mean == pytest.approx(np.mean([0.1, 0.9, 0.2, 1.0])) and result.n_left_out == 1
+    assert math.isnan(aggregate(np.full((2, 3), math.nan)).mean)
+
+
+def test_not_a_matrix_is_refused():
+    with pytest.raises(ValueError, match="seeds x pairs"):
+        aggregate(np.ones(3))
+    with pytest.raises(ValueError, match="one shape"):
+        probability_of_improvement(np.ones((2, 3)), np.ones((2, 2)))
 
 
 def test_probability_of_improvement():
-    better = values(np.full((3, 3), 0.9))
-    worse = values(np.full((3, 3), 0.1), mode="in_context")
+    better, worse = np.full((3, 3), 0.9), np.full((3, 3), 0.1)
     improvement = probability_of_improvement(better, worse)
     assert improvement.probability == 1.0 and improvement.n_pairs == 3
-    same = probability_of_improvement(better, values(np.full((3, 3), 0.9), mode="in_context"))
-    assert same.probability == 0.5
+    assert probability_of_improvement(better, better.copy()).probability == 0.5
+    # A pair undefined on either side is left out of both.
+    worse[1, 0] = math.nan
+    assert probability_of_improvement(better, worse).n_pairs == 2
 
 
 def test_performance_profile():
     matrix = np.array([[0.0, 0.5, 1.0], [0.2, 0.7, 1.2]])
-    profile, low, high = performance_profile(values(matrix), np.array([-1.0, 0.5, 2.0]))
+    profile, low, high = performance_profile(matrix, np.array([-1.0, 0.5, 2.0]))
     assert profile.tolist() == [1.0, 0.5, 0.0]  # above 0.5: 0.7, 1.0 and 1.2
     assert np.all(low <= profile + 1e-12) and np.all(profile <= high + 1e-12)
+
+
+def test_pair_values_as_matrices():
+    matrix = np.array([[0.1, 0.5, 0.9], [0.2, 0.6, 1.0]])
+    # Seeds in order, pairs in the order of their text, NaN where a value is missing.
+    by_text = sorted(range(3), key=lambda j: str(PAIRS[j]))
+    assert value_matrix(values(matrix), "score").tolist() == matrix[:, by_text].tolist()
+    missing = value_matrix(values(matrix)[:-1], "score")
+    assert math.isnan(missing[1, by_text.index(2)])
+    # The rate of a flagged pair is left out of the means: NaN in the matrix; its score stays.
+    assert np.isnan(value_matrix(values(matrix, flagged=True), "rate")).all()
+    assert not np.isnan(value_matrix(values(matrix, flagged=True), "score")).any()
+    # Two methods on the seeds and pairs both have.
+    first, second = paired_matrices(values(matrix), values(matrix[:1, :2], mode="in_context"), "score")
+    assert first.shape == second.shape == (1, 2)
+    empty = paired_matrices(values(matrix), [], "score")
+    assert empty[0].shape == (0, 0) and math.isnan(probability_of_improvement(*empty).probability)

@@ -4,9 +4,18 @@ from __future__ import annotations
 
 import pytest
 
-from sb3_meta.consistency.estimate import Speed, calibrate, estimate_study, estimate_table, update_frames
-from sb3_meta.consistency.study import StudySpec
-from tests.helpers import small_spec
+from sb3_meta.consistency import estimate
+from sb3_meta.consistency.estimate import (
+    Speed,
+    calibrate,
+    estimate_study,
+    estimate_table,
+    job_seconds,
+    update_frames,
+)
+from sb3_meta.consistency.study import ResultStore, StudySpec, execute_job
+from sb3_meta.consistency.zoo import make_model
+from tests.helpers import fake_job, small_spec
 
 NAV = "sb3_meta/PointNav-v0"
 
@@ -18,10 +27,10 @@ def test_estimate_from_given_speeds():
     # rl2 per seed: 2 meta-trainings of 1000 frames with 5 evaluations of 2 s each: 2 * (1 + 10) s.
     assert rows["rl2", "meta_train"].n_jobs == 2 and rows["rl2", "meta_train"].frames == 2000
     assert rows["rl2", "meta_train"].core_hours == pytest.approx(2 * (1000 / 1000 + 5 * 2.0) / 3600)
-    # 12 adaptations: 8 of 500 frames (gradient, cmt's budget is multi_task 1000) and 4 in context, one evaluation.
+    # 12 adaptations: 8 of 500 frames (gradient, cmt's budget is multi_task 800) and 4 in context, one evaluation.
     adapt = rows["rl2", "adapt"]
-    assert adapt.n_jobs == 12 and adapt.frames == 4 * 500 + 4 * 1000
-    expected = 4 * (0.5 + 10) + 4 * (1 + 10) + 4 * 2.0
+    assert adapt.n_jobs == 12 and adapt.frames == 4 * 500 + 4 * 800
+    expected = 4 * (0.5 + 10) + 4 * (0.8 + 10) + 4 * 2.0
     assert adapt.core_hours == pytest.approx(expected / 3600)
     assert rows["maml", "expert"].core_hours == pytest.approx(2 * (500 / 500 + 5 * 4.0) / 3600)
     table = estimate_table(list(rows.values()), n_workers=2)
@@ -39,3 +48,45 @@ def test_calibration_measures_this_machine():
     hyperparams["env_kwargs"] = {"episodes_per_trial": 2}
     speed = calibrate("rl2", {**hyperparams, "policy_kwargs": "dict(hidden_size=16)"}, NAV, "left", 2)
     assert speed.frames_per_second > 100 and 0 < speed.seconds_per_evaluation < 60
+
+
+def test_calibration_times_past_the_warm_up(monkeypatch):
+    # VariBAD's precollect rollouts skip every update: timed, they would make it look twice as fast.
+    made = []
+
+    def spy(*args, **kwargs):
+        made.append(make_model(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(estimate, "make_model", spy)
+    hyperparams = {"policy": "MlpVariBADPolicy", "n_envs": 2, "n_steps": 50, "batch_size": 100, "vae_batch_trials": 2}
+    hyperparams |= {"vae_updates": 1, "vae_precollect_frames": 300, "env_kwargs": {"episodes_per_trial": 2}}
+    speed = calibrate("varibad", hyperparams, NAV, "left", 2)
+    (model,) = made
+    # Untimed: the 300 precollect frames and one update of 100 frames; timed: two updates more.
+    assert model.num_timesteps == 300 + 100 + 2 * 100 and speed.frames_per_second > 0
+    assert len(model.vae_buffer) > 0 and model._n_updates > 0
+
+
+def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    speeds = {("rl2", NAV): Speed(1000.0, 2.0), ("maml", NAV): Speed(500.0, 4.0)}
+    jobs = spec.jobs()
+    meta_trainings = [job for job in jobs if job.kind == "meta_train" and job.algorithm == "rl2"]
+    for job in meta_trainings:
+        execute_job(job, tmp_path, job_fn=fake_job)
+    # Every run records its wall-clock time and torch threads, apart from its result.
+    store = ResultStore(tmp_path)
+    runs = dict((job.name, run) for job, run in store.runs())
+    assert set(runs) == {job.name for job in meta_trainings} and all(run["cores"] == 1 for run in runs.values())
+    store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 36.0, "cores": 1})
+    store.save(meta_trainings[1], store.load(meta_trainings[1]), {"seconds": 18.0, "cores": 2})
+    rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
+    measured = rows["rl2", "meta_train"]
+    assert measured.n_measured == 2 and measured.measured_hours == pytest.approx(72.0 / 3600)
+    expected = sum(job_seconds(job, speeds["rl2", NAV]) for job in meta_trainings)
+    assert measured.estimated_measured_hours == pytest.approx(expected / 3600)
+    assert rows["rl2", "adapt"].n_measured == 0
+    table = estimate_table(list(rows.values()), n_workers=2)
+    assert table.splitlines()[0].split()[-4:] == ["ran", "measured", "estimated", "ratio"]
+    assert f"{72.0 / expected:6.2f}" in table

@@ -7,9 +7,9 @@ import pytest
 import torch as th
 
 from sb3_meta.adaptation import AdaptationCallback, BestModelCallback, adapt_ood
-from sb3_meta.common.curves import within_noise
 from sb3_meta.common.evaluation import common_random_numbers, standard_error
 from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.metrics import within_noise
 from tests.helpers import SMALL
 
 NAV = "sb3_meta/PointNav-v0"

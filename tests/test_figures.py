@@ -7,7 +7,6 @@ import pytest
 from matplotlib.patches import Rectangle
 
 from sb3_meta.adaptation import AdaptationResult
-from sb3_meta.common.curves import LearningCurve
 from sb3_meta.consistency.figures import (
     CurvePanel,
     CurveSet,
@@ -19,6 +18,7 @@ from sb3_meta.consistency.figures import (
     outside_texts,
     text_colour,
 )
+from sb3_meta.metrics import LearningCurve
 
 ROWS, COLUMNS = ["left", "right"], ["left", "right", "up"]
 

@@ -16,6 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "sb3_meta"
 LAYERS = {
     "sb3_meta.registry": 0,
     "sb3_meta.version": 0,
+    "sb3_meta.metrics": 0,
     "sb3_meta.envs": 1,
     "sb3_meta.common": 2,
     "sb3_meta.adaptation": 3,
@@ -114,9 +115,28 @@ def test_every_module_has_a_layer():
     assert all(layer(module) for module in MODULES)
 
 
-def test_import_loads_the_algorithms_and_envs_only():
-    # The study application, the simulator, plotting, Ray and rl-zoo load when they are used, not on import.
+def loaded_by(code: str, names: list[str]) -> list[str]:
+    """:return: which of ``names`` a fresh interpreter has imported after running ``code``"""
+    script = f"import sys; {code}; print([name for name in {names!r} if name in sys.modules])"
+    return eval(subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, text=True).stdout)
+
+
+def test_import_registers_the_envs_and_loads_nothing_heavy():
+    # ``import sb3_meta`` registers the env ids (their entry points are import paths) and imports the algorithms
+    # when first named; the study application, the simulator, plotting, Ray and rl-zoo load when they are used.
+    assert loaded_by("import sb3_meta", ["torch", "stable_baselines3", "mujoco", "sb3_meta.envs"]) == []
     heavy = ["mujoco", "scipy", "matplotlib", "ray", "rl_zoo3", "sb3_meta.consistency.report", "sb3_meta.cli"]
-    code = f"import sys, sb3_meta; print([name for name in {heavy!r} if name in sys.modules])"
-    loaded = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout.strip()
-    assert loaded == "[]"
+    code = "import gymnasium, sb3_meta; from sb3_meta import MAML, RL2, VariBAD; gymnasium.make('sb3_meta/PointNav-v0')"
+    assert loaded_by(code, heavy) == []
+
+
+def test_metrics_need_numpy_alone():
+    # The metrics import numpy and the standard library (rliable within the functions that draw intervals).
+    for module, path in MODULES.items():
+        if module.startswith("sb3_meta.metrics"):
+            body = ast.parse(path.read_text()).body
+            top = {alias.name.split(".")[0] for node in body if isinstance(node, ast.Import) for alias in node.names}
+            top |= {node.module.split(".")[0] for node in body if isinstance(node, ast.ImportFrom) and node.module}
+            assert top <= {"numpy", "sb3_meta", *sys.stdlib_module_names}, (module, top)
+    code = "import sb3_meta.metrics as m; m.consistency_score(m.LearningCurve([0, 1], [0, 2]), 3.0, 0.0)"
+    assert loaded_by(code, ["torch", "stable_baselines3", "scipy", "rliable"]) == []

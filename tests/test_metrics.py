@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 from sb3_meta import consistency_rate, consistency_score
-from sb3_meta.consistency import LearningCurve, peak_return, smooth, summarize, time_to_peak
-from sb3_meta.consistency.metrics import fast_without_gain, improvement_noise, learnt_nothing, never_above_init
+from sb3_meta.metrics import (
+    LearningCurve,
+    fast_without_gain,
+    improvement_noise,
+    learnt_nothing,
+    never_above_init,
+    peak_return,
+    smooth,
+    summarize,
+    time_to_peak,
+)
 
 
 def test_smooth_is_a_trailing_window_of_five():

@@ -10,9 +10,10 @@ import scipy.stats
 from rliable import library, metrics
 
 from sb3_meta.consistency.backends import LocalBackend, run_study
-from sb3_meta.consistency.metrics import LearningCurve, consistency_rate, consistency_score
-from sb3_meta.consistency.report import method_name, write_report
+from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
+from sb3_meta.consistency.values import method_name
+from sb3_meta.metrics import LearningCurve, consistency_rate, consistency_score
 from tests.helpers import fake_job, read_csv, small_spec
 
 

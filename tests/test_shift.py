@@ -12,7 +12,8 @@ import scipy.stats
 from sb3_meta.common.evaluation import record_trials
 from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.jobs import Condition, job_env
-from sb3_meta.consistency.report import SHIFT_MEASURES, write_report
+from sb3_meta.consistency.pair_shifts import SHIFT_MEASURES
+from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.shift import (
     diameter,
     elbo_shifts,

@@ -17,7 +17,8 @@ import yaml
 
 import sb3_meta
 from sb3_meta.common import make_trial_env
-from sb3_meta.consistency.backends import LocalBackend, StudyError, run_study
+from sb3_meta.consistency.backends import LocalBackend, StudyError, driver_lock, run_study
+from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec, algorithm_class
 from sb3_meta.envs import (
     META_ENVS,
@@ -29,7 +30,7 @@ from sb3_meta.envs import (
     unwrapped_meta_env,
 )
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS, ENVS
-from tests.helpers import ZOO, fake_job, small_spec
+from tests.helpers import ZOO, fake_job, read_csv, small_spec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -54,6 +55,40 @@ def test_job_counts():
     assert len({job.name for job in spec.jobs()}) == 52
     spec = StudySpec.from_dict(small_spec(n_test_tasks=3))
     assert Counter(job.kind for job in spec.jobs())["expert"] == 24
+
+
+def test_scratch_baseline_is_the_meta_training_on_its_split(tmp_path):
+    # Equal budgets and a test split that is also a train split: meta-learning from scratch on it is its meta-training.
+    spec = StudySpec.from_dict(
+        small_spec(
+            algorithms={"rl2": {"modes": ["cmt"]}},
+            test={"env": "sb3_meta/PointNav-v0", "splits": ["right", "up"]},
+            budgets={"meta_train": 1000, "adaptation": 500, "multi_task": 1000},
+            seeds=[0],
+        )
+    )
+    jobs = spec.jobs()
+    assert [job.test.split for job in jobs if job.kind == "scratch"] == ["up"]  # "right" is a train split
+    run_study(spec, tmp_path, n_workers=1, job_fn=curve_meta_train, progress_bar=False)
+    report = write_report(tmp_path, learned_shift=False)
+    rows = {row["test_split"]: row for row in read_csv(report / "pairs.csv") if row["train_split"] == "left"}
+    meta_trained = {job.train.split: job for job in jobs if job.kind == "meta_train"}
+    store = ResultStore(tmp_path)
+    init = store.load(meta_trained["right"])["curve"]["returns"][0]
+    assert float(rows["right"]["init_return"]) == init  # the baseline of left -> right is the meta-training on right
+    assert set(rows) == {"right", "up"} and all(row["score"] != "nan" for row in rows.values())
+    summary = (report / "summary.md").read_text()
+    assert "The scratch baselines of RL²-CMT are the study's meta-trainings on the test splits" in summary
+
+
+def curve_meta_train(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, with a learning curve for the meta-trainings too."""
+    result = fake_job(job, store, progress_bar)
+    if job.kind == "meta_train":
+        level = int(job.key[:4], 16) / 0xFFFF
+        frames = [job.budget * i / 4 for i in range(5)]
+        result["curve"] = {"frames": frames, "returns": [-20.0 + 15.0 * level * min(1.0, i / 2) for i in range(5)]}
+    return result
 
 
 def test_restricted_spec_runs_part_of_the_same_jobs():
@@ -87,8 +122,8 @@ def test_paper_studies_load():
         "cheetah-ant-dir",
         "navigation-quick",
     } <= set(counts)
-    # 3 algorithms x 3 seeds x (4 meta + 4 expert + 4 scratch + 16 x 3 adapt)
-    assert counts["navigation"] == 3 * 3 * (4 + 4 + 4 + 48)
+    # 3 algorithms x 3 seeds x (4 meta + 4 expert + 16 x 3 adapt): the scratch baselines are the meta-trainings
+    assert counts["navigation"] == 3 * 3 * (4 + 4 + 48)
     # 3 x 3 x (6 meta + 2 expert (one per direction) + 1 scratch + 6 x (2 directions x 2 single-task modes + 1 cmt))
     assert counts["cheetah-vel-to-dir"] == 3 * 3 * (6 + 2 + 1 + 6 * (2 * 2 + 1))
 
@@ -156,7 +191,9 @@ def test_keys_follow_settings():
 
 
 def _results(root: Path) -> dict[str, dict]:
-    return {path.name: json.loads(path.read_text()) for path in sorted(root.glob("results/*/*.json"))}
+    """Every stored job and result, without how long each took (``run``)."""
+    records = {path.name: json.loads(path.read_text()) for path in sorted(root.glob("results/*/*.json"))}
+    return {name: {key: record[key] for key in ("job", "result")} for name, record in records.items()}
 
 
 def test_run_and_rerun(tmp_path):
@@ -215,6 +252,18 @@ def test_resume_after_kill(tmp_path):
     assert Counter(rerun).most_common(1)[0][1] == 1
 
 
+def test_a_second_driver_on_one_folder_is_refused(tmp_path):
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    with driver_lock(tmp_path):
+        message = rf"Another driver is running the study in {tmp_path} \(pid {os.getpid()} on "
+        with pytest.raises(StudyError, match=message):
+            run_study(spec, tmp_path, n_workers=1, job_fn=fake_job, progress_bar=False)
+    assert not (tmp_path / "results").exists()
+    # Released, the lock file left behind blocks nothing (nor does a killed driver's: test_resume_after_kill).
+    run_study(spec, tmp_path, n_workers=1, job_fn=fake_job, progress_bar=False)
+    assert len(_results(tmp_path)) == len(spec.jobs())
+
+
 def dies_once(job: Job, store: ResultStore, progress_bar: bool) -> dict:
     """As ``fake_job``, but the worker process of the first meta-training dies the first time it runs it."""
     marker = store.root / "died"
@@ -242,7 +291,6 @@ def test_ray_backend_same_results(tmp_path):
 
 def test_real_jobs_end_to_end(tmp_path):
     # The real job function on tiny budgets: checkpoints, baselines and adaptations, then the report's tables.
-    from sb3_meta.consistency.report import write_report
 
     spec = StudySpec.from_dict(
         small_spec(

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
 
+from sb3_meta.common.callbacks import CheckFinite, NonFiniteError
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.rl2 import RL2
 from sb3_meta.varibad import VariBAD
+from tests.helpers import small_model
 
 NAV = "sb3_meta/PointNav-v0"
 
@@ -59,3 +63,33 @@ def test_rl2_clips_recurrent_part_and_heads_apart():
     # The latent layer of the reference (two 128 halves, ReLU) sits between the GRU and the MLPs.
     output = policy.latent_layer(th.ones(1, 128))
     assert output.shape == (1, 256) and (output >= 0).all()
+
+
+class _Poison(BaseCallback):
+    """Turns one policy weight into NaN after the second update, as a diverged update would leave it."""
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps >= 2 * self.model.n_steps * self.model.n_envs:
+            with th.no_grad():
+                next(self.model.policy.parameters())[0] = float("nan")
+
+
+def test_non_finite_training_stops_with_an_error_naming_it():
+    model = small_model("rl2")
+    frame = 2 * model.n_steps * model.n_envs
+    with pytest.raises(NonFiniteError, match=rf"The parameter \S+ is non-finite at frame {frame}$"):
+        model.learn(6 * model.n_steps * model.n_envs, callback=[_Poison(), CheckFinite()])
+    # A NaN loss names the loss.
+    check, fresh = CheckFinite(), small_model("rl2")
+    fresh.set_logger(configure(None, []))
+    check.init_callback(fresh)
+    check.model.logger.record("train/value_loss", float("nan"))
+    with pytest.raises(NonFiniteError, match="The training loss train/value_loss is nan at frame 0"):
+        check.check()
+    # Constant returns make explained_variance NaN: no error.
+    check.model.logger.record("train/value_loss", 1.0)
+    check.model.logger.record("train/explained_variance", float("nan"))
+    check.check()

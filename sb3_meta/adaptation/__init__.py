@@ -18,7 +18,7 @@ from sb3_meta.adaptation.calibration import OODCalibration
 from sb3_meta.adaptation.callbacks import AdaptationCallback, BestModelCallback
 from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
 from sb3_meta.adaptation.result import AdaptationResult
-from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.files import write_json_atomic
 from sb3_meta.registry import ADAPT_OOD_MODES, ADAPTATION_MODES, AUTO_MODE
 
 __all__ = [

@@ -18,8 +18,8 @@ from sb3_meta.adaptation.auto import calibration_of, detect
 from sb3_meta.adaptation.callbacks import AdaptationCallback, default_eval_seed
 from sb3_meta.adaptation.exploration import ExplorationReset
 from sb3_meta.adaptation.result import AdaptationResult
-from sb3_meta.common.curves import LearningCurve
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
+from sb3_meta.metrics import LearningCurve
 from sb3_meta.registry import AUTO_MODE, GRADIENT_MODES
 
 #: Evaluations over the budget when ``eval_freq`` is not given.

@@ -13,7 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.adaptation.diagnostics import ActionSaturation, action_saturation
-from sb3_meta.common.curves import LearningCurve, within_noise
+from sb3_meta.metrics import LearningCurve, within_noise
 
 #: The default evaluation seed of a model of seed ``s`` is ``s + EVAL_SEED_OFFSET``: its tasks are not training's.
 EVAL_SEED_OFFSET = 10_000
@@ -198,7 +198,7 @@ class BestModelCallback(_EvaluationCallback):
     def learnt_nothing(self) -> bool:
         """
         Whether the best evaluation is no better than the first (frame 0) beyond the evaluation noise
-        (``sb3_meta.common.curves.within_noise``: the first evaluation's standard error, or a relative tolerance).
+        (``sb3_meta.metrics.curves.within_noise``: the first evaluation's standard error, or a relative tolerance).
         """
         if not self.returns:
             raise RuntimeError("BestModelCallback has not evaluated yet")

@@ -7,7 +7,8 @@ import pathlib
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from sb3_meta.common.curves import LearningCurve, write_json_atomic
+from sb3_meta.common.files import write_json_atomic
+from sb3_meta.metrics import LearningCurve
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """What the context-based algorithms share: recurrent state handling, trial buffers, policies, logging, evaluation."""
 
 from sb3_meta.common.buffers import TrialRolloutBuffer, TrialSequenceSamples
-from sb3_meta.common.callbacks import TrialLoggerCallback
+from sb3_meta.common.callbacks import CheckFinite, NonFiniteError, TrialLoggerCallback
 from sb3_meta.common.env_util import episodes_per_trial_of, make_trial_env
 from sb3_meta.common.evaluation import evaluate_meta
 from sb3_meta.common.gru import GRU
@@ -19,6 +19,8 @@ from sb3_meta.common.trial_ppo import TrialRecurrentPPO
 
 __all__ = [
     "GRU",
+    "CheckFinite",
+    "NonFiniteError",
     "RecurrentState",
     "RecurrentTrialPolicy",
     "ReturnScaler",

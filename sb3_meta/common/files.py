@@ -1,9 +1,11 @@
-"""Reading the user's files (YAML, JSON, checkpoints) with errors that start with the file and, for YAML, the line."""
+"""The user's files: YAML, JSON (written atomically) and checkpoints, read with errors that name the file."""
 
 from __future__ import annotations
 
 import json
 import os
+import pathlib
+import tempfile
 import zipfile
 from typing import Any
 
@@ -57,3 +59,22 @@ def check_zip(path: str | os.PathLike) -> None:
         broken = archive.testzip()
     if broken is not None:
         raise ValueError(f"{path} is a corrupted checkpoint: its member {broken!r} fails its checksum")
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
+    """
+    Write ``data`` as JSON so that a reader sees the old file or the whole new one, never a part: a temporary file in
+    the same folder, flushed to disk, then renamed over ``path``.
+    """
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(descriptor, "w") as file:
+            json.dump(data, file, indent=1)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        pathlib.Path(temporary).unlink(missing_ok=True)
+        raise

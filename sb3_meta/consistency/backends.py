@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import multiprocessing
 import os
+import socket
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from pathlib import Path
@@ -14,7 +17,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.files import write_json_atomic
 from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, execute_job, run_job
 from sb3_meta.consistency.spec import StudySpec
 
@@ -168,6 +171,47 @@ def run_study(
     :return: the store of the results
     """
     root = Path(root)
+    with driver_lock(root):
+        return _run(spec, root, backend, n_workers, address, job_fn, progress_bar)
+
+
+@contextlib.contextmanager
+def driver_lock(root: Path) -> Iterator[None]:
+    """
+    Hold ``ROOT/.study.lock`` while a driver runs the study in ``root``: a second driver on the folder fails at once
+    with ``StudyError`` naming the first one's process. The lock is the kernel's (``flock``): it dies with its
+    driver, so a killed driver leaves nothing that blocks the next run.
+    """
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / ".study.lock", "a+") as file:
+        try:
+            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            file.seek(0)
+            holder = file.read().strip() or "unknown"
+            raise StudyError(
+                f"Another driver is running the study in {root} ({holder}); wait for it to finish or stop it, then "
+                "rerun (the study resumes)"
+            ) from None
+        file.seek(0)
+        file.truncate()
+        file.write(f"pid {os.getpid()} on {socket.gethostname()}")
+        file.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(file, fcntl.LOCK_UN)
+
+
+def _run(
+    spec: StudySpec,
+    root: Path,
+    backend: str | Backend,
+    n_workers: int | None,
+    address: str | None,
+    job_fn: JobFunction,
+    progress_bar: bool,
+) -> ResultStore:
     store = ResultStore(root)
     write_json_atomic(root / "study.json", spec_summary(spec))
     jobs = spec.jobs()

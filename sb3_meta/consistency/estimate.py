@@ -5,6 +5,8 @@ calibration on this machine.
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from collections import defaultdict
 from collections.abc import Sequence
@@ -13,7 +15,7 @@ from typing import Any
 
 import torch
 
-from sb3_meta.consistency.jobs import JOB_KINDS, Job
+from sb3_meta.consistency.jobs import JOB_KINDS, Job, ResultStore
 from sb3_meta.consistency.spec import StudySpec
 from sb3_meta.consistency.zoo import make_env, make_model
 from sb3_meta.envs import META_ENVS
@@ -29,13 +31,20 @@ class Speed:
 
 @dataclass(frozen=True)
 class KindEstimate:
-    """The jobs of one algorithm and kind: how many, their frames, and the core-hours they need."""
+    """
+    The jobs of one algorithm and kind: how many, their frames, and the core-hours they need; and, for those of them
+    that already ran (their results say how long they took), the measured core-hours beside the estimate of the same
+    jobs.
+    """
 
     algorithm: str
     kind: str
     n_jobs: int
     frames: int
     core_hours: float
+    n_measured: int = 0
+    measured_hours: float = 0.0
+    estimated_measured_hours: float = 0.0
 
 
 def update_frames(algorithm: str, hyperparams: dict[str, Any], env_id: str) -> int:
@@ -47,6 +56,14 @@ def update_frames(algorithm: str, hyperparams: dict[str, Any], env_id: str) -> i
     return hyperparams.get("n_envs", 1) * hyperparams.get("n_steps", 2048)
 
 
+def warmup_frames(model: Any) -> int:
+    """
+    :return: the frames before an algorithm's updates run at their steady cost: VariBAD's precollect phase, whose
+        rollouts skip the PPO and VAE updates; none for the others
+    """
+    return int(getattr(model, "vae_precollect_frames", 0))
+
+
 def calibrate(
     algorithm: str,
     hyperparams: dict[str, Any],
@@ -56,7 +73,9 @@ def calibrate(
     pad_to: str | None = None,
 ) -> Speed:
     """
-    Time two updates of an algorithm on an env and one evaluation (one torch thread).
+    Time two updates of an algorithm on an env, past its warm-up, and one evaluation (one torch thread). The warm-up
+    (``warmup_frames`` and one update, which pays the first call's costs) runs untimed: timed, VariBAD's precollect
+    rollouts, which skip every update, would price it at about twice its speed.
 
     :param algorithm: the algorithm's name
     :param hyperparams: its rl-zoo entry for ``env_id``, as the study uses it
@@ -71,9 +90,11 @@ def calibrate(
         env = make_env(hyperparams, env_id, split, seed=0, pad_to=pad_to)
         eval_env = make_env(hyperparams, env_id, split, seed=1, pad_to=pad_to)
         model = make_model(algorithm, hyperparams, env, seed=0)
-        frames = 2 * update_frames(algorithm, hyperparams, env_id)
+        update = update_frames(algorithm, hyperparams, env_id)
+        model.learn(warmup_frames(model) + update)
+        warm = model.num_timesteps
         start = time.perf_counter()
-        model.learn(frames)
+        model.learn(2 * update, reset_num_timesteps=False)
         train_seconds = time.perf_counter() - start
         start = time.perf_counter()
         model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=0)
@@ -82,7 +103,7 @@ def calibrate(
         eval_env.close()
     finally:
         torch.set_num_threads(threads)
-    return Speed(model.num_timesteps / train_seconds, eval_seconds)
+    return Speed((model.num_timesteps - warm) / train_seconds, eval_seconds)
 
 
 def _env_of(job: Job) -> tuple[str, str]:
@@ -91,8 +112,19 @@ def _env_of(job: Job) -> tuple[str, str]:
     return condition.env_id, condition.split
 
 
+def job_seconds(job: Job, speed: Speed) -> float:
+    """:return: the estimated seconds of one job at ``speed``: its frames and its evaluations"""
+    if job.kind == "adapt" and job.mode == "in_context":
+        return speed.seconds_per_evaluation  # one evaluation, no training
+    evaluations = job.settings["n_evaluations"] + 1
+    return job.budget / speed.frames_per_second + evaluations * speed.seconds_per_evaluation
+
+
 def estimate_study(
-    spec: StudySpec, speeds: dict[tuple[str, str], Speed] | None = None, progress: bool = False
+    spec: StudySpec,
+    speeds: dict[tuple[str, str], Speed] | None = None,
+    progress: bool = False,
+    root: str | os.PathLike | None = None,
 ) -> list[KindEstimate]:
     """
     The cost of a study, per algorithm and job kind.
@@ -100,6 +132,8 @@ def estimate_study(
     :param spec: the study
     :param speeds: speeds per (algorithm, env id) (``None``: ``calibrate`` each, on the first split of the env)
     :param progress: print each calibration as it runs
+    :param root: the study's output folder: the jobs that ran there give their measured times beside the estimate
+        (``None``: none)
     """
     jobs = spec.jobs()
     if speeds is None:
@@ -113,35 +147,55 @@ def estimate_study(
                 speeds[job.algorithm, env_id] = calibrate(
                     job.algorithm, hyperparams, env_id, split, job.settings["n_eval_trials"], job.settings["pad_to"]
                 )
-    totals: dict[tuple[str, str], list[float]] = defaultdict(lambda: [0, 0, 0.0])
+    ran: dict[str, float] = {}
+    if root is not None:
+        names = {job.name for job in jobs}
+        runs = ResultStore(root).runs()
+        ran = {job.name: run["seconds"] * run.get("cores", 1) for job, run in runs if job.name in names}
+    totals: dict[tuple[str, str], list[float]] = defaultdict(lambda: [0, 0, 0.0, 0, 0.0, 0.0])
     for job in jobs:
-        speed = speeds[job.algorithm, _env_of(job)[0]]
-        evaluations = job.settings["n_evaluations"] + 1
-        seconds = job.budget / speed.frames_per_second + evaluations * speed.seconds_per_evaluation
-        if job.kind == "adapt" and job.mode == "in_context":
-            seconds = speed.seconds_per_evaluation  # one evaluation, no training
+        seconds = job_seconds(job, speeds[job.algorithm, _env_of(job)[0]])
         total = totals[job.algorithm, job.kind]
         total[0] += 1
         total[1] += 0 if job.kind == "adapt" and job.mode == "in_context" else job.budget
         total[2] += seconds
+        if job.name in ran:
+            total[3] += 1
+            total[4] += ran[job.name]
+            total[5] += seconds
     order = {kind: index for index, kind in enumerate(JOB_KINDS)}
     keys = sorted(totals, key=lambda key: (key[0], order[key[1]]))
-    return [KindEstimate(a, k, int(totals[a, k][0]), int(totals[a, k][1]), totals[a, k][2] / 3600) for a, k in keys]
+    return [
+        KindEstimate(a, k, int(t[0]), int(t[1]), t[2] / 3600, int(t[3]), t[4] / 3600, t[5] / 3600)
+        for (a, k), t in ((key, totals[key]) for key in keys)
+    ]
 
 
 def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
     """
     :param estimates: ``estimate_study``'s rows
     :param n_workers: the cores that run jobs at once, for the wall-clock line
-    :return: the estimates as a text table, with totals and the wall-clock time on ``n_workers`` cores
+    :return: the estimates as a text table, with totals and the wall-clock time on ``n_workers`` cores; where jobs
+        already ran, how many and their measured core-hours against the estimate of the same jobs
     """
-    lines = [f"{'algorithm':10} {'kind':10} {'jobs':>5} {'frames':>10} {'core-hours':>10}"]
+    measured = any(row.n_measured for row in estimates)
+    header = f"{'algorithm':10} {'kind':10} {'jobs':>5} {'frames':>10} {'core-hours':>10}"
+    lines = [header + (f" {'ran':>5} {'measured':>9} {'estimated':>9} {'ratio':>6}" if measured else "")]
     for row in estimates:
-        lines.append(f"{row.algorithm:10} {row.kind:10} {row.n_jobs:5d} {row.frames:10.2e} {row.core_hours:10.2f}")
+        line = f"{row.algorithm:10} {row.kind:10} {row.n_jobs:5d} {row.frames:10.2e} {row.core_hours:10.2f}"
+        if measured and row.n_measured:
+            ratio = row.measured_hours / row.estimated_measured_hours if row.estimated_measured_hours else math.nan
+            line += f" {row.n_measured:5d} {row.measured_hours:9.2f} {row.estimated_measured_hours:9.2f} {ratio:6.2f}"
+        lines.append(line)
     total = sum(row.core_hours for row in estimates)
     lines.append(f"{'total':10} {'':10} {sum(r.n_jobs for r in estimates):5d} {'':10} {total:10.2f}")
     lines.append(
         f"About {total / n_workers:.1f} h on {n_workers} cores if the jobs spread evenly (adaptations wait for their "
         "meta-training: the critical path is the longest meta-training plus its longest adaptation)."
     )
+    if measured:
+        lines.append(
+            "ran: jobs of the study folder that recorded their time; measured: their core-hours (wall-clock x torch "
+            "threads); estimated: this estimate of the same jobs; ratio: measured / estimated."
+        )
     return "\n".join(lines)

@@ -145,6 +145,7 @@ def save(figure: Any, path: Path) -> list[Path]:
     Write ``figure`` as ``path`` (PNG, ``DPI``) and as the PDF beside it, its long texts wrapped to fit (``fit_texts``);
     :return: both paths
     """
+    path.parent.mkdir(parents=True, exist_ok=True)
     fit_texts(figure)
     pdf = path.with_suffix(".pdf")
     figure.savefig(path, dpi=DPI)

@@ -7,6 +7,7 @@ import json
 import os
 import re
 import tempfile
+import time
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -19,9 +20,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.adaptation import BestModelCallback, adapt_ood, train_baseline
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
-from sb3_meta.common.curves import write_json_atomic
+from sb3_meta.common.callbacks import CheckFinite
 from sb3_meta.common.evaluation import record_paths
-from sb3_meta.common.files import read_json
+from sb3_meta.common.files import read_json, write_json_atomic
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
 from sb3_meta.registry import env_entry
@@ -153,7 +154,8 @@ class Job:
 
 class ResultStore:
     """
-    The results of a study's jobs: ``ROOT/results/KIND/NAME.json`` with ``{"job": ..., "result": ...}``, and the
+    The results of a study's jobs: ``ROOT/results/KIND/NAME.json`` with ``{"job": ..., "result": ..., "run": ...}``
+    (``run``: how long the job took, apart from the result so that results compare equal across machines), and the
     meta-trained checkpoints ``ROOT/checkpoints/NAME.zip``.
 
     :param root: the study's output folder
@@ -194,8 +196,23 @@ class ResultStore:
             return None
         return record
 
-    def save(self, job: Job, result: Mapping[str, Any]) -> None:
-        write_json_atomic(self.path(job), {"job": job.to_dict(), "result": result})
+    def save(self, job: Job, result: Mapping[str, Any], run: Mapping[str, Any] | None = None) -> None:
+        """
+        :param job: the job
+        :param result: its result
+        :param run: how it ran (``seconds``: its wall-clock time in its worker, ``cores``: the worker's torch threads)
+        """
+        record = {"job": job.to_dict(), "result": result}
+        if run is not None:
+            record["run"] = dict(run)
+        write_json_atomic(self.path(job), record)
+
+    def runs(self) -> Iterable[tuple[Job, dict[str, Any]]]:
+        """:return: every stored (job, run) whose record says how it ran (``save``'s ``run``), in file-name order"""
+        for path in sorted((self.root / "results").glob("*/*.json")):
+            record = self._read(path)
+            if record is not None and "run" in record:
+                yield Job.from_dict(record["job"]), record["run"]
 
     def records(self) -> Iterable[tuple[Job, dict[str, Any]]]:
         """:return: every stored (job, result), in file-name order"""
@@ -250,7 +267,7 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
                 n_eval_trials=job.settings["n_eval_trials"],
                 eval_seed=job.seed + EVAL_SEED_OFFSET,
             )
-            model.learn(job.budget, callback=callback, progress_bar=progress_bar)
+            model.learn(job.budget, callback=[callback, CheckFinite()], progress_bar=progress_bar)
             checkpoint.parent.mkdir(parents=True, exist_ok=True)
             # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
             os.replace(Path(folder) / "best_model.zip", checkpoint)
@@ -269,6 +286,7 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
         "n_eval_trials": job.settings["n_eval_trials"],
         "progress_bar": progress_bar,
         "seed": job.seed,
+        "callback": CheckFinite(),
     }
     if job.kind == "adapt":
         assert job.parent is not None and job.mode is not None, (
@@ -316,5 +334,7 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
     torch.set_num_threads(1)
     store = ResultStore(root)
     if not store.has(job):
-        store.save(job, job_fn(job, store, progress_bar))
+        start = time.perf_counter()
+        result = job_fn(job, store, progress_bar)
+        store.save(job, result, {"seconds": time.perf_counter() - start, "cores": torch.get_num_threads()})
     return job.name

@@ -9,7 +9,7 @@ import functools
 import itertools
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -21,8 +21,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.common.evaluation import record_trials
 from sb3_meta.consistency.jobs import Condition
 from sb3_meta.envs import Arc, DiscreteChoice, Interval, TaskSpace, unwrapped_meta_env
-from sb3_meta.varibad import VariBAD
-from sb3_meta.varibad.vae import ELBOTerms
+
+if TYPE_CHECKING:
+    # The learned shift is given its model (the study loads it): these measures import no algorithm.
+    from sb3_meta.varibad import VariBAD
+    from sb3_meta.varibad.vae import ELBOTerms
 
 #: Goals per arc in the discretised W1 between arcs (``ARC_QUANTILES x ARC_QUANTILES`` assignment, a few ms).
 ARC_QUANTILES = 256

@@ -274,6 +274,15 @@ class StudySpec:
             f"{len(tasks)} distinct tasks ({tasks})"
         )
 
+    def scratch_is_meta_training(self, algorithm: AlgorithmSpec, test: Condition) -> bool:
+        """
+        Whether the multi-task baseline on ``test`` (meta-learning from scratch on its split, with the multi-task
+        budget) is the study's meta-training on that split: the same run whenever the split is also a train condition
+        and the two budgets are equal, as in the paper's studies. The study then runs it once, and the report takes the
+        meta-training's curve as the baseline (``values.baseline_curves``).
+        """
+        return test in self.train and algorithm.multi_task_budget == algorithm.meta_train_budget
+
     def jobs(self) -> list[Job]:
         """:return: every job of the study, each ``meta_train`` before the ``adapt`` jobs that need it"""
         jobs: list[Job] = []
@@ -310,7 +319,7 @@ class StudySpec:
             tasks = self.test_tasks(test) if algorithm.single_task_modes else []
             for task in tasks:
                 jobs.append(Job("expert", name, seed, algorithm.adaptation_budget, settings, test=test, task=task))
-            if algorithm.multi_task_modes:
+            if algorithm.multi_task_modes and not self.scratch_is_meta_training(algorithm, test):
                 jobs.append(Job("scratch", name, seed, algorithm.multi_task_budget, settings, test=test))
             for train in self.train:
                 parent = trained[train].name

@@ -25,10 +25,10 @@ from sb3_meta.envs.vec_env import (
     make_meta_env,
     make_meta_vec_env,
     pinned_task,
-    register_envs,
     unwrapped_meta_env,
 )
 from sb3_meta.envs.wrappers import PadObservationAction, TrialObsLayout, TrialWrapper, trial_observation_space
+from sb3_meta.registry import register_envs
 
 register_envs()
 

@@ -22,6 +22,7 @@ from sb3_meta.envs.navigation import MAX_EPISODE_STEPS as NAVIGATION_STEPS
 from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import TaskSpace
 from sb3_meta.envs.wrappers import PadObservationAction, TrialWrapper, flat_box
+from sb3_meta.registry import ENVS
 
 
 class InnerTimeLimit(TimeLimit):
@@ -100,28 +101,13 @@ half_cheetah_vel = MetaEnvEntryPoint("sb3_meta.envs.mujoco:HalfCheetahVelEnv", M
 half_cheetah_dir = MetaEnvEntryPoint("sb3_meta.envs.mujoco:HalfCheetahDirEnv", MUJOCO_EPISODE_STEPS)
 ant_dir = MetaEnvEntryPoint("sb3_meta.envs.mujoco:AntDirEnv", MUJOCO_EPISODE_STEPS)
 
-#: id -> (entry point, episode length) of every meta-env of the suite; the entry points are the
+#: id -> (entry point, episode length) of every meta-env of the suite: the registry's entry points, the
 #: ``MetaEnvEntryPoint`` objects above.
 META_ENVS: dict[str, tuple[str, int]] = {
-    "sb3_meta/PointNav-v0": (f"{__name__}:point_nav", point_nav.max_episode_steps),
-    "sb3_meta/SparsePointNav-v0": (f"{__name__}:sparse_point_nav", sparse_point_nav.max_episode_steps),
-    "sb3_meta/HalfCheetahVel-v0": (f"{__name__}:half_cheetah_vel", half_cheetah_vel.max_episode_steps),
-    "sb3_meta/HalfCheetahDir-v0": (f"{__name__}:half_cheetah_dir", half_cheetah_dir.max_episode_steps),
-    "sb3_meta/AntDir-v0": (f"{__name__}:ant_dir", ant_dir.max_episode_steps),
+    env_id: (entry.entry_point, globals()[entry.entry_point.partition(":")[2]].max_episode_steps)
+    for env_id, entry in ENVS.items()
 }
 _NATIVE_NAVIGATION = {"sb3_meta/PointNav-v0": False, "sb3_meta/SparsePointNav-v0": True}
-
-
-def register_envs() -> None:
-    """
-    Register the meta-envs with gymnasium (done on ``import sb3_meta.envs``; calling again is harmless).
-
-    The registrations have no ``max_episode_steps``: the entry point applies the episode length itself, under the
-    trial wrapper (``MetaEnvEntryPoint``); ``META_ENVS`` gives it.
-    """
-    for env_id, (entry_point, _) in META_ENVS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point)
 
 
 def check_env_id(env_id: str) -> str:

@@ -1,6 +1,6 @@
 """
-Aggregates of consistency over a study's OOD pairs with rliable's intervals (Agarwal et al. 2021): means, IQM,
-probability of improvement, performance profiles.
+Aggregates of a metric over ``seeds x pairs`` arrays, as rliable's API takes them (Agarwal et al. 2021): mean and IQM,
+probability of improvement and performance profiles, with stratified-bootstrap intervals over seeds.
 """
 
 from __future__ import annotations
@@ -8,14 +8,10 @@ from __future__ import annotations
 import contextlib
 import math
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from sb3_meta.consistency.values import PairValue
 
 #: Bootstrap resamples of the confidence intervals (rliable's recommendation is at least 2,000).
 N_RESAMPLES = 2000
@@ -55,24 +51,14 @@ def _seeded_bootstrap(seed: int) -> Iterator[None]:
         np.random.set_state(state)
 
 
-def _matrix(values: Sequence[PairValue], seeds: Sequence[int], pairs: Sequence[tuple], metric: str) -> np.ndarray:
-    """``seeds x pairs`` of the metric as the means take it (``PairValue.averaged``); NaN where a value is missing."""
-    lookup = {(value.seed, value.train, value.test): value.averaged(metric) for value in values}
-    return np.array([[lookup.get((seed, *pair), math.nan) for pair in pairs] for seed in seeds], dtype=np.float64)
-
-
-def value_matrix(values: Sequence[PairValue], metric: str) -> tuple[np.ndarray, int]:
+def complete_pairs(matrix: np.ndarray) -> tuple[np.ndarray, int]:
     """
-    The ``seeds x pairs`` matrix of a metric as the aggregates take it, without the pairs that are undefined (NaN) or
-    missing in some seed.
-
-    :param values: the OOD pair values of one method
-    :param metric: ``"score"`` or ``"rate"``
-    :return: the matrix, and how many pairs were left out
+    :param matrix: ``seeds x pairs`` of a metric, NaN where a value is undefined or missing
+    :return: the columns (pairs) defined in every seed, and how many were left out
     """
-    seeds = sorted({value.seed for value in values})
-    pairs = sorted({(value.train, value.test) for value in values}, key=str)
-    matrix = _matrix(values, seeds, pairs, metric)
+    matrix = np.asarray(matrix, dtype=np.float64)
+    if matrix.ndim != 2:
+        raise ValueError(f"Expected a seeds x pairs matrix, got an array of shape {matrix.shape}")
     complete = ~np.isnan(matrix).any(axis=0)
     return matrix[:, complete], int((~complete).sum())
 
@@ -91,17 +77,17 @@ def _intervals(matrix: np.ndarray, func: Callable[[np.ndarray], np.ndarray], see
     return point["method"], interval["method"]
 
 
-def aggregate(values: Sequence[PairValue], metric: str, seed: int = 0) -> Aggregate:
+def aggregate(matrix: np.ndarray, seed: int = 0) -> Aggregate:
     """
-    Mean and IQM of a method's metric over its OOD pairs, with stratified-bootstrap confidence intervals over seeds.
+    Mean and IQM of a method's metric over its pairs, with stratified-bootstrap confidence intervals over seeds; the
+    pairs undefined (NaN) in some seed are left out (``complete_pairs``).
 
-    :param values: the OOD pair values of one method
-    :param metric: ``"score"`` or ``"rate"``
+    :param matrix: ``seeds x pairs`` of the metric
     :param seed: seed of the bootstrap, for reproducible reports
     """
     from rliable import metrics
 
-    matrix, left_out = value_matrix(values, metric)
+    matrix, left_out = complete_pairs(matrix)
     n_seeds, n_pairs = matrix.shape
     if n_pairs == 0 or n_seeds == 0:
         return Aggregate(*([math.nan] * 6), n_seeds, 0, left_out)
@@ -132,22 +118,19 @@ class Improvement:
     n_pairs: int
 
 
-def probability_of_improvement(
-    better: Sequence[PairValue], worse: Sequence[PairValue], metric: str = "score", seed: int = 0
-) -> Improvement:
+def probability_of_improvement(better: np.ndarray, worse: np.ndarray, seed: int = 0) -> Improvement:
     """
-    rliable's probability of improvement of one method over another, on the seeds and pairs both have defined.
+    rliable's probability of improvement of one method over another, on the pairs both have defined in every seed.
 
-    :param better: the OOD pair values of X (e.g. RL²-GA)
-    :param worse: those of Y (e.g. RL²-default)
-    :param metric: the metric compared
+    :param better: ``seeds x pairs`` of X's metric (e.g. RL²-GA's score)
+    :param worse: Y's on the same seeds and pairs (e.g. RL²-default's), NaN where missing
     :param seed: seed of the bootstrap
     """
     from rliable import library, metrics
 
-    seeds = sorted({v.seed for v in better} & {v.seed for v in worse})
-    pairs = sorted({(v.train, v.test) for v in better} & {(v.train, v.test) for v in worse}, key=str)
-    x, y = _matrix(better, seeds, pairs, metric), _matrix(worse, seeds, pairs, metric)
+    x, y = np.asarray(better, dtype=np.float64), np.asarray(worse, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 2:
+        raise ValueError(f"Expected two seeds x pairs matrices of one shape, got {x.shape} and {y.shape}")
     if x.size:
         defined = ~(np.isnan(x).any(axis=0) | np.isnan(y).any(axis=0))
         x, y = x[:, defined], y[:, defined]
@@ -169,20 +152,20 @@ def probability_of_improvement(
 
 
 def performance_profile(
-    values: Sequence[PairValue], thresholds: np.ndarray, metric: str = "score", seed: int = 0
+    matrix: np.ndarray, thresholds: np.ndarray, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    The fraction of (pair, seed) values above each threshold, with its stratified-bootstrap confidence band.
+    The fraction of (pair, seed) values above each threshold, with its stratified-bootstrap confidence band; the pairs
+    undefined in some seed are left out (``complete_pairs``).
 
-    :param values: the OOD pair values of one method
+    :param matrix: ``seeds x pairs`` of a method's metric
     :param thresholds: the thresholds (``tau``)
-    :param metric: the metric
     :param seed: seed of the bootstrap
     :return: the profile, and the band's lower and upper bounds (NaN with one seed)
     """
     from rliable import library
 
-    matrix, _ = value_matrix(values, metric)
+    matrix, _ = complete_pairs(matrix)
     if matrix.size == 0:
         nan = np.full(len(thresholds), math.nan)
         return nan, nan, nan

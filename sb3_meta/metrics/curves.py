@@ -1,13 +1,9 @@
-"""Learning curves and atomic JSON files: what adaptation records and the metrics and studies read."""
+"""Learning curves: what adaptation records and the consistency metrics read."""
 
 from __future__ import annotations
 
 import itertools
-import json
 import math
-import os
-import pathlib
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -91,22 +87,3 @@ class LearningCurve:
 
     def __len__(self) -> int:
         return len(self.frames)
-
-
-def write_json_atomic(path: str | pathlib.Path, data: Any) -> None:
-    """
-    Write ``data`` as JSON so that a reader sees the old file or the whole new one, never a part: a temporary file in
-    the same folder, flushed to disk, then renamed over ``path``.
-    """
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "w") as file:
-            json.dump(data, file, indent=1)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        pathlib.Path(temporary).unlink(missing_ok=True)
-        raise

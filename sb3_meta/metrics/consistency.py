@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sb3_meta.common.curves import LEARNT_NOTHING_TOLERANCE, LearningCurve, within_noise
+from sb3_meta.metrics.curves import LEARNT_NOTHING_TOLERANCE, LearningCurve, within_noise
 
 #: Length of the trailing moving average (paper appendix A).
 SMOOTHING_WINDOW = 5
