@@ -21,4 +21,4 @@ docs:
 	mkdocs build --strict
 
 benchmark:
-	python benchmarks/envs.py
+	python benchmarks/speed/envs.py

@@ -232,8 +232,8 @@ def test_cli_calibrate_then_adapt_auto(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_trained_rl2_does_not_switch_held_in_and_switches_out_of_distribution():
-    # The RL² row of benchmarks/auto_mode.py (seed 0, 1e5 frames of meta-training on the right quarter, 19 held-in
-    # tasks, 3 trials, false-alarm rate 0.05): its in-distribution tasks and its left-quarter tasks.
+    # The RL² row of benchmarks/experiments/auto_mode.py (seed 0, 1e5 frames of meta-training on the right quarter, 19
+    # held-in tasks, 3 trials, false-alarm rate 0.05): its in-distribution tasks and its left-quarter tasks.
     th.set_num_threads(1)
     hyperparams = load_zoo_hyperparams(ZOO / "rl2.yml", NAV)
     model = make_model("rl2", hyperparams, make_env(hyperparams, NAV, "right", 0), 0)

@@ -12,12 +12,12 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 #: Per script, the arguments of a run that takes seconds (its numbers mean nothing); ``{out}`` is a scratch folder.
 TINY_RUNS = {
-    "envs.py": ["--seconds", "0.1"],
-    "elbo.py": ["--repeats", "1", "--threads", "1"],
-    "maml.py": ["--rounds", "1"],
-    "recurrent.py": ["--rounds", "1", "--rows", "RL2 (GRU)"],
-    "varibad.py": ["--rounds", "1"],
-    "reproduce.py": [
+    "speed/envs.py": ["--seconds", "0.1"],
+    "speed/elbo.py": ["--repeats", "1", "--threads", "1"],
+    "speed/maml.py": ["--rounds", "1"],
+    "speed/recurrent.py": ["--rounds", "1", "--rows", "RL2 (GRU)"],
+    "speed/varibad.py": ["--rounds", "1"],
+    "experiments/reproduce.py": [
         "--runs",
         "rl2:PointNav-v0:left",
         "--frames",
@@ -29,7 +29,7 @@ TINY_RUNS = {
         "--out",
         "{out}",
     ],
-    "auto_mode.py": [
+    "experiments/auto_mode.py": [
         "--algorithms",
         "rl2",
         "--meta-train",
@@ -49,7 +49,7 @@ TINY_RUNS = {
         "--detect-tasks",
         "1",
     ],
-    "exploration.py": [
+    "experiments/exploration.py": [
         "--out",
         "{out}",
         "--algorithms",
@@ -71,7 +71,25 @@ TINY_RUNS = {
 
 
 def test_every_script_has_a_tiny_run():
-    assert sorted(TINY_RUNS) == sorted(path.name for path in BENCHMARKS.glob("*.py"))
+    # Speed benchmarks under speed/, experiments under experiments/, their shared helpers beside them.
+    scripts = sorted(str(path.relative_to(BENCHMARKS)) for path in BENCHMARKS.glob("*/*.py"))
+    assert sorted(TINY_RUNS) == scripts and [path.name for path in BENCHMARKS.glob("*.py")] == ["benchmark_utils.py"]
+
+
+def test_markdown_table():
+    sys.path.insert(1, str(BENCHMARKS))
+    try:
+        from benchmark_utils import markdown_table
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    assert markdown_table(["a", "long name"], [(1, "x"), ("wide cell", 2.5)]).splitlines() == [
+        "| a         | long name |",
+        "|-----------|-----------|",
+        "| 1         | x         |",
+        "| wide cell | 2.5       |",
+    ]
+    with pytest.raises(ValueError, match="A row of 1 cells for 2 columns"):
+        markdown_table(["a", "b"], [(1,)])
 
 
 @pytest.mark.slow

@@ -138,7 +138,7 @@ class GRU(nn.GRU):
     """
     ``nn.GRU`` (same constructor, parameters, state dict, inputs and outputs) whose training on CPU runs each layer's
     recurrence as one autograd function (see the module docstring): faster to train on CPU at the sizes of RL² and
-    VariBAD (``python benchmarks/recurrent.py --cells``). Other cases run ``nn.GRU.forward``.
+    VariBAD (``python benchmarks/speed/recurrent.py --cells``). Other cases run ``nn.GRU.forward``.
     """
 
     def _fast_path_applies(self, input: th.Tensor | PackedSequence) -> bool:

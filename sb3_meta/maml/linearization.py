@@ -58,7 +58,7 @@ class OutputLoss(ABC):
 def _matmul(a: th.Tensor, b: th.Tensor, accumulate: th.Tensor | None = None) -> th.Tensor:
     """
     ``a @ b``, or ``accumulate += a @ b`` in place. A product of many rows and a few columns (an action-sized layer) is
-    computed as ``(b^T a^T)^T``: BLAS (MKL) fills a few rows faster than a few columns (``benchmarks/maml.py``).
+    computed as ``(b^T a^T)^T``: BLAS (MKL) fills a few rows faster than a few columns (``benchmarks/speed/maml.py``).
     """
     if b.shape[1] < 8 <= a.shape[0]:
         product = (b.T @ a.T).T

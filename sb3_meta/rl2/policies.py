@@ -25,7 +25,7 @@ class RL2Policy(RecurrentTrialPolicy):
     GRU, latent layer) and of the rest each on its own, as the reference code clips its encoder and its policy.
 
     ``rnn_type="lstm"`` builds PyTorch's LSTM instead, which trains through a fused oneDNN kernel and is cheaper per
-    update (``benchmarks/recurrent.py`` measures both), but it is not the reference architecture.
+    update (``benchmarks/speed/recurrent.py`` measures both), but it is not the reference architecture.
 
     :param observation_space: the trial observation space
     :param action_space: the env's action space

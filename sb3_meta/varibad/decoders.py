@@ -16,7 +16,7 @@ from sb3_meta.varibad.buffers import TrialBatch
 from sb3_meta.varibad.layers import embedding
 
 #: Pairs per chunk of the decoder's (latents x decode steps) product: 4096 pairs of 64 floats are 1 MiB, which keeps
-#: a chunk's activations and their gradients within a 2 MiB L2 cache (measured in ``benchmarks/elbo.py``).
+#: a chunk's activations and their gradients within a 2 MiB L2 cache (measured in ``benchmarks/speed/elbo.py``).
 DEFAULT_CHUNK_PAIRS = 4096
 
 

@@ -18,7 +18,9 @@ best of ``--rounds`` reported.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import torch as th
@@ -29,6 +31,10 @@ from torch import nn
 from sb3_meta.common.gru import GRU
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.rl2 import RL2
+
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
 
 ENV_ID = "sb3_meta/SparsePointNav-v0"
 N_ENVS, N_STEPS, BATCH_SIZE, N_EPOCHS, EPISODES_PER_TRIAL = 16, 600, 1200, 2, 3
@@ -144,12 +150,14 @@ def measure_cells(rounds: int) -> dict[tuple[str, str], float]:
 def print_cells(rounds: int) -> None:
     results = measure_cells(rounds)
     print(f"hidden size 128, one torch thread, best of {rounds} rounds")
-    print("| sizes (batch x steps, inputs) | module | forward + backward ms | x nn.GRU |")
-    print("|---|---|---|---|")
+    rows = []
     for (size_name, cell_name), milliseconds in results.items():
         batch, steps, input_size = CELL_SIZES[size_name]
         speed_up = results[size_name, "nn.GRU"] / milliseconds
-        print(f"| {size_name} ({batch} x {steps}, {input_size}) | {cell_name} | {milliseconds:.1f} | {speed_up:.2f} |")
+        rows.append(
+            (f"{size_name} ({batch} x {steps}, {input_size})", cell_name, f"{milliseconds:.1f}", f"{speed_up:.2f}")
+        )
+    print(markdown_table(["sizes (batch x steps, inputs)", "module", "forward + backward ms", "x nn.GRU"], rows))
 
 
 def main() -> None:
@@ -175,12 +183,11 @@ def main() -> None:
     sizes = f"{N_ENVS} envs x {N_STEPS} steps, {N_EPOCHS} epochs, batch {BATCH_SIZE}"
     print(f"{ENV_ID}, {sizes}, {args.rounds} timed updates per row")
     header = ["algorithm", "frames/s", "x stock", "frames/CPU-s", "x stock (CPU)", "collect s/update", "train s/update"]
-    print("| " + " | ".join(header) + " |")
-    print("|" + "|".join("-" * (len(column) + 2) for column in header) + "|")
+    rows = []
     for name, (fps, cpu_fps, collect, train) in results.items():
-        cells = [f"{fps:.0f}", f"{fps / baseline[0]:.1f}", f"{cpu_fps:.0f}", f"{cpu_fps / baseline[1]:.1f}"]
-        cells += [f"{collect:.2f}", f"{train:.2f}"]
-        print(f"| {name} | " + " | ".join(cells) + " |")
+        cells = [name, f"{fps:.0f}", f"{fps / baseline[0]:.1f}", f"{cpu_fps:.0f}", f"{cpu_fps / baseline[1]:.1f}"]
+        rows.append([*cells, f"{collect:.2f}", f"{train:.2f}"])
+    print(markdown_table(header, rows))
 
 
 if __name__ == "__main__":

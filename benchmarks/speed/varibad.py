@@ -54,6 +54,10 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad import VariBAD
 
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
+
 #: The rows' ELBO settings: all terms and decode steps, or 50 of each per trial (the reference's MuJoCo setting).
 ELBO_SUBSAMPLING: dict[str, dict[str, int]] = {"full": {}, "subsampled 50 x 50": {"elbo_terms": 50, "decode_steps": 50}}
 
@@ -257,7 +261,7 @@ def worker(elbo: str, encoder_gru: str, threads: int, device: str) -> None:
 
 def extract_package(ref: str, folder: str) -> None:
     """Write the ``sb3_meta`` package as committed at git ref ``ref`` into ``folder``."""
-    repository = Path(__file__).resolve().parents[1]
+    repository = Path(__file__).resolve().parents[2]
     archive = subprocess.Popen(["git", "-C", str(repository), "archive", ref, "sb3_meta"], stdout=subprocess.PIPE)
     with tarfile.open(fileobj=archive.stdout, mode="r|") as tar:
         tar.extractall(folder, filter="data")
@@ -327,23 +331,20 @@ def print_table(results: dict[Row, dict], rounds: int) -> None:
     print(f"{rounds} timed updates of {FRAMES_PER_UPDATE:,} frames per row; rows of a thread count take turns")
     for row, total in results.items():
         print(f"- {row.code}: sb3_meta from {total['package']}")
-    print(
-        "| code | ELBO | encoder GRU | torch threads | frames/s | x baseline | frames / CPU s | x baseline (CPU) "
-        "| s / VAE update | collection | PPO update | VAE updates |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     fps = {row: rounds * FRAMES_PER_UPDATE / total["seconds"] for row, total in results.items()}
     cpu_fps = {row: rounds * FRAMES_PER_UPDATE / total["cpu_seconds"] for row, total in results.items()}
+    cells = []
     for row, total in results.items():
         baselines = [other for other in fps if other.code != "current" and other[1:] == row[1:]]
         ratio = f"{fps[row] / fps[baselines[0]]:.2f}" if baselines else "-"
         cpu_ratio = f"{cpu_fps[row] / cpu_fps[baselines[0]]:.2f}" if baselines else "-"
-        share = {phase: f"{100 * total['timings'][phase] / total['seconds']:.0f}%" for phase in PHASES}
+        shares = [f"{100 * total['timings'][phase] / total['seconds']:.0f}%" for phase in PHASES]
         per_update = total["timings"]["VAE updates"] / max(total["n_vae_updates"], 1)
-        print(
-            f"| {row.code} | {row.elbo} | {row.encoder_gru} | {row.threads} | {fps[row]:,.0f} | {ratio} | "
-            f"{cpu_fps[row]:,.0f} | {cpu_ratio} | {per_update:.3f} | {' | '.join(share[phase] for phase in PHASES)} |"
-        )
+        speeds = [f"{fps[row]:,.0f}", ratio, f"{cpu_fps[row]:,.0f}", cpu_ratio, f"{per_update:.3f}"]
+        cells.append([row.code, row.elbo, row.encoder_gru, row.threads, *speeds, *shares])
+    header = ["code", "ELBO", "encoder GRU", "torch threads", "frames/s", "x baseline", "frames / CPU s"]
+    header += ["x baseline (CPU)", "s / VAE update", *PHASES]
+    print(markdown_table(header, cells))
     if all("products" in total for total in results.values()):
         print_roofline(results, rounds)
 
@@ -356,24 +357,22 @@ def print_roofline(results: dict[Row, dict], rounds: int) -> None:
         f"over seconds of the phase; roofline: all FLOPs at the best rate of a {' x '.join(map(str, ROOFLINE_SHAPE))} "
         "product in the row's process"
     )
-    print(
-        "| code | ELBO | encoder GRU | torch threads | matmul GFLOP/s | collection | PPO update | VAE updates "
-        "| roofline frames/s | products-alone frames/s | frames/s |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    cells = []
     for row, total in results.items():
         products = total["products"]
-        cells = [
+        phases = [
             f"{products[phase][0] / 1e9:.2f}: {products[phase][1]:.3f} s / {total['timings'][phase] / rounds:.3f} s"
             for phase in PHASES
         ]
         flops = sum(phase_flops for phase_flops, _ in products.values())
         alone = sum(seconds for _, seconds in products.values())
-        print(
-            f"| {row.code} | {row.elbo} | {row.encoder_gru} | {row.threads} | {total['matmul_rate'] / 1e9:.0f} | "
-            f"{' | '.join(cells)} | {FRAMES_PER_UPDATE * total['matmul_rate'] / flops:,.0f} | "
-            f"{FRAMES_PER_UPDATE / alone:,.0f} | {rounds * FRAMES_PER_UPDATE / total['seconds']:,.0f} |"
-        )
+        speeds = [f"{FRAMES_PER_UPDATE * total['matmul_rate'] / flops:,.0f}", f"{FRAMES_PER_UPDATE / alone:,.0f}"]
+        speeds.append(f"{rounds * FRAMES_PER_UPDATE / total['seconds']:,.0f}")
+        rate = f"{total['matmul_rate'] / 1e9:.0f}"
+        cells.append([row.code, row.elbo, row.encoder_gru, row.threads, rate, *phases, *speeds])
+    header = ["code", "ELBO", "encoder GRU", "torch threads", "matmul GFLOP/s", *PHASES]
+    header += ["roofline frames/s", "products-alone frames/s", "frames/s"]
+    print(markdown_table(header, cells))
 
 
 def main() -> None:

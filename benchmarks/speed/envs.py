@@ -9,13 +9,19 @@ another in this process, so ratios between rows of one run are the figures to qu
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sb3_meta.envs import make_meta_vec_env
+
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
 
 
 def frames_per_second(make: Callable[[], VecEnv], seconds: float) -> float:
@@ -65,10 +71,9 @@ def main() -> None:
 
     results = [(name, kind, n_envs, frames_per_second(make, args.seconds)) for name, kind, n_envs, make in rows]
     baseline = {name: fps for name, kind, _, fps in results if kind == "DummyVecEnv"}
-    print(f"| {'env':<22} | {'vectorisation':<22} | {'envs':>4} | {'frames/s':>11} | {'vs DummyVecEnv':>14} |")
-    print(f"|{'-' * 24}|{'-' * 24}|{'-' * 6}|{'-' * 13}|{'-' * 16}|")
-    for name, kind, n_envs, fps in results:
-        print(f"| {name:<22} | {kind:<22} | {n_envs:>4} | {fps:>11,.0f} | {fps / baseline[name]:>13.1f}x |")
+    header = ["env", "vectorisation", "envs", "frames/s", "vs DummyVecEnv"]
+    cells = [(name, kind, n_envs, f"{fps:,.0f}", f"{fps / baseline[name]:.1f}x") for name, kind, n_envs, fps in results]
+    print(markdown_table(header, cells))
 
 
 if __name__ == "__main__":

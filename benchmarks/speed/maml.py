@@ -23,8 +23,10 @@ from __future__ import annotations
 import argparse
 import cProfile
 import pstats
+import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch as th
 from sb3_contrib.common.utils import conjugate_gradient_solver
@@ -34,6 +36,10 @@ from sb3_meta.maml import MAML, MetaObjective
 from sb3_meta.maml.losses import TaskSamples, inner_update, reinforce_loss
 from sb3_meta.maml.objective import _flat
 from sb3_meta.maml.policies import FunctionalActor, actor_forward, gaussian_kl, gaussian_log_prob
+
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
 
 REFERENCE_SECONDS = 11.5
 FRAMES = 2 * 400 * 100
@@ -275,25 +281,23 @@ def main() -> None:
         "x previous (CPU)",
         "KL products",
     ]
-    print("| " + " | ".join(header) + " |")
-    print("|" + "|".join("-" * (len(column) + 2) for column in header) + "|")
     base_wall, base_cpu = median(wall["previous"]), median(cpu["previous"])
+    rows = []
     for name in models:
         seconds, cpu_seconds = median(wall[name]), median(cpu[name])
-        cells = [f"{seconds:.2f}", f"{FRAMES / seconds:,.0f}", f"{base_wall / seconds:.2f}", f"{cpu_seconds:.2f}"]
-        cells += [f"{base_cpu / cpu_seconds:.2f}", str(profiles[name][2])]
-        print(f"| {name} | " + " | ".join(cells) + " |")
+        cells = [name, f"{seconds:.2f}", f"{FRAMES / seconds:,.0f}", f"{base_wall / seconds:.2f}", f"{cpu_seconds:.2f}"]
+        rows.append([*cells, f"{base_cpu / cpu_seconds:.2f}", str(profiles[name][2])])
+    rows.append(["reference (pytorch-maml-rl)", str(REFERENCE_SECONDS), "6,700", "", "", "", "11"])
+    print(markdown_table(header, rows))
     current = median(wall["current"])
-    print(f"| reference (pytorch-maml-rl) | {REFERENCE_SECONDS} | 6,700 | | | | 11 |")
     print(f"\nCurrent: {REFERENCE_SECONDS / current:.1f}x the reference figure's speed.\n")
 
     parts, total, _ = profiles["current"]
     print("Profile of one meta-iteration of the current step (cProfile, cumulative; parts overlap where one calls")
     print("another)\n")
-    print("| part | seconds | share |\n|---|---|---|")
-    for label, seconds in parts.items():
-        print(f"| {label} | {seconds:.2f} | {seconds / total:.0%} |")
-    print(f"| whole meta-iteration (profiled) | {total:.2f} | 100% |\n")
+    rows = [(label, f"{seconds:.2f}", f"{seconds / total:.0%}") for label, seconds in parts.items()]
+    rows.append(("whole meta-iteration (profiled)", f"{total:.2f}", "100%"))
+    print(markdown_table(["part", "seconds", "share"], rows) + "\n")
 
     model = models["current"]
     batch = model._collect_episodes(model.env, model.actor, model._stack([model._theta()] * 20), 20)
@@ -310,13 +314,16 @@ def main() -> None:
     difference = float((product - previous_product).norm() / previous_product.norm())
     print("Hessian-vector product of the KL, same batch, side by side (current vs previous: relative difference")
     print(f"{difference:.1e}, float32)\n")
-    print("| method | seconds | ratio |\n|---|---|---|")
-    print(f"| double backpropagation through the adaptation (reference method) | {full:.3f} | 1.0x |")
-    print(
-        f"| J^T H_KL J v, double backpropagation per task (previous) | {previous_seconds:.3f} | "
-        f"{full / previous_seconds:.1f}x |"
-    )
-    print(f"| J^T G^T H_out G J v, linearised actor per task (MetaObjective) | {ours:.3f} | {full / ours:.1f}x |")
+    rows = [
+        ("double backpropagation through the adaptation (reference method)", f"{full:.3f}", "1.0x"),
+        (
+            "J^T H_KL J v, double backpropagation per task (previous)",
+            f"{previous_seconds:.3f}",
+            f"{full / previous_seconds:.1f}x",
+        ),
+        ("J^T G^T H_out G J v, linearised actor per task (MetaObjective)", f"{ours:.3f}", f"{full / ours:.1f}x"),
+    ]
+    print(markdown_table(["method", "seconds", "ratio"], rows))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -30,14 +31,17 @@ import numpy as np
 import torch as th
 
 from sb3_meta.adaptation import adapt_ood, detect, train_baseline
-from sb3_meta.common.presets import load_zoo_hyperparams
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
 from sb3_meta.consistency.figures import adaptation_figure
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import NAVIGATION_SPLITS, make_meta_vec_env
 from sb3_meta.metrics import consistency_score
 
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
+
 ENV_ID = "sb3_meta/PointNav-v0"
-ZOO = Path(__file__).resolve().parent.parent / "zoo_configs"
 #: VariBAD's ELBO as in the quick navigation study: 50 terms of 50 decoded steps per trial.
 OVERRIDES: dict[str, dict[str, Any]] = {"varibad": {"elbo_terms": 50, "decode_steps": 50}}
 MODES = ("in_context", "gradient", "auto")
@@ -48,7 +52,7 @@ def number(text: str) -> int:
 
 
 def hyperparams_of(algorithm: str) -> dict[str, Any]:
-    zoo = ZOO / f"{algorithm}.yml"
+    zoo = ZOO_CONFIG_DIR / f"{algorithm}.yml"
     return {**load_zoo_hyperparams(zoo, ENV_ID), **OVERRIDES.get(algorithm, {})}
 
 
@@ -121,21 +125,19 @@ def run_algorithm(algorithm: str, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    header = (
-        "| algorithm | detection (OOD) | false alarms (ID) | trials to switch | OOD: auto / in_context / gradient "
-        "| ID: auto / in_context / gradient | goals (OOD, ID) | minutes |"
-    )
-    lines = [header, "|" + "---|" * 8]
+    header = ["algorithm", "detection (OOD)", "false alarms (ID)", "trials to switch"]
+    header += ["OOD: auto / in_context / gradient", "ID: auto / in_context / gradient", "goals (OOD, ID)", "minutes"]
+    cells = []
     for row in rows:
         ood, held_in = row["scores"][True], row["scores"][False]
         goals = (abs(ood["auto"] - ood["gradient"]) <= 0.05, abs(held_in["auto"] - held_in["in_context"]) <= 0.05)
-        lines.append(
-            f"| {row['algorithm']} | {row['detection']:.2f} (n={row['n_ood']}) | {row['false_alarm']:.2f} "
-            f"(n={row['n_id']}) | {row['trials']:.1f} | {ood['auto']:.2f} / {ood['in_context']:.2f} / "
-            f"{ood['gradient']:.2f} | {held_in['auto']:.2f} / {held_in['in_context']:.2f} / {held_in['gradient']:.2f} "
-            f"| {'met' if goals[0] else 'missed'}, {'met' if goals[1] else 'missed'} | {row['minutes']:.1f} |"
-        )
-    return "\n".join(lines)
+        scores = [
+            " / ".join(f"{side[mode]:.2f}" for mode in ("auto", "in_context", "gradient")) for side in (ood, held_in)
+        ]
+        detection = [f"{row['detection']:.2f} (n={row['n_ood']})", f"{row['false_alarm']:.2f} (n={row['n_id']})"]
+        met = ", ".join("met" if goal else "missed" for goal in goals)
+        cells.append([row["algorithm"], *detection, f"{row['trials']:.1f}", *scores, met, f"{row['minutes']:.1f}"])
+    return markdown_table(header, cells)
 
 
 def main() -> None:

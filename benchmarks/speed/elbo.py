@@ -18,8 +18,8 @@ that floor. ``--dense`` adds the plain autograd evaluation of the materialised (
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch as th
@@ -29,6 +29,10 @@ from sb3_meta.envs import TrialObsLayout
 from sb3_meta.varibad.buffers import TrialBatch
 from sb3_meta.varibad.decoders import DEFAULT_CHUNK_PAIRS, PairwiseDecoder
 from sb3_meta.varibad.vae import VariBADVAE, sample_elbo_indices
+
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import best_seconds
 
 LAYOUT = TrialObsLayout(obs_dim=2, action_dim=2)
 N_TRIALS, STEPS, EPISODE = 15, 300, 100
@@ -63,20 +67,6 @@ def dense_reward_loss(vae: VariBADVAE, batch: TrialBatch, noise: th.Tensor) -> t
     target = batch.rewards.transpose(0, 1)[:, None]
     mask = batch.decode_mask.t()[:, None, :, None]
     return ((hidden - target).pow(2) * mask).sum() / N_TRIALS
-
-
-def best_seconds(function: Callable[[], object], repeats: int, device: str) -> float:
-    """:return: the best wall time of ``repeats`` calls of ``function``, after one untimed call"""
-
-    def timed() -> float:
-        start = time.perf_counter()
-        function()
-        if device.startswith("cuda"):
-            th.cuda.synchronize()
-        return time.perf_counter() - start
-
-    timed()  # warm-up: allocator, first-call costs
-    return min(timed() for _ in range(repeats))
 
 
 def decoder_pairs(variant: str) -> tuple[int, int]:

@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -53,12 +54,15 @@ from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood, 
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
 from sb3_meta.common.files import write_json_atomic
-from sb3_meta.common.presets import load_zoo_hyperparams
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.metrics import consistency_score
 
-ZOO_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
+
 ENV_ID = "sb3_meta/SparsePointNav-v0"
 ALGORITHMS = ("rl2", "varibad", "maml")
 #: Changes to the presets: VariBAD's ELBO of 50 terms of 50 decoded steps, 3 to 4 times faster than the full one
@@ -109,7 +113,7 @@ class StartStd(BaseCallback):
 
 def hyperparams(algorithm: str) -> dict[str, Any]:
     """The algorithm's preset for sparse navigation, with ``OVERRIDES``."""
-    entry = load_zoo_hyperparams(ZOO_DIR / f"{algorithm}.yml", ENV_ID)
+    entry = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{algorithm}.yml", ENV_ID)
     return {**entry, **OVERRIDES.get(algorithm, {})}
 
 
@@ -227,10 +231,8 @@ def table(records: dict[tuple[str, str, int], dict], args: argparse.Namespace) -
         f"Sparse navigation, meta-trained on {args.train_split}, GA on goals of {args.test_split}, "
         f"{args.adapt_frames:.0e} frames:",
         "",
-        "| algorithm | adaptation | goals | std at start | reached (training) | reached (evaluation) | final return | "
-        "score | score n/a |",
-        "|---|---|---|---|---|---|---|---|---|",
     ]
+    rows = []
     for algorithm in args.algorithms:
         goals = [i for i in range(args.tasks) if all((algorithm, arm, i) in records for arm in ARM_LABELS)]
         if not goals:
@@ -254,8 +256,10 @@ def table(records: dict[tuple[str, str, int], dict], args: argparse.Namespace) -
                 f"{np.mean(defined):.2f}" if defined else "n/a",
                 str(len(scores) - len(defined)),
             ]
-            lines.append(f"| {' | '.join(cells)} |")
-    return "\n".join(lines)
+            rows.append(cells)
+    header = ["algorithm", "adaptation", "goals", "std at start", "reached (training)", "reached (evaluation)"]
+    header += ["final return", "score", "score n/a"]
+    return "\n".join([*lines, markdown_table(header, rows)])
 
 
 def parse_args() -> argparse.Namespace:

@@ -36,6 +36,7 @@ import json
 import multiprocessing
 import os
 import platform
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-ZOO_DIR = Path(__file__).resolve().parents[1] / "zoo_configs"
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
 
 #: (algorithm, env id, split, frames): the paper's meta-training budgets (its Table 3) on dense navigation; sparse
 #: navigation at budgets that fit in one to two hours of a core here (the paper's is 2e7 for all three).
@@ -197,7 +200,7 @@ def expert_return(
 
     from sb3_meta.adaptation import train_baseline
     from sb3_meta.common.files import write_json_atomic
-    from sb3_meta.common.presets import load_zoo_hyperparams
+    from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
     from sb3_meta.consistency.zoo import make_env, make_model
     from sb3_meta.envs.tasks import DiscreteChoice
     from sb3_meta.metrics import peak_return
@@ -212,7 +215,7 @@ def expert_return(
         if algorithm == "ppo":
             curve = _ppo_expert_curve(env_id, task, frames, 20, seed)
         else:
-            hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{algorithm}.yml", env_id)
+            hyperparams = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{algorithm}.yml", env_id)
             env = make_env(hyperparams, env_id, split, seed, task)
             model = make_model(algorithm, hyperparams, env, seed)
             curve = train_baseline("expert", model, env, frames, n_eval_trials=10, seed=seed).curve
@@ -294,10 +297,10 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     import torch as th
 
     th.set_num_threads(1)
-    from sb3_meta.common.presets import load_zoo_hyperparams
+    from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
     from sb3_meta.consistency.zoo import make_env, make_model
 
-    hyperparams = load_zoo_hyperparams(ZOO_DIR / f"{run.algorithm}.yml", run.env_id)
+    hyperparams = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{run.algorithm}.yml", run.env_id)
     hyperparams.update({key: yaml.safe_load(value) for key, value in run.hyperparams})
 
     def env(seed: int, n_envs: int | None = None) -> Any:
@@ -380,33 +383,28 @@ def standard_error_share(result: dict[str, Any], n_units: int = 10) -> float:
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    header = (
-        f"{'algorithm':9} {'env':18} {'split':6} {'frames':>7} {'untrained (per episode)':>26} "
-        f"{'trained (per episode)':>26} {'reference':>9} {'gap closed':>10} {'SE@10':>6} {'minutes':>7}"
-    )
-    print(header)
-    print("-" * len(header))
+    header = ["algorithm", "env", "split", "frames", "untrained (per episode)", "trained (per episode)"]
+    header += ["reference", "gap closed", "SE@10", "minutes"]
+    rows = []
     for result in results:
         run = result["run"]
-        untrained = " ".join(f"{value:7.2f}" for value in result["untrained"]["returns"])
-        trained = " ".join(f"{value:7.2f}" for value in result["trained"]["returns"])
-        print(
-            f"{run['algorithm']:9} {run['env_id'].split('/')[-1]:18} {run['split']:6} {run['frames']:7.0e} "
-            f"{untrained:>26} {trained:>26} {reference_return(result):9.2f} {gap_closed(result):10.0%} "
-            f"{standard_error_share(result):6.1%} {result['seconds'] / 60:7.1f}"
+        rows.append(
+            [run["algorithm"], run["env_id"].split("/")[-1], run["split"], f"{run['frames']:.0e}"]
+            + [" / ".join(f"{value:.2f}" for value in result[key]["returns"]) for key in ("untrained", "trained")]
+            + [f"{reference_return(result):.2f}", f"{gap_closed(result):.0%}", f"{standard_error_share(result):.1%}"]
+            + [f"{result['seconds'] / 60:.1f}"]
         )
+    print(markdown_table(header, rows))
     print("MAML's two columns: before and after its inner steps. RL² and VariBAD: episodes 1..k of a trial.")
     print("Reference: the oracle on navigation, single-task experts on MuJoCo (standing still in the results).")
 
 
-def markdown_table(results: list[dict[str, Any]]) -> str:
+def markdown_table_of(results: list[dict[str, Any]]) -> str:
     """The results as the Markdown table of ``docs/results/reproduction.md``, with the best curve point and its gap."""
-    lines = [
-        "| algorithm | env | split | frames | hyper-parameters | seed | untrained (per episode) "
-        "| trained (per episode) | best curve point | reference | gap closed (final) | gap closed (best point) "
-        "| minutes | commit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    header = ["algorithm", "env", "split", "frames", "hyper-parameters", "seed", "untrained (per episode)"]
+    header += ["trained (per episode)", "best curve point", "reference", "gap closed (final)"]
+    header += ["gap closed (best point)", "minutes", "commit"]
+    rows = []
     for result in results:
         run = _run_of(result["run"])
         returns = [point[-1] for point in result["curve"]["returns"]]
@@ -414,15 +412,14 @@ def markdown_table(results: list[dict[str, Any]]) -> str:
         untrained, reference = result["untrained"]["returns"][-1], reference_return(result)
         best_gap = (returns[best] - untrained) / (reference - untrained)
         overrides = ", ".join(f"{key}={value}" for key, value in run.hyperparams) or "preset"
-        lines.append(
-            f"| {run.algorithm} | {run.env_id.split('/')[-1]} | {run.split} | {run.frames:.0e} | {overrides} "
-            f"| {run.seed} | {' / '.join(f'{v:.1f}' for v in result['untrained']['returns'])} "
-            f"| {' / '.join(f'{v:.1f}' for v in result['trained']['returns'])} "
-            f"| {returns[best]:.1f} at {result['curve']['frames'][best] / 1e6:.1f}M | {reference:.1f} "
-            f"| {gap_closed(result):.0%} | {best_gap:.0%} | {result['seconds'] / 60:.0f} "
-            f"| {result.get('commit', 'unknown')} |"
+        rows.append(
+            [run.algorithm, run.env_id.split("/")[-1], run.split, f"{run.frames:.0e}", overrides, run.seed]
+            + [" / ".join(f"{v:.1f}" for v in result[key]["returns"]) for key in ("untrained", "trained")]
+            + [f"{returns[best]:.1f} at {result['curve']['frames'][best] / 1e6:.1f}M", f"{reference:.1f}"]
+            + [f"{gap_closed(result):.0%}", f"{best_gap:.0%}", f"{result['seconds'] / 60:.0f}"]
+            + [result.get("commit", "unknown")]
         )
-    return "\n".join(lines)
+    return markdown_table(header, rows)
 
 
 def _run_of(record: dict[str, Any]) -> Run:
@@ -526,7 +523,7 @@ def main() -> None:
             path for folder in args.table for path in folder.glob("*.json") if not path.name.startswith("expert-")
         )
         results = [json.loads(path.read_text()) for path in paths]
-        print(markdown_table(results))
+        print(markdown_table_of(results))
         if args.plots:
             plot_curves(results, args.plots)
         return
