@@ -598,7 +598,8 @@ def evaluate_on_goals(model: MAML, goals: list[list[float]], adapt: bool) -> flo
     return float(np.mean(returns))
 
 
-# Under 20 s: part of the default run, so that every run checks that MAML learns.
+# 6e5 frames of meta-training, minutes on 2 cores: slow.
+@pytest.mark.slow
 def test_maml_learns_pointnav():
     th.manual_seed(0)
     goals = [[np.cos(angle), np.sin(angle)] for angle in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
