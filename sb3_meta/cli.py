@@ -165,7 +165,13 @@ def study(args: argparse.Namespace) -> Path | None:
         return None
     print(f"Study {spec.name}: {len(spec.jobs())} jobs, results under {out}")
     run_study(
-        spec, out, backend=args.backend, n_workers=args.workers, address=args.address, progress_bar=not args.no_progress
+        spec,
+        out,
+        backend=args.backend,
+        n_workers=args.workers,
+        address=args.address,
+        progress_bar=not args.no_progress,
+        time_limit=args.job_time_limit,
     )
     report = write_report(out, paper_rows_only=not args.all_rows)
     print((report / "overview.md").read_text())
@@ -256,6 +262,13 @@ def make_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--setting", choices=tuple(SETTINGS), default=None, help="run one of the paper's settings only (default: both)"
+    )
+    command.add_argument(
+        "--job-time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="a job running longer fails (reported with the others; a rerun retries it); default: no limit",
     )
     command.add_argument(
         "--dry-run",

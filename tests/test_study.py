@@ -252,6 +252,28 @@ def test_resume_after_kill(tmp_path):
     assert Counter(rerun).most_common(1)[0][1] == 1
 
 
+def sleeps_on_left(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, but the meta-training on ``left`` hangs."""
+    if job.kind == "meta_train" and job.train.split == "left":
+        time.sleep(600)
+    return fake_job(job, store, progress_bar)
+
+
+def test_a_job_past_its_time_limit_fails_and_the_rest_go_on(tmp_path):
+    spec = StudySpec.from_dict(small_spec(seeds=[0], algorithms={"rl2": {"modes": ["gradient"]}}))
+    start = time.monotonic()
+    with pytest.raises(StudyError) as error:
+        run_study(spec, tmp_path, n_workers=2, job_fn=sleeps_on_left, progress_bar=False, time_limit=5)
+    assert time.monotonic() - start < 300
+    (left,) = [job for job in spec.jobs() if job.kind == "meta_train" and job.train.split == "left"]
+    assert f"{left.name}: JobTimeout: {left.name} ran past its time limit of 5 s" in str(error.value)
+    # Every job but the hung one and the adaptations of its checkpoint has its result.
+    blocked = {left.name} | {job.name for job in spec.jobs() if job.parent == left.name}
+    assert {name.removesuffix(".json") for name in _results(tmp_path)} == {job.name for job in spec.jobs()} - blocked
+    with pytest.raises(ValueError, match="A job time limit must be positive, got 0"):
+        run_study(spec, tmp_path, job_fn=fake_job, time_limit=0)
+
+
 def test_a_second_driver_on_one_folder_is_refused(tmp_path):
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
     with driver_lock(tmp_path):

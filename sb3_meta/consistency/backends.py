@@ -18,7 +18,7 @@ import torch
 from tqdm.auto import tqdm
 
 from sb3_meta.common.files import write_json_atomic
-from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, execute_job, run_job
+from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, TimeLimit, execute_job, run_job
 from sb3_meta.consistency.spec import StudySpec
 
 BACKENDS = ("local", "ray")
@@ -154,6 +154,7 @@ def run_study(
     address: str | None = None,
     job_fn: JobFunction = run_job,
     progress_bar: bool = True,
+    time_limit: float | None = None,
 ) -> ResultStore:
     """
     Run every job of a study that has no stored result, each ``adapt`` job once its checkpoint exists.
@@ -168,9 +169,13 @@ def run_study(
     :param address: Ray cluster address (``"auto"`` for the running one)
     :param job_fn: the job function (``run_job``; tests inject their own)
     :param progress_bar: a progress bar across jobs; each job's training shows its own when one worker runs
+    :param time_limit: seconds each job may run (``None``: no limit); a job past it fails with ``JobTimeout``
+        (``jobs.TimeLimit``) and is reported with the other failures
     :return: the store of the results
     """
     root = Path(root)
+    if time_limit is not None:
+        job_fn = TimeLimit(job_fn, time_limit)
     with driver_lock(root):
         return _run(spec, root, backend, n_workers, address, job_fn, progress_bar)
 

@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 import re
+import signal
 import tempfile
 import time
 import warnings
@@ -224,6 +225,41 @@ class ResultStore:
 
 #: A job function: runs one job and returns its JSON-safe result; the store gives it the checkpoint paths.
 JobFunction = Callable[[Job, ResultStore, bool], dict[str, Any]]
+
+
+class JobTimeout(TimeoutError):
+    """A job ran past its study's time limit (``TimeLimit``)."""
+
+
+@dataclass(frozen=True)
+class TimeLimit:
+    """
+    A job function that stops its job with ``JobTimeout`` once it has run ``seconds``: a timer signal in the worker
+    process, whichever backend started it, so that a job stuck or far slower than planned is reported as failed
+    and the study goes on.
+
+    :param job_fn: the job function it limits
+    :param seconds: the limit of each job's wall-clock time
+    """
+
+    job_fn: JobFunction
+    seconds: float
+
+    def __post_init__(self) -> None:
+        if not self.seconds > 0:
+            raise ValueError(f"A job time limit must be positive, got {self.seconds!r}")
+
+    def __call__(self, job: Job, store: ResultStore, progress_bar: bool) -> dict[str, Any]:
+        def expire(signum: int, frame: Any) -> None:
+            raise JobTimeout(f"{job.name} ran past its time limit of {self.seconds:g} s")
+
+        previous = signal.signal(signal.SIGALRM, expire)
+        signal.setitimer(signal.ITIMER_REAL, self.seconds)
+        try:
+            return self.job_fn(job, store, progress_bar)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, previous)
 
 
 def job_env(job: Job, condition: Condition, seed: int, task: Sequence[float] | None = None) -> VecEnv:
