@@ -49,6 +49,7 @@ TINY_RUNS = {
         "--detect-tasks",
         "1",
     ],
+    "experiments/maml_step_size.py": ["--frames", "6000", "--step-sizes", "0.1", "0.05", "--points", "2"],
     "experiments/exploration.py": [
         "--out",
         "{out}",

@@ -15,7 +15,7 @@ meta-trained on dense PointNav's ``--train`` quarter for ``--meta-train`` frames
   (``sb3_meta.metrics.consistency.consistency_score``) of each against the expert. The goals: auto within 0.05 of
   gradient on the OOD pairs and within 0.05 of in_context on the in-distribution pair (means over pairs).
 
-    python benchmarks/auto_mode.py [--algorithms rl2 varibad maml] [--meta-train 3e5] [--budget 1e5]
+    python benchmarks/experiments/auto_mode.py [--algorithms rl2 varibad maml] [--meta-train 3e5] [--budget 1e5]
 """
 
 from __future__ import annotations

@@ -31,9 +31,9 @@ Every result is written under ``--out`` as it finishes (checkpoints, adaptations
 One torch thread per process; ``--workers`` runs that many in parallel processes (meta-trainings first, then the
 adaptations and experts).
 
-    python benchmarks/exploration.py --out runs/exploration --workers 2
-    python benchmarks/exploration.py --out runs/exploration --algorithms rl2 --tasks 5 --adapt-frames 4e5
-    python benchmarks/exploration.py --out runs/exploration --table      # the finished runs only
+    python benchmarks/experiments/exploration.py --out runs/exploration --workers 2
+    python benchmarks/experiments/exploration.py --out runs/exploration --algorithms rl2 --tasks 5 --adapt-frames 4e5
+    python benchmarks/experiments/exploration.py --out runs/exploration --table      # the finished runs only
 """
 
 from __future__ import annotations

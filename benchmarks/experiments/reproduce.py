@@ -20,13 +20,13 @@ an evaluation of 10 trials (tasks for MAML, a study's default) would have, as a 
 Runs are independent and their results are written atomically under ``--out``: an interrupted run starts again, the
 finished ones are read back. One torch thread per process; ``--workers`` runs that many in parallel processes.
 
-    python benchmarks/reproduce.py                                   # every run at the paper's budgets
-    python benchmarks/reproduce.py --runs rl2:PointNav-v0:all --frames 1e6
-    python benchmarks/reproduce.py --workers 2 --plots docs/results/reproduction
-    python benchmarks/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
-    python benchmarks/reproduce.py --runs rl2:HalfCheetahVel-v0:[1,2] --expert-frames 1e6
-    python benchmarks/reproduce.py --runs rl2:AntDir-v0:both --references-only       # the experts alone, cached
-    python benchmarks/reproduce.py --table runs/reproduce --plots docs/results/reproduction   # finished results only
+    python benchmarks/experiments/reproduce.py                                   # every run at the paper's budgets
+    python benchmarks/experiments/reproduce.py --runs rl2:PointNav-v0:all --frames 1e6
+    python benchmarks/experiments/reproduce.py --workers 2 --plots docs/results/reproduction
+    python benchmarks/experiments/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
+    python benchmarks/experiments/reproduce.py --runs rl2:HalfCheetahVel-v0:[1,2] --expert-frames 1e6
+    python benchmarks/experiments/reproduce.py --runs rl2:AntDir-v0:both --references-only  # the experts alone, cached
+    python benchmarks/experiments/reproduce.py --table runs/reproduce --plots docs/results/reproduction  # finished only
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Seconds per VariBAD VAE update (ELBO forward, backward, Adam step) at the reference pointrobot sizes; prints a table.
 
-    python benchmarks/elbo.py [--repeats 3] [--chunk-pairs 1024 4096 16384] [--threads 1 2] [--device cpu] [--dense]
+    python benchmarks/speed/elbo.py [--repeats 3] [--chunk-pairs 1024 4096 16384] [--threads 1 2] [--device cpu]
+        [--dense]
 
 15 trials of 300 steps (3 episodes of 100), 2D observations and actions, latent 5, GRU 128, reward decoder 64, 32:
 the full ELBO decodes all 300 rewards from each of the 301 posteriors of a trial (1.35M decoder passes per update),

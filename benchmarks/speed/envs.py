@@ -1,6 +1,6 @@
 """Frames per second of the meta-envs' vectorised forms; prints a table.
 
-    python benchmarks/envs.py [--seconds 3]
+    python benchmarks/speed/envs.py [--seconds 3]
 
 Each row steps its VecEnv with pre-drawn random actions for about ``--seconds`` of wall time. Rows run one after
 another in this process, so ratios between rows of one run are the figures to quote on a shared machine.

@@ -15,7 +15,7 @@ Each model first learns one meta-iteration untimed, then the rows take turns for
 so that a varying load on the machine hits them alike; seconds per CPU second of this process are printed too: on a
 machine shared with other jobs they vary less than wall-clock seconds.
 
-    python benchmarks/maml.py [--rounds 3] [--threads 1]
+    python benchmarks/speed/maml.py [--rounds 3] [--threads 1]
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ PROFILED_FILES = (
     "sb3_meta/maml/maml.py",
     "sb3_meta/maml/objective.py",
     "sb3_meta/maml/losses.py",
-    "benchmarks/maml.py",
+    "benchmarks/speed/maml.py",
 )
 
 

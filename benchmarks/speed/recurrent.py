@@ -11,8 +11,8 @@ machine shared with other jobs they vary less than wall-clock rates.
 ``nn.LSTM`` (hidden size 128) at the sizes of an RL² minibatch and of a VariBAD VAE batch, the rows taking turns, the
 best of ``--rounds`` reported.
 
-    python benchmarks/recurrent.py --rounds 4
-    python benchmarks/recurrent.py --cells --rounds 20
+    python benchmarks/speed/recurrent.py --rounds 4
+    python benchmarks/speed/recurrent.py --cells --rounds 20
 """
 
 from __future__ import annotations

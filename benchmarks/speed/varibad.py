@@ -1,7 +1,7 @@
 """Frames per second of VariBAD at the reference pointrobot settings, and where the time goes; prints a table.
 
-    python benchmarks/varibad.py [--rounds 8] [--threads 1] [--baseline REF] [--nn-gru] [--device cpu]
-    python benchmarks/varibad.py --profile "subsampled 50 x 50" --threads 1
+    python benchmarks/speed/varibad.py [--rounds 8] [--threads 1] [--baseline REF] [--nn-gru] [--device cpu]
+    python benchmarks/speed/varibad.py --profile "subsampled 50 x 50" --threads 1
 
 SparsePointNav, trials of 3 episodes of 100 steps, 16 envs x 200 steps per update, 2 epochs of 8 minibatches,
 3 VAE updates of 15 trials per PPO update (the package defaults), with the full ELBO (15 x 301 x 300 decoder passes
