@@ -32,6 +32,7 @@ nav:
   - Results:
       - Reproduction: results/reproduction.md
       - Speed: results/speed.md
+      - Navigation study: results/navigation.md
   - Contributing: contributing.md
   - Design notes: design.md
   - Changelog: changelog.md
