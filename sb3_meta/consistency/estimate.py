@@ -185,7 +185,7 @@ def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
         line = f"{row.algorithm:10} {row.kind:10} {row.n_jobs:5d} {row.frames:10.2e} {row.core_hours:10.2f}"
         if measured and row.n_measured:
             ratio = row.measured_hours / row.estimated_measured_hours if row.estimated_measured_hours else math.nan
-            line += f" {row.n_measured:5d} {row.measured_hours:9.2f} {row.estimated_measured_hours:9.2f} {ratio:6.2f}"
+            line += f" {row.n_measured:5d} {row.measured_hours:9.3g} {row.estimated_measured_hours:9.3g} {ratio:6.2f}"
         lines.append(line)
     total = sum(row.core_hours for row in estimates)
     lines.append(f"{'total':10} {'':10} {sum(r.n_jobs for r in estimates):5d} {'':10} {total:10.2f}")
