@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
+from sb3_meta.common.files import write_json_atomic
 from sb3_meta.consistency.jobs import Condition, Job, ResultStore, job_env
 from sb3_meta.consistency.shift import ELBO_TRIALS, Correlation, ELBOShift, elbo_shifts, spearman, task_shift
 from sb3_meta.consistency.values import METRICS, PairValue, nanmean
@@ -122,7 +123,7 @@ def learned_shifts(
         for condition in test:
             shifts[job.train, condition, job.seed] = ELBOShift(**entry["tests"][_condition_key(condition)])
     if cache is not None:
-        cache.write_text(json.dumps(known, indent=1))
+        write_json_atomic(cache, known)
     return shifts
 
 
