@@ -222,6 +222,7 @@ def test_maml_rows_are_the_papers(tmp_path):
     report = write_report(tmp_path)
     summary = (report / "summary.md").read_text()
     assert "| MAML |" in summary and "| MAML-CMT |" in summary and "MAML-frozen" not in summary
+    assert "P(GA > in context)" not in summary  # MAML's in-context rows are not shown: nothing to compare
     assert {row["mode"] for row in read_csv(report / "summary.csv")} == {"gradient", "cmt"}
     assert not (report / "heatmaps/score-maml-in_context.png").exists()
     assert not (report / "curves/maml-in_context.png").exists()
@@ -230,6 +231,8 @@ def test_maml_rows_are_the_papers(tmp_path):
     assert methods == {"MAML", "MAML-frozen", "MAML-CMT"}
     everything = write_report(tmp_path, tmp_path / "all", paper_rows_only=False)
     assert "| MAML-frozen |" in (everything / "summary.md").read_text()
+    improvement_table = (everything / "summary.md").read_text().split("| algorithm | P(GA > in context) |")[1]
+    assert improvement_table.splitlines()[2].startswith("| MAML | ")
     assert (everything / "heatmaps/score-maml-in_context.png").exists()
 
 

@@ -91,8 +91,9 @@ def ood_values(values: Sequence[PairValue]) -> dict[tuple[str, str], list[PairVa
 
 def improvements(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) -> list[tuple[str, Improvement]]:
     """
-    Does gradient adaptation improve on in-context adaptation? Per algorithm of ``order`` with both modes, rliable's
-    probability that its GA scores above its in-context adaptation on the OOD pairs both have.
+    Does gradient adaptation improve on in-context adaptation? Per algorithm with both modes among the rows of
+    ``order`` (not MAML's when its frozen evaluation is no row), rliable's probability that its GA scores above its
+    in-context adaptation on the OOD pairs both have.
 
     :param values: the pair values
     :param order: (algorithm, mode) in the order of the table's rows
@@ -107,5 +108,5 @@ def improvements(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
             ),
         )
         for algorithm in dict.fromkeys(algorithm for algorithm, _ in order)
-        if (algorithm, "gradient") in ood and (algorithm, "in_context") in ood
+        if all((algorithm, mode) in ood and (algorithm, mode) in order for mode in ("gradient", "in_context"))
     ]
