@@ -23,6 +23,10 @@ def heatmap_grid(
     values: Sequence[PairValue], metric: str, train: Sequence[Condition], test: Sequence[Condition]
 ) -> tuple[np.ndarray, np.ndarray]:
     """
+    :param values: one method's pair values
+    :param metric: ``"score"`` or ``"rate"``
+    :param train: the rows' conditions
+    :param test: the columns' conditions
     :return: the mean over seeds of each cell, as the summary takes the values, and each cell's marks: ``*`` when a
         value is flagged, ``†`` when one was adapted from a meta-training that learnt nothing
     """
@@ -40,7 +44,14 @@ def heatmap_grid(
 
 
 def curve_panels(records: list[tuple[Job, dict]], algorithm: str, mode: str, layout: dict) -> list[list[CurvePanel]]:
-    """Per train -> test pair: adapted curves of all seeds and test tasks, their baselines and the in-context level."""
+    """
+    Per train -> test pair: adapted curves of all seeds and test tasks, their baselines and the in-context level.
+
+    :param records: (job, result) of the study
+    :param algorithm: the algorithm
+    :param mode: its adaptation mode
+    :param layout: the grid: ``train`` and ``test`` conditions, ``with_env`` (labels name the env)
+    """
     train, test, with_env = layout["train"], layout["test"], layout["with_env"]
     baselines = baseline_curves(records)[0]
     adapted: dict[tuple, list[dict]] = defaultdict(list)
@@ -82,6 +93,11 @@ def shift_panels(
     Score (top) and rate (bottom) against each plotted shift measure with a defined value (columns), a series per
     mode labelled with its rank correlation; no panel when no measure is defined (no OOD pair of the same env, no
     VariBAD checkpoint).
+
+    :param values: the pair values
+    :param shifts: the shift measures per pair and seed (``pair_shifts.pair_shifts``)
+    :param algorithm: the algorithm
+    :param modes: its modes, a series each
     """
     selected = {mode: [v for v in values if (v.algorithm, v.mode) == (algorithm, mode)] for mode in modes}
     measures = [
@@ -117,6 +133,10 @@ def trajectory_panels(records: list[tuple[Job, dict]], algorithm: str, layout: d
     """
     Per train -> test pair, on its first test task and the first seed: the last episode of a trial of the frozen agent
     in context, of the agent after gradient adaptation and of the expert (the jobs' ``paths``).
+
+    :param records: (job, result) of the study
+    :param algorithm: the algorithm
+    :param layout: the grid: ``train`` and ``test`` conditions, ``with_env`` (labels name the env)
     """
     train, test, with_env = layout["train"], layout["test"], layout["with_env"]
     found: dict[tuple, dict[str, Any]] = {}

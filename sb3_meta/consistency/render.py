@@ -220,7 +220,13 @@ def index_html(
 
 
 def write_summary_csv(path: Path, rows: Sequence[SummaryRow], domain: str | None) -> None:
-    """``summary.csv``: one line per summary row (``summary.summary_rows``), with the paper's score where it has one."""
+    """
+    ``summary.csv``: one line per summary row, with the paper's score where it has one.
+
+    :param path: the file
+    :param rows: the summary rows (``summary.summary_rows``)
+    :param domain: the paper's domain of the study (``paper.paper_domain``; ``None``: no paper column values)
+    """
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high", "iqm", "iqm_low", "iqm_high"]
     columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
     with open(path, "w", newline="") as file:
@@ -234,7 +240,13 @@ def write_summary_csv(path: Path, rows: Sequence[SummaryRow], domain: str | None
 def write_pairs_csv(
     path: Path, values: Sequence[PairValue], shifts: dict[tuple[Any, Any, int], dict[str, float]]
 ) -> None:
-    """``pairs.csv``: every pair value, its flags and its shift measures (``pair_shifts.pair_shifts``)."""
+    """
+    ``pairs.csv``: every pair value, its flags and its shift measures.
+
+    :param path: the file
+    :param values: the pair values (``values.pair_values``)
+    :param shifts: their shift measures per pair and seed (``pair_shifts.pair_shifts``)
+    """
     values_columns = ["seed", "ood", *METRICS, "adapted_return", "baseline_return", "init_return", "n_tasks"]
     values_columns += [*FLAGS, "meta_learnt_nothing"]
     with open(path, "w", newline="") as file:
