@@ -208,19 +208,20 @@ class ResultStore:
             record["run"] = dict(run)
         write_json_atomic(self.path(job), record)
 
-    def runs(self) -> Iterable[tuple[Job, dict[str, Any]]]:
-        """:return: every stored (job, run) whose record says how it ran (``save``'s ``run``), in file-name order"""
-        for path in sorted((self.root / "results").glob("*/*.json")):
-            record = self._read(path)
-            if record is not None and "run" in record:
-                yield Job.from_dict(record["job"]), record["run"]
-
-    def records(self) -> Iterable[tuple[Job, dict[str, Any]]]:
-        """:return: every stored (job, result), in file-name order"""
+    def _stored(self) -> Iterable[dict[str, Any]]:
+        """:return: every readable record, in file-name order"""
         for path in sorted((self.root / "results").glob("*/*.json")):
             record = self._read(path)
             if record is not None:
-                yield Job.from_dict(record["job"]), record["result"]
+                yield record
+
+    def runs(self) -> Iterable[tuple[Job, dict[str, Any]]]:
+        """:return: every stored (job, run) whose record says how it ran (``save``'s ``run``), in file-name order"""
+        return ((Job.from_dict(record["job"]), record["run"]) for record in self._stored() if "run" in record)
+
+    def records(self) -> Iterable[tuple[Job, dict[str, Any]]]:
+        """:return: every stored (job, result), in file-name order"""
+        return ((Job.from_dict(record["job"]), record["result"]) for record in self._stored())
 
 
 #: A job function: runs one job and returns its JSON-safe result; the store gives it the checkpoint paths.

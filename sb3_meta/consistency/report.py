@@ -97,7 +97,9 @@ def write_report(
     summary = summary_markdown(study["name"], rows, untrained, domain, comparison, gains, shared_scratch=shared)
     summary += "\n".join(shift_markdown(shift_correlations(values, shifts, order)))
     (out / "summary.md").write_text(summary)
-    brief = summary_markdown(study["name"], rows, untrained, domain, comparison, gains, True, shared)
+    brief = summary_markdown(
+        study["name"], rows, untrained, domain, comparison, gains, brief=True, shared_scratch=shared
+    )
     (out / "overview.md").write_text(
         brief + "\nThe budgets, what each column counts, the shift correlations: summary.md\n"
     )
