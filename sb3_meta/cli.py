@@ -22,6 +22,7 @@ import yaml
 from sb3_meta.adaptation import adapt_ood
 from sb3_meta.common.checkpoints import checkpoint_algorithm
 from sb3_meta.common.files import write_json_atomic
+from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
 from sb3_meta.consistency.backends import BACKENDS, run_study
 from sb3_meta.consistency.estimate import estimate_study, estimate_table
 from sb3_meta.consistency.jobs import Condition
@@ -172,6 +173,7 @@ def study(args: argparse.Namespace) -> Path | None:
         address=args.address,
         progress_bar=not args.no_progress,
         time_limit=args.job_time_limit,
+        snapshot_every=None if args.snapshot_every == 0 else args.snapshot_every,
     )
     report = write_report(out, paper_rows_only=not args.all_rows)
     print((report / "overview.md").read_text())
@@ -269,6 +271,14 @@ def make_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SECONDS",
         help="a job running longer fails (reported with the others; a rerun retries it); default: no limit",
+    )
+    command.add_argument(
+        "--snapshot-every",
+        type=float,
+        default=DEFAULT_SNAPSHOT_SECONDS,
+        metavar="SECONDS",
+        help="seconds between the training snapshots from which a killed job resumes (0: none, it starts over); "
+        f"default {DEFAULT_SNAPSHOT_SECONDS:g}",
     )
     command.add_argument(
         "--dry-run",

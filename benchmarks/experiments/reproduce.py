@@ -17,8 +17,9 @@ them against the untrained and reference returns. Every evaluation of a run eval
 same tasks each time), and the final ones record their standard errors: the table's ``SE@10`` is the standard error
 an evaluation of 10 trials (tasks for MAML, a study's default) would have, as a percentage of the gap.
 
-Runs are independent and their results are written atomically under ``--out``: an interrupted run starts again, the
-finished ones are read back. One torch thread per process; ``--workers`` runs that many in parallel processes.
+Runs are independent and their results are written atomically under ``--out``: the finished ones are read back, and
+an interrupted run continues its meta-training from its last snapshot (``--out``/running/, every 5 minutes). One
+torch thread per process; ``--workers`` runs that many in parallel processes.
 
     python benchmarks/experiments/reproduce.py                                   # every run at the paper's budgets
     python benchmarks/experiments/reproduce.py --runs rl2:PointNav-v0:all --frames 1e6
@@ -292,12 +293,20 @@ def reference_of(run: Run, n_eval_trials: int, expert: tuple[int, int, str], out
     return {"name": name, "return": found["return"], "still": still}
 
 
-def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: bool = False) -> dict[str, Any]:
-    """Meta-train one run and evaluate the untrained and trained policies."""
+def run_one(
+    run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: bool = False, snapshot: Path | None = None
+) -> dict[str, Any]:
+    """
+    Meta-train one run and evaluate the untrained and trained policies.
+
+    :param snapshot: make the meta-training resumable: its snapshots go there, and a run killed mid-way continues from
+        the last one (``TrainingSnapshot``; ``seconds`` is then the last attempt's)
+    """
     import torch as th
 
     th.set_num_threads(1)
     from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
+    from sb3_meta.common.snapshots import TrainingSnapshot
     from sb3_meta.consistency.zoo import make_env, make_model
 
     hyperparams = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{run.algorithm}.yml", run.env_id)
@@ -316,7 +325,10 @@ def run_one(run: Run, n_eval_trials: int, n_curve_points: int, progress_bar: boo
     every, curve_trials = max(1, run.frames // n_curve_points), max(10, n_eval_trials // 5)
     callback = _curve_callback(curve_env, run.algorithm, every, curve_trials, run.seed + 10_000)
     start = time.perf_counter()
-    model.learn(run.frames, callback=callback, progress_bar=progress_bar)
+    if snapshot is None:
+        model.learn(run.frames, callback=callback, progress_bar=progress_bar)
+    else:
+        TrainingSnapshot(snapshot).learn(model, run.frames, [callback], progress_bar=progress_bar)
     seconds = time.perf_counter() - start
     trained = _evaluate(model, final_env, run.algorithm, n_eval_trials, run.seed + 20_000)
     return {
@@ -352,9 +364,11 @@ def _run_and_save(args: tuple[Run, Path, int, int, bool, tuple[int, int, str]]) 
         return json.loads(path.read_text())
     from sb3_meta.common.files import write_json_atomic
 
-    result = run_one(run, n_eval_trials, n_curve_points, progress_bar)
+    snapshot = out / "running" / f"{run.name}.pkl"
+    result = run_one(run, n_eval_trials, n_curve_points, progress_bar, snapshot)
     result["reference"] = reference_of(run, n_eval_trials, expert, out)
     write_json_atomic(path, result)
+    snapshot.unlink(missing_ok=True)
     return result
 
 

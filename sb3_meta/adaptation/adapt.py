@@ -18,6 +18,7 @@ from sb3_meta.adaptation.auto import calibration_of, detect
 from sb3_meta.adaptation.callbacks import AdaptationCallback, default_eval_seed
 from sb3_meta.adaptation.exploration import ExplorationReset
 from sb3_meta.adaptation.result import AdaptationResult
+from sb3_meta.common.snapshots import TrainingSnapshot
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
 from sb3_meta.metrics import LearningCurve
 from sb3_meta.registry import AUTO_MODE, GRADIENT_MODES
@@ -104,6 +105,7 @@ def adapt_ood(
     task: Any = None,
     env_id: str | None = None,
     switch_to: str = "gradient",
+    snapshot: TrainingSnapshot | None = None,
 ) -> AdaptationResult:
     """
     Adapt ``model`` on ``env`` and return the learning curve.
@@ -131,6 +133,8 @@ def adapt_ood(
     :param task: without ``env``: the test task (``None``: for ``"gradient"`` one drawn from ``split`` with ``seed``)
     :param env_id: without ``env``: the test env id (``None``: the meta-training env's)
     :param switch_to: the mode ``"auto"`` switches to: ``"gradient"`` or ``"gradient_reset"``
+    :param snapshot: make the training resumable: snapshots of it are written there, and a call with one there
+        (after a kill) continues from it to the same result (``sb3_meta.common.snapshots.TrainingSnapshot``)
     :param seed: seed of the adaptation: the model's random generators and the evaluation seed (``seed +
         EVAL_SEED_OFFSET``, ``sb3_meta.adaptation.callbacks``), from which every evaluation of the curve draws the
         same tasks, start states and noise (common random numbers; ``None``: an evaluation seed drawn once)
@@ -194,6 +198,7 @@ def adapt_ood(
             seed,
             eval_seed,
             switch_to,
+            snapshot,
         )
         result.info["auto"]["calibrated_now"] = calibrated_now
         return result
@@ -208,7 +213,18 @@ def adapt_ood(
             model, env, mode, total_timesteps, curve, episode_returns, seed, started, 0, eval_freq, eval_seed
         )
     adapter = _train(
-        model, env, mode, total_timesteps, eval_env, eval_freq, n_eval_trials, callback, progress_bar, seed, eval_seed
+        model,
+        env,
+        mode,
+        total_timesteps,
+        eval_env,
+        eval_freq,
+        n_eval_trials,
+        callback,
+        progress_bar,
+        seed,
+        eval_seed,
+        snapshot,
     )
     return _result(
         model,
@@ -238,9 +254,11 @@ def _train(
     progress_bar: bool,
     seed: int | None,
     eval_seed: int,
+    snapshot: TrainingSnapshot | None = None,
 ) -> AdaptationCallback:
     """
-    Train ``model`` for an adaptation in a training mode (``GRADIENT_MODES`` or ``"cmt"``) and record its curve.
+    Train ``model`` for an adaptation in a training mode (``GRADIENT_MODES`` or ``"cmt"``) and record its curve;
+    with a ``snapshot``, resumably.
 
     :return: the adapter callback, with the curve and, for the gradient modes, the actions' saturation
     """
@@ -255,7 +273,15 @@ def _train(
     resets = [ExplorationReset(log_std=None, action_net=True)] if mode == "gradient_reset" else []
     given = callback if isinstance(callback, list) else [callback] if callback else []
     # The reset runs first, so that the adapter's frame-0 evaluation sees the re-initialised layer.
-    model.adaptation_learn(total_timesteps, [*resets, adapter, *given], progress_bar, base)
+    callbacks = [*resets, adapter, *given]
+    if snapshot is None:
+        model.adaptation_learn(total_timesteps, callbacks, progress_bar, base)
+    else:
+
+        def learn(total: int, given: list[BaseCallback], reset: bool) -> None:
+            model.adaptation_learn(total, given, progress_bar, base, reset_num_timesteps=reset)
+
+        snapshot.learn(model, total_timesteps, callbacks, learn)
     return adapter
 
 
@@ -345,6 +371,7 @@ def _adapt_auto(
     seed: int | None,
     eval_seed: int,
     switch_to: str,
+    snapshot: TrainingSnapshot | None = None,
 ) -> AdaptationResult:
     """
     ``mode="auto"``: the in-context phase (``sb3_meta.adaptation.auto.detect``, its trials seeded apart: common random
@@ -377,6 +404,7 @@ def _adapt_auto(
             progress_bar,
             seed,
             eval_seed,
+            snapshot,
         )
         info.update(_saturation_info(adapter, float(switch_frame)).get("info", {}))
         # The in-context evaluation at frame 0, then the gradient phase's evaluations from the switch on (its first

@@ -40,7 +40,12 @@ class Adaptable(Protocol):
     def prepare_adaptation(self, env: VecEnv, mode: str) -> None: ...
 
     def adaptation_learn(
-        self, total_timesteps: int, callback: list[BaseCallback], progress_bar: bool, mode: str
+        self,
+        total_timesteps: int,
+        callback: list[BaseCallback],
+        progress_bar: bool,
+        mode: str,
+        reset_num_timesteps: bool = True,
     ) -> None: ...
 
     def evaluate_return(

@@ -157,14 +157,21 @@ class MetaAlgorithmMixin:
         self.set_env(env)  # type: ignore[attr-defined]
 
     def adaptation_learn(
-        self, total_timesteps: int, callback: list[BaseCallback], progress_bar: bool, mode: str
+        self,
+        total_timesteps: int,
+        callback: list[BaseCallback],
+        progress_bar: bool,
+        mode: str,
+        reset_num_timesteps: bool = True,
     ) -> None:
         """
         Train for an adaptation (``"gradient"`` or ``"cmt"``): by default the algorithm's own ``learn``, with the frame
         counter restarted so that the curve starts at frame 0.
+
+        :param reset_num_timesteps: restart the frame counter (``False``: a training resumed from a snapshot counts on)
         """
         self.learn(  # type: ignore[attr-defined]
-            total_timesteps, callback=callback, reset_num_timesteps=True, progress_bar=progress_bar
+            total_timesteps, callback=callback, reset_num_timesteps=reset_num_timesteps, progress_bar=progress_bar
         )
 
     @classmethod

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import multiprocessing
 import os
 import socket
@@ -18,6 +19,7 @@ import torch
 from tqdm.auto import tqdm
 
 from sb3_meta.common.files import write_json_atomic
+from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
 from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, TimeLimit, execute_job, run_job
 from sb3_meta.consistency.spec import StudySpec
 
@@ -155,6 +157,7 @@ def run_study(
     job_fn: JobFunction = run_job,
     progress_bar: bool = True,
     time_limit: float | None = None,
+    snapshot_every: float | None = DEFAULT_SNAPSHOT_SECONDS,
 ) -> ResultStore:
     """
     Run every job of a study that has no stored result, each ``adapt`` job once its checkpoint exists.
@@ -171,9 +174,13 @@ def run_study(
     :param progress_bar: a progress bar across jobs; each job's training shows its own when one worker runs
     :param time_limit: seconds each job may run (``None``: no limit); a job past it fails with ``JobTimeout``
         (``jobs.TimeLimit``) and is reported with the other failures
+    :param snapshot_every: with the default job function, seconds between the training snapshots from which a killed
+        job resumes (``None``: none, a killed job starts over)
     :return: the store of the results
     """
     root = Path(root)
+    if job_fn is run_job and snapshot_every != DEFAULT_SNAPSHOT_SECONDS:
+        job_fn = functools.partial(run_job, snapshot_every=snapshot_every)
     if time_limit is not None:
         job_fn = TimeLimit(job_fn, time_limit)
     with driver_lock(root):

@@ -6,8 +6,8 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import signal
-import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -24,6 +24,7 @@ from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.common.callbacks import CheckFinite
 from sb3_meta.common.evaluation import record_paths
 from sb3_meta.common.files import read_json, write_json_atomic
+from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS, TrainingSnapshot
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
 from sb3_meta.registry import env_entry
@@ -157,7 +158,8 @@ class ResultStore:
     """
     The results of a study's jobs: ``ROOT/results/KIND/NAME.json`` with ``{"job": ..., "result": ..., "run": ...}``
     (``run``: how long the job took, apart from the result so that results compare equal across machines), and the
-    meta-trained checkpoints ``ROOT/checkpoints/NAME.zip``.
+    meta-trained checkpoints ``ROOT/checkpoints/NAME.zip``. A job that runs keeps its work in ``ROOT/running/NAME/``
+    (its training snapshot, a meta-training's best checkpoint so far) until its result is stored.
 
     :param root: the study's output folder
     """
@@ -167,6 +169,14 @@ class ResultStore:
 
     def path(self, job: Job) -> Path:
         return self.root / "results" / job.kind / f"{job.name}.json"
+
+    def work_folder(self, job: Job) -> Path:
+        """:return: where the job keeps its work while it runs (removed once its result is stored)"""
+        return self.root / "running" / job.name
+
+    def snapshot(self, job: Job, every_seconds: float = DEFAULT_SNAPSHOT_SECONDS) -> TrainingSnapshot:
+        """:return: the job's resumable training snapshot, written every ``every_seconds``"""
+        return TrainingSnapshot(self.work_folder(job) / "snapshot.pkl", every_seconds)
 
     def checkpoint(self, name: str) -> Path:
         """:return: where the checkpoint of the ``meta_train`` job of this name lives"""
@@ -279,35 +289,44 @@ def _eval_freq(job: Job) -> int:
     return max(1, job.budget // job.settings["n_evaluations"])
 
 
-def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[str, Any]:
+def run_job(
+    job: Job, store: ResultStore, progress_bar: bool = False, snapshot_every: float | None = DEFAULT_SNAPSHOT_SECONDS
+) -> dict[str, Any]:
     """
     The study's job function: meta-trains, trains a baseline (``train_baseline``) or adapts (``adapt_ood``), and
-    returns the JSON-safe result.
+    returns the JSON-safe result. Its training is resumable: a job killed mid-way and run again continues from its
+    last snapshot (``ResultStore.snapshot``) to the result an uninterrupted run gives.
 
     :param job: the job
     :param store: the study's result store (checkpoint paths)
     :param progress_bar: show the job's training progress bar
+    :param snapshot_every: seconds between snapshots of the training (``None``: none, a killed job starts over)
     """
     hyperparams = job.settings["hyperparams"]
+    snapshot = None if snapshot_every is None else store.snapshot(job, snapshot_every)
     if job.kind == "meta_train":
         assert job.train is not None, f"meta-training job {job.name} has no train condition"
         env = job_env(job, job.train, job.seed)
         eval_env = job_env(job, job.train, job.seed + EVAL_SEED_OFFSET)
         model = make_model(job.algorithm, hyperparams, env, job.seed)
         checkpoint = store.checkpoint(job.name)
-        store.root.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=store.root, prefix=".train-") as folder:
-            callback = BestModelCallback(
-                eval_env,
-                eval_freq=_eval_freq(job),
-                save_path=folder,
-                n_eval_trials=job.settings["n_eval_trials"],
-                eval_seed=job.seed + EVAL_SEED_OFFSET,
-            )
-            model.learn(job.budget, callback=[callback, CheckFinite()], progress_bar=progress_bar)
-            checkpoint.parent.mkdir(parents=True, exist_ok=True)
-            # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
-            os.replace(Path(folder) / "best_model.zip", checkpoint)
+        folder = store.work_folder(job)
+        folder.mkdir(parents=True, exist_ok=True)
+        callback = BestModelCallback(
+            eval_env,
+            eval_freq=_eval_freq(job),
+            save_path=str(folder),
+            n_eval_trials=job.settings["n_eval_trials"],
+            eval_seed=job.seed + EVAL_SEED_OFFSET,
+        )
+        callbacks = [callback, CheckFinite()]
+        if snapshot is None:
+            model.learn(job.budget, callback=callbacks, progress_bar=progress_bar)
+        else:
+            snapshot.learn(model, job.budget, callbacks, progress_bar=progress_bar)
+        checkpoint.parent.mkdir(parents=True, exist_ok=True)
+        # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
+        os.replace(folder / "best_model.zip", checkpoint)
         # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
         return {
             "checkpoint": checkpoint.name,
@@ -324,6 +343,7 @@ def run_job(job: Job, store: ResultStore, progress_bar: bool = False) -> dict[st
         "progress_bar": progress_bar,
         "seed": job.seed,
         "callback": CheckFinite(),
+        "snapshot": snapshot,
     }
     if job.kind == "adapt":
         assert job.parent is not None and job.mode is not None, (
@@ -372,6 +392,12 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
     store = ResultStore(root)
     if not store.has(job):
         start = time.perf_counter()
+        resumed = store.snapshot(job).exists()
         result = job_fn(job, store, progress_bar)
-        store.save(job, result, {"seconds": time.perf_counter() - start, "cores": torch.get_num_threads()})
+        run = {"seconds": time.perf_counter() - start, "cores": torch.get_num_threads()}
+        if resumed:
+            run["resumed"] = True  # its seconds are those of the last attempt only
+        store.save(job, result, run)
+    # The result is stored: the work it was made from (snapshot, best checkpoint so far) is no longer needed.
+    shutil.rmtree(store.work_folder(job), ignore_errors=True)
     return job.name

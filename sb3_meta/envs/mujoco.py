@@ -46,6 +46,14 @@ class _MujocoMetaEnv(MetaEnv):
         info["task"] = self._task.copy()
         return obs, reward, terminated, truncated, info
 
+    # Pickled whole, the simulator's state included, where gymnasium's EzPickle would build a fresh env from the
+    # constructor's arguments: a training snapshot (sb3_meta.common.snapshots) continues the running episodes.
+    def __getstate__(self) -> dict[str, Any]:
+        return self.__dict__.copy()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
 
 class HalfCheetahVelEnv(_MujocoMetaEnv, HalfCheetahEnv):
     """

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
@@ -334,16 +335,23 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         callback.on_training_start(locals(), globals())
-        # Meta-training pins each env to a task of its meta-batch; the env is given back as it came (usually drawing
-        # from its split), so that it can evaluate or adapt afterwards.
-        pinned = self.env.get_attr("fixed_task")
-        try:
-            self._meta_iterations(total_timesteps, callback, log_interval)
-        finally:
-            for index, task in enumerate(pinned):
-                self.env.env_method("fix_task", task, indices=[index])
+        self._meta_iterations(total_timesteps, callback, log_interval)
         callback.on_training_end()
         return self
+
+    @contextlib.contextmanager
+    def _meta_batch(self, env: VecEnv) -> Iterator[None]:
+        """
+        Pin each env to a task of a new meta-batch for the block, then give the env back as it came (usually drawing
+        from its split): between meta-iterations it can evaluate, adapt, or be saved in a training snapshot.
+        """
+        pinned = env.get_attr("fixed_task")
+        self._sample_tasks(env)
+        try:
+            yield
+        finally:
+            for index, task in enumerate(pinned):
+                env.env_method("fix_task", task, indices=[index])
 
     def _meta_iterations(self, total_timesteps: int, callback: BaseCallback, log_interval: int | None) -> None:
         """Meta-iterations until ``total_timesteps`` frames or until a callback stops training."""
@@ -351,24 +359,24 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         action_mask = self._action_mask(self.env)
         iteration = 0
         while self.num_timesteps < total_timesteps:
-            self._sample_tasks(self.env)
             callback.on_rollout_start()
             per_task_params = [self._theta()] * self.meta_batch_size
             train_samples, pre_return = [], 0.0
-            for step in range(self.num_inner_steps + 1):
-                batch = self._collect_episodes(
-                    self.env, self.actor, self._stack(per_task_params), self.meta_batch_size, callback
-                )
-                if batch is None:  # a callback stopped training
-                    return
-                samples = self._task_samples(batch)
-                if step == 0:
-                    pre_return = batch.mean_return()
-                if step == self.num_inner_steps:
-                    valid_samples, post_return = samples, batch.mean_return()
-                else:
-                    train_samples.append(samples)
-                    per_task_params = self._adapt_all(self.actor, per_task_params, samples, action_mask)
+            with self._meta_batch(self.env):
+                for step in range(self.num_inner_steps + 1):
+                    batch = self._collect_episodes(
+                        self.env, self.actor, self._stack(per_task_params), self.meta_batch_size, callback
+                    )
+                    if batch is None:  # a callback stopped training
+                        return
+                    samples = self._task_samples(batch)
+                    if step == 0:
+                        pre_return = batch.mean_return()
+                    if step == self.num_inner_steps:
+                        valid_samples, post_return = samples, batch.mean_return()
+                    else:
+                        train_samples.append(samples)
+                        per_task_params = self._adapt_all(self.actor, per_task_params, samples, action_mask)
             callback.on_rollout_end()
             iteration += 1
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
@@ -541,7 +549,12 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         self.env, self.n_envs, self._last_obs = env, env.num_envs, None
 
     def adaptation_learn(
-        self, total_timesteps: int, callback: list[BaseCallback], progress_bar: bool, mode: str
+        self,
+        total_timesteps: int,
+        callback: list[BaseCallback],
+        progress_bar: bool,
+        mode: str,
+        reset_num_timesteps: bool = True,
     ) -> None:
         """
         ``"cmt"``: meta-training on the test split. ``"gradient"``: the inner REINFORCE step of meta-training, repeated
@@ -549,10 +562,12 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         (paper section 3.3: MAML adapts by policy gradient; here for the whole budget).
         """
         if mode != "gradient":
-            super().adaptation_learn(total_timesteps, callback, progress_bar, mode)
+            super().adaptation_learn(total_timesteps, callback, progress_bar, mode, reset_num_timesteps)
             return
         assert self.env is not None, "prepare_adaptation() sets the adaptation env"
-        total_timesteps, callback_list = self._setup_learn(total_timesteps, callback, True, "MAML_GA", progress_bar)
+        total_timesteps, callback_list = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, "MAML_GA", progress_bar
+        )
         callback_list.on_training_start(locals(), globals())
         action_mask = self._action_mask(self.env)
         step = 0

@@ -1,0 +1,79 @@
+"""
+Would ``adapt_ood(mode="auto")`` switch to gradient adaptation on a study's pairs? Prints one row per pair.
+
+For every meta-trained checkpoint of a study folder (RL², VariBAD: the algorithms with an in-context phase), the
+detector is calibrated on held-in tasks of its meta-training split (``calibrate_ood``'s defaults, seed 0), then its
+in-context phase (``sb3_meta.adaptation.detect``) runs on the test task of each single-task adaptation job of that
+checkpoint, with the job's seed: the same task and the same trials that ``mode="auto"`` would start from. The table
+says whether it switches, after how many trials and frames, and the in-distribution flag of the pair: a switch on an
+in-distribution pair is a false alarm, none on an OOD pair a miss.
+
+    python benchmarks/experiments/auto_detection.py docs/results/navigation-reset [--algorithms rl2 varibad]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch as th
+
+from sb3_meta.adaptation import detect
+from sb3_meta.consistency.jobs import ResultStore, job_env
+from sb3_meta.consistency.zoo import algorithm_class
+
+# The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
+from benchmark_utils import markdown_table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("study", type=Path, help="a study folder with results and checkpoints")
+    parser.add_argument("--algorithms", nargs="+", default=["rl2", "varibad"], choices=["rl2", "varibad"])
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    store = ResultStore(args.study)
+    records = list(store.records())
+    # One row per (checkpoint, test task): the jobs of every gradient-trained mode share their task.
+    pairs = {}
+    for job, _ in records:
+        if job.kind == "adapt" and job.task is not None and job.algorithm in args.algorithms:
+            pairs.setdefault((job.parent, job.test, tuple(job.task), job.seed), job)
+    rows = []
+    models = {}
+    for (parent, test, task, seed), job in sorted(pairs.items(), key=lambda item: item[1].name):
+        if parent not in models:
+            model = algorithm_class(job.algorithm).load(store.checkpoint(parent))
+            model.calibrate_ood(seed=0)
+            models[parent] = model
+        model = models[parent]
+        assert job.train is not None
+        env = job_env(job, test, seed, task=task)
+        detection = detect(model, env, seed=seed)
+        env.close()
+        in_distribution = job.train == test
+        switched = detection.switch_trial is not None
+        verdict = (
+            ("false alarm" if in_distribution else "detected")
+            if switched
+            else ("kept" if in_distribution else "missed")
+        )
+        rows.append(
+            [
+                job.algorithm,
+                job.train.split,
+                test.split,
+                "yes" if in_distribution else "no",
+                "-" if detection.switch_trial is None else str(detection.switch_trial),
+                str(detection.frames),
+                verdict,
+            ]
+        )
+    header = ["algorithm", "train", "test", "in distribution", "switch trial", "in-context frames", "verdict"]
+    print(markdown_table(header, rows))
+
+
+if __name__ == "__main__":
+    main()

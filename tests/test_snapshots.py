@@ -1,0 +1,313 @@
+"""Resumable training: a training killed at any point and resumed from its snapshot ends as an uninterrupted one."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import pickle
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import pytest
+import yaml
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from sb3_meta.adaptation.callbacks import AdaptationCallback
+from sb3_meta.common import CheckFinite
+from sb3_meta.common.snapshots import SnapshotError, TrainingSnapshot
+from sb3_meta.consistency.backends import run_study
+from sb3_meta.consistency.jobs import ResultStore, execute_job, run_job
+from sb3_meta.consistency.spec import StudySpec
+from sb3_meta.consistency.zoo import algorithm_class
+from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.envs.navigation import PointNavVecEnv
+from tests.helpers import NAV, assert_same, nav_env, small_model, small_spec, tensors
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Killed(Exception):
+    """Stands for a kill: raised from inside an env step, wherever training or evaluation is."""
+
+
+@contextlib.contextmanager
+def killed_after(steps: int | None) -> Iterator[dict[str, int]]:
+    """
+    Count the vectorised env steps of the block (training and evaluation alike) and raise ``Killed`` at step
+    ``steps`` (``None``: count only). Patched on the classes, so that nothing of it enters a snapshot.
+    """
+    counter = {"steps": 0}
+    originals = {cls: cls.step_wait for cls in (DummyVecEnv, PointNavVecEnv)}
+
+    def patched(cls):
+        def step_wait(self):
+            counter["steps"] += 1
+            if steps is not None and counter["steps"] >= steps:
+                raise Killed
+            return originals[cls](self)
+
+        return step_wait
+
+    with contextlib.ExitStack() as stack:
+        for cls in originals:
+            stack.enter_context(mock.patch.object(cls, "step_wait", patched(cls)))
+        yield counter
+
+
+def weights(model) -> dict[str, np.ndarray]:
+    """Every parameter of every component (``tensors``), as arrays."""
+    return {name: value.cpu().numpy() for name, value in tensors(model).items()}
+
+
+def training(algorithm: str):
+    """A small meta-training and its evaluation callback, built the same way at every call."""
+    model = small_model(algorithm, nav_env(algorithm, n_envs=4, split="left"), seed=3)
+    eval_env = nav_env(algorithm, n_envs=2, seed=103, split="left")
+    adapter = AdaptationCallback(eval_env, eval_freq=400, n_eval_trials=2, meta_test=True, eval_seed=103)
+    return model, [adapter, CheckFinite()]
+
+
+@pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
+def test_a_killed_training_resumes_bit_identically(tmp_path, algorithm):
+    budget = 2000
+    model, callbacks = training(algorithm)
+    with killed_after(None) as counter:
+        model.learn(budget, callback=callbacks)
+    plain = (weights(model), callbacks[0].curve, model.num_timesteps)
+
+    # Snapshots change nothing.
+    model, callbacks = training(algorithm)
+    TrainingSnapshot(tmp_path / "whole.pkl", every_seconds=0).learn(model, budget, callbacks)
+    assert_same(weights(model), plain[0])
+    assert callbacks[0].curve == plain[1]
+
+    # Killed twice, resumed twice: the snapshot is restored into a model and callbacks built as the first were.
+    snapshot = TrainingSnapshot(tmp_path / "killed.pkl", every_seconds=0)
+    for fraction in (0.4, 0.3):  # the second kill counts from where the first run resumed
+        model, callbacks = training(algorithm)
+        with pytest.raises(Killed), killed_after(int(counter["steps"] * fraction)):
+            snapshot.learn(model, budget, callbacks)
+        assert snapshot.exists()
+    model, callbacks = training(algorithm)
+    assert snapshot.learn(model, budget, callbacks), "the training did not resume"
+    assert model.num_timesteps == plain[2]
+    assert_same(weights(model), plain[0])
+    assert callbacks[0].curve == plain[1]
+
+
+def test_a_snapshot_of_another_training_is_refused(tmp_path):
+    model, callbacks = training("rl2")
+    snapshot = TrainingSnapshot(tmp_path / "rl2.pkl", every_seconds=0)
+    with pytest.raises(Killed), killed_after(450):
+        snapshot.learn(model, 2000, callbacks)
+    assert snapshot.exists()
+    other, other_callbacks = training("maml")
+    message = r"rl2.pkl is a snapshot of RL2, AdaptationCallback, CheckFinite, not of MAML"
+    with pytest.raises(SnapshotError, match=message):
+        snapshot.learn(other, 2000, other_callbacks)
+
+
+def test_an_unreadable_snapshot_is_reported_and_the_training_starts_over(tmp_path):
+    path = tmp_path / "snapshot.pkl"
+    path.write_bytes(b"\x80\x05truncated")
+    model, callbacks = training("rl2")
+    with pytest.warns(UserWarning, match=r"snapshot.pkl: unreadable snapshot .*; the training starts over"):
+        assert not TrainingSnapshot(path, every_seconds=0).learn(model, 800, callbacks)
+    assert model.num_timesteps >= 800
+    with pytest.raises(ValueError, match="every_seconds must be a non-negative number of seconds, got -1"):
+        TrainingSnapshot(path, every_seconds=-1)
+
+
+def test_an_env_in_another_process_cannot_be_snapshotted(tmp_path):
+    env = make_meta_vec_env(NAV, n_envs=1, seed=0, episodes_per_trial=2, vec_env_cls=SubprocVecEnv)
+    model = small_model("rl2", env)
+    try:
+        with pytest.raises(SnapshotError, match=r"Cannot snapshot the training of RL2: .* not a SubprocVecEnv"):
+            TrainingSnapshot(tmp_path / "snapshot.pkl", every_seconds=0).learn(model, 800)
+    finally:
+        env.close()
+    assert not (tmp_path / "snapshot.pkl").exists(), "a failed snapshot left a file"
+    assert not list(tmp_path.glob(".snapshot.pkl.*")), "a failed snapshot left its temporary file"
+
+
+def test_a_mujoco_env_pickles_with_its_simulator_state():
+    env = make_meta_vec_env("sb3_meta/HalfCheetahVel-v0", n_envs=2, seed=0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        env.step(rng.uniform(-1, 1, (2, 6)))
+    copy = pickle.loads(pickle.dumps(env))
+    # Across the end of the episodes (200 steps) and the resets after it.
+    for _ in range(100):
+        action = rng.uniform(-1, 1, (2, 6))
+        left, right = env.step(action), copy.step(action)
+        np.testing.assert_array_equal(left[0], right[0])
+        np.testing.assert_array_equal(left[1], right[1])
+
+
+# ---- Study jobs ----
+
+#: Per algorithm: hyper-parameters that make every job kind of a study take seconds.
+JOB_SETTINGS = {
+    "rl2": {"n_envs": 2, "env_kwargs": {"episodes_per_trial": 2}, "n_steps": 200, "batch_size": 200},
+    "varibad": {
+        "n_envs": 2,
+        "env_kwargs": {"episodes_per_trial": 2},
+        "n_steps": 200,
+        "batch_size": 200,
+        "vae_precollect_frames": 400,
+        "vae_batch_trials": 4,
+        "vae_buffer_size": 20,
+    },
+    "maml": {"n_envs": 4, "meta_batch_size": 2, "fast_batch_size": 2},
+}
+
+
+def job_spec(algorithm: str) -> StudySpec:
+    return StudySpec.from_dict(
+        small_spec(
+            train={"env": NAV, "splits": ["right"]},
+            test={"env": NAV, "splits": ["left"]},
+            algorithms={algorithm: {"modes": ["gradient", "gradient_reset", "cmt"]}},
+            seeds=[0],
+            budgets={"meta_train": 2000, "adaptation": 1200, "multi_task": 1000},
+            n_eval_trials=2,
+            hyperparams={algorithm: {NAV: JOB_SETTINGS[algorithm]}},
+        )
+    )
+
+
+def comparable(result: dict) -> dict:
+    """A job's result without what depends on the clock."""
+    result = json.loads(json.dumps(result))
+    result.get("info", {}).pop("wall_time_s", None)
+    return result
+
+
+def in_dependency_order(spec: StudySpec) -> list:
+    jobs = spec.jobs()
+    return [job for job in jobs if job.parent is None] + [job for job in jobs if job.parent is not None]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
+def test_every_kind_of_job_resumes_bit_identically(tmp_path, algorithm):
+    # Each job of a study (meta-training, expert, scratch, and the adaptations of every training mode), killed at 60%
+    # of its env steps and run again, stores the result and checkpoint that an uninterrupted run stores.
+    spec = job_spec(algorithm)
+    plain, resumed = ResultStore(tmp_path / "plain"), ResultStore(tmp_path / "resumed")
+    job_fn = functools.partial(run_job, snapshot_every=0)
+    for job in in_dependency_order(spec):
+        with killed_after(None) as counter:
+            execute_job(job, plain.root, job_fn)
+        with pytest.raises(Killed), killed_after(int(counter["steps"] * 0.6)):
+            execute_job(job, resumed.root, job_fn)
+        assert resumed.snapshot(job).exists(), f"{job.name} was killed before its first snapshot"
+        execute_job(job, resumed.root, job_fn)
+        assert comparable(resumed.load(job)) == comparable(plain.load(job)), job.name
+        assert next(run for stored, run in resumed.runs() if stored == job)["resumed"]
+        assert not resumed.work_folder(job).exists(), "the finished job left its work folder"
+        if job.kind == "meta_train":
+            cls = algorithm_class(algorithm)
+            assert_same(weights(cls.load(resumed.checkpoint(job.name))), weights(cls.load(plain.checkpoint(job.name))))
+
+
+def _study_results(root: Path) -> dict[str, dict]:
+    return {path.name: comparable(json.loads(path.read_text())["result"]) for path in root.glob("results/*/*.json")}
+
+
+@pytest.mark.slow
+def test_a_study_killed_ten_times_ends_as_an_uninterrupted_one(tmp_path):
+    spec_path = tmp_path / "spec.yml"
+    spec = small_spec(
+        train={"env": NAV, "splits": ["right"]},
+        test={"env": NAV, "splits": ["left"]},
+        algorithms={"rl2": {"modes": ["gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
+        seeds=[0],
+        budgets={"meta_train": 4000, "adaptation": 2000, "multi_task": 1600},
+        n_eval_trials=2,
+        hyperparams={algorithm: {NAV: JOB_SETTINGS[algorithm]} for algorithm in ("rl2", "maml")},
+    )
+    spec_path.write_text(yaml.safe_dump(spec))
+    run_study(StudySpec.from_yaml(spec_path), tmp_path / "plain", n_workers=1, progress_bar=False, snapshot_every=None)
+    out = tmp_path / "killed"
+    script = (
+        "from sb3_meta.consistency.backends import run_study\n"
+        "from sb3_meta.consistency.spec import StudySpec\n"
+        "if __name__ == '__main__':\n"
+        f"    run_study(StudySpec.from_yaml({str(spec_path)!r}), {str(out)!r}, n_workers=1, progress_bar=False,"
+        " snapshot_every=0)\n"
+    )
+    rng = random.Random(0)
+    for _ in range(10):
+        process = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, start_new_session=True)
+        time.sleep(rng.uniform(4, 12))
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    run_study(StudySpec.from_yaml(spec_path), out, n_workers=1, progress_bar=False, snapshot_every=0)
+    assert _study_results(out) == _study_results(tmp_path / "plain")
+    assert any(run.get("resumed") for _, run in ResultStore(out).runs()), "no kill fell inside a training"
+    assert not (out / "running").exists() or not list((out / "running").iterdir())
+
+
+def kills_its_worker_once(job, store: ResultStore, progress_bar: bool) -> dict:
+    """``run_job`` whose first attempt at each meta-training kills its own worker process at 60% of its env steps."""
+    marker = store.root / f"{job.name}.killed"
+    if job.kind != "meta_train" or marker.exists():
+        return run_job(job, store, progress_bar, snapshot_every=0)
+    marker.touch()
+    originals = {cls: cls.step_wait for cls in (DummyVecEnv, PointNavVecEnv)}
+    counter = {"steps": 0}
+
+    def patched(cls):
+        def step_wait(self):
+            counter["steps"] += 1
+            if counter["steps"] >= 12 and store.snapshot(job).exists():
+                os.kill(os.getpid(), signal.SIGKILL)
+            return originals[cls](self)
+
+        return step_wait
+
+    with (
+        mock.patch.object(DummyVecEnv, "step_wait", patched(DummyVecEnv)),
+        mock.patch.object(PointNavVecEnv, "step_wait", patched(PointNavVecEnv)),
+    ):
+        return run_job(job, store, progress_bar, snapshot_every=0)
+
+
+@pytest.mark.slow
+def test_a_job_whose_ray_worker_dies_resumes_on_another(tmp_path):
+    import ray
+
+    spec = StudySpec.from_dict(
+        small_spec(
+            train={"env": NAV, "splits": ["right"]},
+            test={"env": NAV, "splits": ["left"]},
+            algorithms={"rl2": {"modes": ["gradient"]}},
+            seeds=[0],
+            budgets={"meta_train": 2000, "adaptation": 800, "multi_task": 800},
+            n_eval_trials=2,
+            hyperparams={"rl2": {NAV: JOB_SETTINGS["rl2"]}},
+        )
+    )
+    run_study(spec, tmp_path / "plain", n_workers=1, progress_bar=False, snapshot_every=None)
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
+    try:
+        store = run_study(spec, tmp_path / "ray", backend="ray", job_fn=kills_its_worker_once, progress_bar=False)
+    finally:
+        ray.shutdown()
+    (meta_train,) = [job for job in spec.jobs() if job.kind == "meta_train"]
+    assert (tmp_path / "ray" / f"{meta_train.name}.killed").exists(), "the worker was not killed"
+    assert next(run for job, run in store.runs() if job == meta_train).get("resumed"), "the retry did not resume"
+    assert _study_results(tmp_path / "ray") == _study_results(tmp_path / "plain")
+    shutil.rmtree(tmp_path / "ray", ignore_errors=True)
