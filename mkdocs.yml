@@ -33,6 +33,7 @@ nav:
       - Reproduction: results/reproduction.md
       - Speed: results/speed.md
       - Navigation study: results/navigation.md
+      - Navigation, GA with reset: results/navigation-reset.md
   - Contributing: contributing.md
   - Design notes: design.md
   - Changelog: changelog.md
@@ -59,3 +60,4 @@ plugins:
 exclude_docs: |
   results/reproduction/results/
   results/navigation/
+  results/navigation-reset/
