@@ -49,6 +49,18 @@ TINY_RUNS = {
         "--detect-tasks",
         "1",
     ],
+    "experiments/auto_detection.py": [
+        str(BENCHMARKS.parent / "docs" / "results" / "navigation-reset"),
+        "--algorithms",
+        "rl2",
+        "--calibration-tasks",
+        "2",
+        "--alpha",
+        "0.4",
+        "--max-pairs",
+        "1",
+    ],
+    "speed/snapshots.py": ["--envs", "PointNav-v0", "--repeats", "1"],
     "experiments/maml_step_size.py": ["--frames", "6000", "--step-sizes", "0.1", "0.05", "--points", "2"],
     "experiments/exploration.py": [
         "--out",

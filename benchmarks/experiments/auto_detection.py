@@ -2,13 +2,15 @@
 Would ``adapt_ood(mode="auto")`` switch to gradient adaptation on a study's pairs? Prints one row per pair.
 
 For every meta-trained checkpoint of a study folder (RL², VariBAD: the algorithms with an in-context phase), the
-detector is calibrated on held-in tasks of its meta-training split (``calibrate_ood``'s defaults, seed 0), then its
-in-context phase (``sb3_meta.adaptation.detect``) runs on the test task of each single-task adaptation job of that
-checkpoint, with the job's seed: the same task and the same trials that ``mode="auto"`` would start from. The table
-says whether it switches, after how many trials and frames, and the in-distribution flag of the pair: a switch on an
-in-distribution pair is a false alarm, none on an OOD pair a miss.
+detector is calibrated on held-in tasks of its meta-training split (``calibrate_ood`` on ``--calibration-tasks``
+tasks at false-alarm rate ``--alpha``, seed 0), then its in-context phase (``sb3_meta.adaptation.detect``) runs on
+the test task of each single-task adaptation job of that checkpoint, with the job's seed: the same task and the same
+trials that ``mode="auto"`` would start from. The table says whether it switches, after how many trials and frames,
+and the in-distribution flag of the pair: a switch on an in-distribution pair is a false alarm, none on an OOD pair a
+miss.
 
     python benchmarks/experiments/auto_detection.py docs/results/navigation-reset [--algorithms rl2 varibad]
+        [--calibration-tasks 20] [--alpha 0.05] [--max-pairs N]
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("study", type=Path, help="a study folder with results and checkpoints")
     parser.add_argument("--algorithms", nargs="+", default=["rl2", "varibad"], choices=["rl2", "varibad"])
+    parser.add_argument("--calibration-tasks", type=int, default=20, help="held-in tasks of each calibration")
+    parser.add_argument("--alpha", type=float, default=0.05, help="the calibration's false-alarm rate")
+    parser.add_argument("--max-pairs", type=int, default=None, help="the first N pairs only (default: all)")
     args = parser.parse_args()
     th.set_num_threads(1)
     store = ResultStore(args.study)
@@ -43,10 +48,13 @@ def main() -> None:
             pairs.setdefault((job.parent, job.test, tuple(job.task), job.seed), job)
     rows = []
     models = {}
-    for (parent, test, task, seed), job in sorted(pairs.items(), key=lambda item: item[1].name):
+    if not pairs:
+        raise SystemExit(f"{args.study} has no single-task adaptation results of {', '.join(args.algorithms)}")
+    chosen = sorted(pairs.items(), key=lambda item: item[1].name)[: args.max_pairs]
+    for (parent, test, task, seed), job in chosen:
         if parent not in models:
             model = algorithm_class(job.algorithm).load(store.checkpoint(parent))
-            model.calibrate_ood(seed=0)
+            model.calibrate_ood(n_tasks=args.calibration_tasks, false_alarm_rate=args.alpha, seed=0)
             models[parent] = model
         model = models[parent]
         assert job.train is not None
