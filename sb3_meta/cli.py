@@ -30,6 +30,7 @@ from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.spec import SETTINGS, StudySpec
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.metrics.aggregates import N_RESAMPLES
 from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE, GRADIENT_MODES
 
 #: What a wrong input raises besides a bad argument (``UsageError``): rl-zoo's checks (``ValueError`` and asserts), the
@@ -183,7 +184,13 @@ def study(args: argparse.Namespace) -> Path | None:
 
 def report(args: argparse.Namespace) -> Path:
     """Write the report of a study folder and print its summary."""
-    folder = write_report(args.folder, args.output, paper_rows_only=not args.all_rows)
+    folder = write_report(
+        args.folder,
+        args.output,
+        paper_rows_only=not args.all_rows,
+        resamples=args.resamples,
+        figures=not args.no_figures,
+    )
     print((folder / "overview.md").read_text())
     print(f"Report: {folder / 'index.html'}")
     return folder
@@ -297,6 +304,15 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("-o", "--output", default=None, help="report folder (default FOLDER/report)")
     command.add_argument(
         "--all-rows", action="store_true", help="also show rows that are not the paper's (MAML-frozen) in the report"
+    )
+    command.add_argument(
+        "--no-figures", action="store_true", help="the tables and CSVs only, without heatmaps, curves and plots"
+    )
+    command.add_argument(
+        "--resamples",
+        type=int,
+        default=N_RESAMPLES,
+        help=f"bootstrap resamples of the confidence intervals (default {N_RESAMPLES}; fewer: quicker, rougher)",
     )
     command.set_defaults(func=report)
     return parser

@@ -122,6 +122,11 @@ def small_spec(**changes) -> dict:
     return spec
 
 
+#: Bootstrap resamples of the reports the tests write: enough for intervals to exist and be checked against rliable's,
+#: a tenth of the default's time.
+REPORT_RESAMPLES = 200
+
+
 def fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
     """A deterministic stand-in for training: a curve that depends on the job only; logs each call."""
     with open(store.root / "calls.log", "a") as log:

@@ -62,12 +62,15 @@ def test_not_a_matrix_is_refused():
 
 def test_probability_of_improvement():
     better, worse = np.full((3, 3), 0.9), np.full((3, 3), 0.1)
-    improvement = probability_of_improvement(better, worse)
+    improvement = probability_of_improvement(better, worse, resamples=200)
     assert improvement.probability == 1.0 and improvement.n_pairs == 3
-    assert probability_of_improvement(better, better.copy()).probability == 0.5
+    assert improvement.low == improvement.high == 1.0  # every resample agrees
+    assert probability_of_improvement(better, better.copy(), resamples=200).probability == 0.5
     # A pair undefined on either side is left out of both.
     worse[1, 0] = math.nan
-    assert probability_of_improvement(better, worse).n_pairs == 2
+    assert probability_of_improvement(better, worse, resamples=200).n_pairs == 2
+    with pytest.raises(ValueError, match="resamples must be an integer of at least 2, got 1"):
+        probability_of_improvement(better, worse, resamples=1)
 
 
 def test_performance_profile():

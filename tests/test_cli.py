@@ -42,11 +42,12 @@ def test_the_command_loads_rl_zoo_for_its_scripts_only():
 def test_report_command(tmp_path, capsys):
     spec = StudySpec.from_dict(small_spec(algorithms={"maml": {"modes": ["gradient", "in_context"]}}, seeds=[0]))
     run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
-    assert main(["report", str(tmp_path)]) == 0
+    assert main(["report", str(tmp_path), "--resamples", "200"]) == 0
     out = capsys.readouterr().out
     assert "| MAML |" in out and "MAML-frozen" not in out and (tmp_path / "report" / "index.html").exists()
-    assert main(["report", str(tmp_path), "--all-rows"]) == 0
+    assert main(["report", str(tmp_path), "-o", str(tmp_path / "all"), "--all-rows", "--no-figures"]) == 0
     assert "| MAML-frozen |" in capsys.readouterr().out
+    assert (tmp_path / "all" / "summary.csv").exists() and not (tmp_path / "all" / "heatmaps").exists()
 
 
 def test_study_command_bad_spec(tmp_path, capsys):

@@ -10,7 +10,7 @@ from sb3_meta.consistency.backends import LocalBackend, run_study
 from sb3_meta.consistency.paper import PAPER_SCORES, budget_comparison, paper_domain, paper_score
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import StudySpec
-from tests.helpers import fake_job, read_csv, small_spec
+from tests.helpers import REPORT_RESAMPLES, fake_job, read_csv, small_spec
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 
@@ -56,7 +56,7 @@ def test_budget_comparison():
 def test_the_summary_prints_the_papers_score_beside_each_row(tmp_path):
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
     run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
-    report = write_report(tmp_path)
+    report = write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False)
     markdown = (report / "summary.md").read_text()
     assert "paper's 2D navigation domain" in markdown and " paper's score |" in markdown
     rows_of: dict[str, str] = {}

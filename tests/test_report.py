@@ -14,7 +14,7 @@ from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
 from sb3_meta.consistency.values import method_name
 from sb3_meta.metrics import LearningCurve, consistency_rate, consistency_score
-from tests.helpers import fake_job, read_csv, small_spec
+from tests.helpers import REPORT_RESAMPLES, fake_job, read_csv, small_spec
 
 
 def flat_left_expert(job: Job, store: ResultStore, progress_bar: bool) -> dict:
@@ -32,7 +32,7 @@ def study(tmp_path_factory):
         small_spec(algorithms={"rl2": {"modes": ["in_context", "gradient", "cmt"]}}, seeds=[0, 1, 2])
     )
     run_study(spec, root, backend=LocalBackend(1), job_fn=flat_left_expert, progress_bar=False)
-    return root, spec, write_report(root)
+    return root, spec, write_report(root, resamples=REPORT_RESAMPLES)
 
 
 def test_report_files(study):
@@ -119,7 +119,7 @@ def test_summary_equals_metrics(study, mode, metric):
     _, interval = library.get_interval_estimates(
         {"m": matrix},
         lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)]),
-        reps=2000,
+        reps=REPORT_RESAMPLES,
         random_state=np.random.RandomState(0),
     )
     assert [float(row["low"]), float(row["high"])] == pytest.approx(interval["m"][:, 0].tolist())
@@ -162,7 +162,7 @@ def test_flagged_pairs_are_marked_and_their_rates_left_out(tmp_path):
     spec = small_spec(train={"env": "sb3_meta/PointNav-v0", "splits": ["right", "left", "up"]}, seeds=[0])
     spec["algorithms"] = {"rl2": {"modes": ["gradient"]}}
     run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=hand_made_curves, progress_bar=False)
-    report = write_report(tmp_path)
+    report = write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False)
     pairs = {(r["train_split"], r["test_split"]): r for r in read_csv(report / "pairs.csv")}
     flat, falls, rises = pairs["right", "left"], pairs["left", "right"], pairs["up", "right"]
     # Flat at R_init: score 0; t_scratch 1, t_adapted 0, rate 1 / 0.01 = 100.
@@ -200,7 +200,7 @@ def test_adaptations_of_a_meta_training_that_learnt_nothing_are_counted_apart(tm
         job_fn=right_meta_training_learns_nothing,
         progress_bar=False,
     )
-    report = write_report(tmp_path)
+    report = write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False)
     pairs = read_csv(report / "pairs.csv")
     assert {r["train_split"] for r in pairs if r["meta_learnt_nothing"] == "True"} == {"right"}
     # Of the six OOD pairs, right -> left (flat, flagged) and right -> up are left out of both means; left -> right
@@ -219,7 +219,7 @@ def test_maml_rows_are_the_papers(tmp_path):
     assert method_name("maml", "cmt") == "MAML-CMT" and method_name("rl2", "in_context") == "RL²-default"
     spec = small_spec(algorithms={"maml": {"modes": ["in_context", "gradient", "cmt"]}}, seeds=[0])
     run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
-    report = write_report(tmp_path)
+    report = write_report(tmp_path, resamples=REPORT_RESAMPLES)
     summary = (report / "summary.md").read_text()
     assert "| MAML |" in summary and "| MAML-CMT |" in summary and "MAML-frozen" not in summary
     assert "P(GA > in context)" not in summary  # MAML's in-context rows are not shown: nothing to compare
@@ -229,7 +229,7 @@ def test_maml_rows_are_the_papers(tmp_path):
     # The frozen evaluation stays in pairs.csv under its own name, and in the tables when asked for.
     methods = {row["method"] for row in read_csv(report / "pairs.csv")}
     assert methods == {"MAML", "MAML-frozen", "MAML-CMT"}
-    everything = write_report(tmp_path, tmp_path / "all", paper_rows_only=False)
+    everything = write_report(tmp_path, tmp_path / "all", paper_rows_only=False, resamples=REPORT_RESAMPLES)
     assert "| MAML-frozen |" in (everything / "summary.md").read_text()
     improvement_table = (everything / "summary.md").read_text().split("| algorithm | P(GA > in context) |")[1]
     assert improvement_table.splitlines()[2].startswith("| MAML | ")
@@ -238,7 +238,7 @@ def test_maml_rows_are_the_papers(tmp_path):
 
 def test_report_needs_a_study(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"no study\.json"):
-        write_report(tmp_path)
+        write_report(tmp_path, resamples=REPORT_RESAMPLES)
 
 
 def test_report_ignores_results_of_an_earlier_spec(tmp_path):
@@ -246,7 +246,7 @@ def test_report_ignores_results_of_an_earlier_spec(tmp_path):
     new = {**old, "budgets": {**old["budgets"], "adaptation": 800}}
     for spec in (old, new):
         run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
-    rows = read_csv(write_report(tmp_path) / "pairs.csv")
+    rows = read_csv(write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False) / "pairs.csv")
     assert len(rows) == 4 and all(row["n_tasks"] == "1" for row in rows)
     assert "8 of 8 jobs have results" in (tmp_path / "report" / "index.html").read_text()
 

@@ -34,7 +34,7 @@ from sb3_meta.envs import (
     make_meta_vec_env,
 )
 from sb3_meta.varibad import VariBAD
-from tests.helpers import fake_job, read_csv, small_spec
+from tests.helpers import REPORT_RESAMPLES, fake_job, read_csv, small_spec
 
 NAV, VEL, DIR = "sb3_meta/PointNav-v0", "sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0"
 #: The accuracy of the discretised W1 between two quarters (``ARC_QUANTILES`` goals each): (L_P + L_Q) / (4 n).
@@ -172,7 +172,7 @@ def test_report_correlates_scores_with_the_task_space_shift(tmp_path):
     spec = small_spec(train={"env": NAV, "splits": ["right", "up", "left"]}, seeds=[0, 1])
     spec["algorithms"] = {"rl2": {"modes": ["in_context", "gradient"]}}
     run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
-    report = write_report(tmp_path)
+    report = write_report(tmp_path, resamples=REPORT_RESAMPLES)
     rows = read_csv(report / "pairs.csv")
     assert set(SHIFT_MEASURES) <= set(rows[0])
     for row in rows:
@@ -218,7 +218,7 @@ def test_report_gives_every_pair_the_learned_shift_of_its_varibad(tmp_path):
     run_study(
         StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=varibad_checkpoints, progress_bar=False
     )
-    report = write_report(tmp_path)
+    report = write_report(tmp_path, resamples=REPORT_RESAMPLES)
     rows = read_csv(report / "pairs.csv")
     learned = {}
     for row in rows:
@@ -235,6 +235,6 @@ def test_report_gives_every_pair_the_learned_shift_of_its_varibad(tmp_path):
         for terms in entry["tests"].values():
             terms["test_loss"] = 3 * terms["train_loss"]
     (report / "learned-shift.json").write_text(json.dumps(cache))
-    rows = read_csv(write_report(tmp_path) / "pairs.csv")
+    rows = read_csv(write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False) / "pairs.csv")
     assert all(float(row["shift_elbo_ratio"]) == pytest.approx(3.0) for row in rows)
     assert (report / "shift" / "varibad.png").exists()

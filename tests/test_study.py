@@ -30,7 +30,7 @@ from sb3_meta.envs import (
     unwrapped_meta_env,
 )
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS, ENVS
-from tests.helpers import ZOO, fake_job, read_csv, small_spec
+from tests.helpers import REPORT_RESAMPLES, ZOO, fake_job, read_csv, small_spec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -70,7 +70,7 @@ def test_scratch_baseline_is_the_meta_training_on_its_split(tmp_path):
     jobs = spec.jobs()
     assert [job.test.split for job in jobs if job.kind == "scratch"] == ["up"]  # "right" is a train split
     run_study(spec, tmp_path, n_workers=1, job_fn=curve_meta_train, progress_bar=False)
-    report = write_report(tmp_path, learned_shift=False)
+    report = write_report(tmp_path, learned_shift=False, resamples=REPORT_RESAMPLES, figures=False)
     rows = {row["test_split"]: row for row in read_csv(report / "pairs.csv") if row["train_split"] == "left"}
     meta_trained = {job.train.split: job for job in jobs if job.kind == "meta_train"}
     store = ResultStore(tmp_path)
@@ -312,10 +312,12 @@ def test_ray_backend_same_results(tmp_path):
 
 
 def test_real_jobs_end_to_end(tmp_path):
-    # The real job function on tiny budgets: checkpoints, baselines and adaptations, then the report's tables.
-
+    # The real job function on tiny budgets: checkpoints, baselines and adaptations, then the report's tables. One
+    # train split and two test splits: an in-distribution pair and an OOD one.
     spec = StudySpec.from_dict(
         small_spec(
+            train={"env": "sb3_meta/PointNav-v0", "splits": ["right"]},
+            test={"env": "sb3_meta/PointNav-v0", "splits": ["right", "left"]},
             algorithms={"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
             seeds=[0],
             budgets={"meta_train": 1200, "adaptation": 800, "multi_task": 800},
@@ -351,7 +353,7 @@ def test_real_jobs_end_to_end(tmp_path):
             assert [len(path) for path in result["paths"]] == [101] * episodes, job
         else:
             assert "paths" not in result
-    report = write_report(tmp_path)
+    report = write_report(tmp_path, resamples=REPORT_RESAMPLES)
     assert (report / "summary.csv").exists() and (report / "index.html").exists()
     assert (report / "trajectories" / "rl2.png").exists() and (report / "trajectories" / "maml.pdf").exists()
 

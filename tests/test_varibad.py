@@ -277,8 +277,9 @@ def test_rl_loss_through_encoder_trains_the_encoder():
         assert changed == changes
 
 
-# About 25 s a seed: part of the default run, so that every run checks that VariBAD learns.
-@pytest.mark.parametrize("seed", [0, 1])
+# About 40 s a seed on 2 cores: seed 0 runs by default, so that every run checks that VariBAD learns; seed 1 in the
+# slow suite. At this budget learning is not certain for every seed (seed 2 ends below its untrained policy).
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_learns_dense_navigation(seed):
     # Goals on the right quarter of the circle: a budget of a minute is enough to learn where they lie.
     make = functools.partial(make_meta_vec_env, "sb3_meta/PointNav-v0", split="right", n_envs=16, episodes_per_trial=2)

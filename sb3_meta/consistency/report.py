@@ -48,6 +48,7 @@ from sb3_meta.consistency.values import (
     value_matrix,
 )
 from sb3_meta.metrics import performance_profile
+from sb3_meta.metrics.aggregates import N_RESAMPLES
 from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry
 
 
@@ -56,6 +57,8 @@ def write_report(
     out: str | os.PathLike | None = None,
     paper_rows_only: bool = True,
     learned_shift: bool = True,
+    resamples: int = N_RESAMPLES,
+    figures: bool = True,
 ) -> Path:
     """
     Write the report of a study folder.
@@ -67,6 +70,10 @@ def write_report(
     :param learned_shift: compute the learned shift from the study's VariBAD checkpoints (``pair_shifts``; a few
         seconds per meta-training and test split, kept in ``learned-shift.json`` for the next report); ``False``: its
         columns are NaN
+    :param resamples: bootstrap resamples of every confidence interval and band (rliable recommends at least 2,000;
+        fewer give a quicker, rougher report)
+    :param figures: draw the heatmaps, curves, profiles and scatters (``False``: the tables and CSVs alone, in a
+        fraction of the time)
     :return: the report folder (its ``index.html`` links the rest)
     """
     root = Path(root)
@@ -87,11 +94,11 @@ def write_report(
     if paper_rows_only:
         order = [(algorithm, mode) for algorithm, mode in order if paper_row(algorithm, mode)]
 
-    rows = summary_rows(values, order)
+    rows = summary_rows(values, order, resamples)
     domain = paper_domain([c.env_id for c in train], [c.env_id for c in test])
     comparison = [] if domain is None else budget_comparison(domain, study["budgets"], len(study["seeds"]))
     untrained = meta_trainings_that_learnt_nothing(records)
-    gains = improvements(values, order)
+    gains = improvements(values, order, resamples)
     shifts = pair_shifts(values, records, store, out / "learned-shift.json", learned_shift)
     shared = shared_scratch(records, order)
     summary = summary_markdown(study["name"], rows, untrained, domain, comparison, gains, shared_scratch=shared)
@@ -106,7 +113,7 @@ def write_report(
     write_summary_csv(out / "summary.csv", rows, domain)
     write_pairs_csv(out / "pairs.csv", values, shifts)
 
-    images = _write_figures(out, records, values, shifts, order, train, test)
+    images = _write_figures(out, records, values, shifts, order, train, test, resamples) if figures else {}
     (out / "index.html").write_text(index_html(study, summary, images, len(records), len(names)))
     return out
 
@@ -130,10 +137,11 @@ def _write_figures(
     order: list[tuple[str, str]],
     train: list[Condition],
     test: list[Condition],
+    resamples: int,
 ) -> dict[str, list[tuple[str, str]]]:
     """
-    The report's figures: per method its heatmaps and curves, the trajectories, performance profiles, shift scatters,
-    and the heatmaps of each setting with all its methods.
+    The report's figures: per method its heatmaps and curves, the trajectories, performance profiles (their bands from
+    ``resamples`` bootstrap resamples), shift scatters, and the heatmaps of each setting with all its methods.
 
     :return: per section of the index page, the (file, caption) of its figures
     """
@@ -172,7 +180,9 @@ def _write_figures(
     thresholds = np.linspace(-1.0, 2.0, 61)
     for setting in dict.fromkeys(setting_of(mode) for _, mode in order):
         profiles = {
-            method_name(algorithm, mode): performance_profile(value_matrix(ood[algorithm, mode], "score"), thresholds)
+            method_name(algorithm, mode): performance_profile(
+                value_matrix(ood[algorithm, mode], "score"), thresholds, resamples=resamples
+            )
             for algorithm, mode in order
             if setting_of(mode) == setting and (algorithm, mode) in ood
         }

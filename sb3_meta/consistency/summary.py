@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from sb3_meta.consistency.values import METRICS, PairValue, method_name, paired_matrices, setting_of, value_matrix
 from sb3_meta.metrics import Improvement, aggregate, probability_of_improvement
+from sb3_meta.metrics.aggregates import N_RESAMPLES
 from sb3_meta.registry import algorithm_entry
 
 
@@ -36,7 +37,9 @@ class SummaryRow:
         return method_name(self.algorithm, self.mode)
 
 
-def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) -> list[SummaryRow]:
+def summary_rows(
+    values: Sequence[PairValue], order: Sequence[tuple[str, str]], resamples: int = N_RESAMPLES
+) -> list[SummaryRow]:
     """
     The paper's summary (Tables 1 and 2): the mean over OOD pairs and seeds, and the interquartile mean, with rliable's
     stratified-bootstrap confidence intervals over seeds (``sb3_meta.metrics.aggregates``). The aggregates leave
@@ -46,6 +49,7 @@ def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
 
     :param values: the pair values
     :param order: (algorithm, mode) in the order of the table's rows
+    :param resamples: bootstrap resamples of the intervals
     """
     rows = []
     for algorithm, mode in order:
@@ -57,7 +61,7 @@ def summary_rows(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
             if metric == "rate" and mode == "in_context":
                 continue
             n_undefined = sum(math.isnan(getattr(v, metric)) and not v.meta_learnt_nothing for v in ood)
-            result = aggregate(value_matrix(ood, metric))
+            result = aggregate(value_matrix(ood, metric), resamples=resamples)
             rows.append(
                 SummaryRow(
                     setting_of(mode),
@@ -89,7 +93,9 @@ def ood_values(values: Sequence[PairValue]) -> dict[tuple[str, str], list[PairVa
     return grouped
 
 
-def improvements(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) -> list[tuple[str, Improvement]]:
+def improvements(
+    values: Sequence[PairValue], order: Sequence[tuple[str, str]], resamples: int = N_RESAMPLES
+) -> list[tuple[str, Improvement]]:
     """
     Does gradient adaptation improve on in-context adaptation? Per algorithm with both modes among the rows of
     ``order`` (not MAML's when its frozen evaluation is no row), rliable's probability that its GA scores above its
@@ -97,6 +103,7 @@ def improvements(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
 
     :param values: the pair values
     :param order: (algorithm, mode) in the order of the table's rows
+    :param resamples: bootstrap resamples of the intervals
     :return: (the algorithm's display name, the ``Improvement``)
     """
     ood = ood_values(values)
@@ -104,7 +111,8 @@ def improvements(values: Sequence[PairValue], order: Sequence[tuple[str, str]]) 
         (
             algorithm_entry(algorithm).display_name,
             probability_of_improvement(
-                *paired_matrices(ood[algorithm, "gradient"], ood[algorithm, "in_context"], "score")
+                *paired_matrices(ood[algorithm, "gradient"], ood[algorithm, "in_context"], "score"),
+                resamples=resamples,
             ),
         )
         for algorithm in dict.fromkeys(algorithm for algorithm, _ in order)

@@ -63,29 +63,40 @@ def complete_pairs(matrix: np.ndarray) -> tuple[np.ndarray, int]:
     return matrix[:, complete], int((~complete).sum())
 
 
-def _intervals(matrix: np.ndarray, func: Callable[[np.ndarray], np.ndarray], seed: int) -> tuple[np.ndarray, ...]:
+def _check_resamples(resamples: int) -> int:
+    if not isinstance(resamples, int | np.integer) or isinstance(resamples, bool) or resamples < 2:
+        raise ValueError(f"resamples must be an integer of at least 2, got {resamples!r}")
+    return int(resamples)
+
+
+def _intervals(
+    matrix: np.ndarray, func: Callable[[np.ndarray], np.ndarray], seed: int, resamples: int
+) -> tuple[np.ndarray, ...]:
     from rliable import library
 
     with _seeded_bootstrap(seed):
         point, interval = library.get_interval_estimates(
             {"method": matrix},
             func,
-            reps=N_RESAMPLES,
+            reps=resamples,
             confidence_interval_size=CONFIDENCE,
             random_state=np.random.RandomState(seed),
         )
     return point["method"], interval["method"]
 
 
-def aggregate(matrix: np.ndarray, seed: int = 0) -> Aggregate:
+def aggregate(matrix: np.ndarray, seed: int = 0, resamples: int = N_RESAMPLES) -> Aggregate:
     """
     Mean and IQM of a method's metric over its pairs, with stratified-bootstrap confidence intervals over seeds; the
     pairs undefined (NaN) in some seed are left out (``complete_pairs``).
 
     :param matrix: ``seeds x pairs`` of the metric
     :param seed: seed of the bootstrap, for reproducible reports
+    :param resamples: bootstrap resamples of the intervals (rliable recommends at least 2,000)
     """
     from rliable import metrics
+
+    resamples = _check_resamples(resamples)
 
     matrix, left_out = complete_pairs(matrix)
     n_seeds, n_pairs = matrix.shape
@@ -94,7 +105,9 @@ def aggregate(matrix: np.ndarray, seed: int = 0) -> Aggregate:
     point = np.array([metrics.aggregate_mean(matrix), metrics.aggregate_iqm(matrix)])
     if n_seeds < 2:
         return Aggregate(point[0], math.nan, math.nan, point[1], math.nan, math.nan, n_seeds, n_pairs, left_out)
-    _, interval = _intervals(matrix, lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)]), seed)
+    _, interval = _intervals(
+        matrix, lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)]), seed, resamples
+    )
     return Aggregate(
         float(point[0]),
         float(interval[0, 0]),
@@ -118,15 +131,20 @@ class Improvement:
     n_pairs: int
 
 
-def probability_of_improvement(better: np.ndarray, worse: np.ndarray, seed: int = 0) -> Improvement:
+def probability_of_improvement(
+    better: np.ndarray, worse: np.ndarray, seed: int = 0, resamples: int = N_RESAMPLES
+) -> Improvement:
     """
     rliable's probability of improvement of one method over another, on the pairs both have defined in every seed.
 
     :param better: ``seeds x pairs`` of X's metric (e.g. RL²-GA's score)
     :param worse: Y's on the same seeds and pairs (e.g. RL²-default's), NaN where missing
     :param seed: seed of the bootstrap
+    :param resamples: bootstrap resamples of the interval
     """
     from rliable import library, metrics
+
+    resamples = _check_resamples(resamples)
 
     x, y = np.asarray(better, dtype=np.float64), np.asarray(worse, dtype=np.float64)
     if x.shape != y.shape or x.ndim != 2:
@@ -143,7 +161,7 @@ def probability_of_improvement(better: np.ndarray, worse: np.ndarray, seed: int 
         _, interval = library.get_interval_estimates(
             {"pair": [x, y]},
             metrics.probability_of_improvement,
-            reps=N_RESAMPLES,
+            reps=resamples,
             confidence_interval_size=CONFIDENCE,
             random_state=np.random.RandomState(seed),
         )
@@ -152,7 +170,7 @@ def probability_of_improvement(better: np.ndarray, worse: np.ndarray, seed: int 
 
 
 def performance_profile(
-    matrix: np.ndarray, thresholds: np.ndarray, seed: int = 0
+    matrix: np.ndarray, thresholds: np.ndarray, seed: int = 0, resamples: int = N_RESAMPLES
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     The fraction of (pair, seed) values above each threshold, with its stratified-bootstrap confidence band; the pairs
@@ -161,9 +179,12 @@ def performance_profile(
     :param matrix: ``seeds x pairs`` of a method's metric
     :param thresholds: the thresholds (``tau``)
     :param seed: seed of the bootstrap
+    :param resamples: bootstrap resamples of the band
     :return: the profile, and the band's lower and upper bounds (NaN with one seed)
     """
     from rliable import library
+
+    resamples = _check_resamples(resamples)
 
     matrix, _ = complete_pairs(matrix)
     if matrix.size == 0:
@@ -174,5 +195,5 @@ def performance_profile(
         nan = np.full(len(thresholds), math.nan)
         return profile, nan, nan
     with _seeded_bootstrap(seed):
-        _, bands = library.create_performance_profile({"method": matrix}, thresholds, reps=N_RESAMPLES)
+        _, bands = library.create_performance_profile({"method": matrix}, thresholds, reps=resamples)
     return profile, bands["method"][0], bands["method"][1]
