@@ -75,11 +75,13 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     meta_trainings = [job for job in jobs if job.kind == "meta_train" and job.algorithm == "rl2"]
     for job in meta_trainings:
         execute_job(job, tmp_path, job_fn=fake_job)
-    # Every run records its wall-clock time and torch threads, apart from its result.
+    # Every run records its wall-clock and CPU time and torch threads, apart from its result.
     store = ResultStore(tmp_path)
     runs = dict((job.name, run) for job, run in store.runs())
     assert set(runs) == {job.name for job in meta_trainings} and all(run["cores"] == 1 for run in runs.values())
-    store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 36.0, "cores": 1})
+    assert all(run["cpu_seconds"] >= 0 for run in runs.values())
+    # The measure is the CPU time where recorded, else the wall-clock time on the job's cores.
+    store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 90.0, "cpu_seconds": 36.0, "cores": 1})
     store.save(meta_trainings[1], store.load(meta_trainings[1]), {"seconds": 18.0, "cores": 2})
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
     measured = rows["rl2", "meta_train"]
@@ -90,3 +92,7 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     table = estimate_table(list(rows.values()), n_workers=2)
     assert table.splitlines()[0].split()[-4:] == ["ran", "measured", "estimated", "ratio"]
     assert f"{72.0 / expected:6.2f}" in table
+    # A resumed job recorded its last attempt only: it is no measure of the job.
+    store.save(meta_trainings[1], store.load(meta_trainings[1]), {"seconds": 5.0, "cores": 1, "resumed": True})
+    rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
+    assert rows["rl2", "meta_train"].n_measured == 1

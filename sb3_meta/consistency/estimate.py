@@ -23,7 +23,7 @@ from sb3_meta.envs import META_ENVS
 
 @dataclass(frozen=True)
 class Speed:
-    """Measured speeds of one algorithm on one env id: training frames per second and seconds per evaluation."""
+    """Measured speeds of one algorithm on one env id: training frames per CPU second and CPU seconds per evaluation."""
 
     frames_per_second: float
     seconds_per_evaluation: float
@@ -93,12 +93,14 @@ def calibrate(
         update = update_frames(algorithm, hyperparams, env_id)
         model.learn(warmup_frames(model) + update)
         warm = model.num_timesteps
-        start = time.perf_counter()
+        # CPU time of this process (one torch thread): core-seconds, which another load on the machine does not
+        # inflate as it does wall-clock time.
+        start = time.process_time()
         model.learn(2 * update, reset_num_timesteps=False)
-        train_seconds = time.perf_counter() - start
-        start = time.perf_counter()
+        train_seconds = time.process_time() - start
+        start = time.process_time()
         model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=0)
-        eval_seconds = time.perf_counter() - start
+        eval_seconds = time.process_time() - start
         env.close()
         eval_env.close()
     finally:
@@ -151,7 +153,13 @@ def estimate_study(
     if root is not None:
         names = {job.name for job in jobs}
         runs = ResultStore(root).runs()
-        ran = {job.name: run["seconds"] * run.get("cores", 1) for job, run in runs if job.name in names}
+        # A job's core-time: its CPU time where recorded (a shared machine's load does not inflate it), else its
+        # wall-clock time on its cores. A resumed job recorded its last attempt only: not a measure of the whole.
+        ran = {
+            job.name: run.get("cpu_seconds", run["seconds"] * run.get("cores", 1))
+            for job, run in runs
+            if job.name in names and not run.get("resumed")
+        }
     totals: dict[tuple[str, str], list[float]] = defaultdict(lambda: [0, 0, 0.0, 0, 0.0, 0.0])
     for job in jobs:
         seconds = job_seconds(job, speeds[job.algorithm, _env_of(job)[0]])

@@ -211,7 +211,8 @@ class ResultStore:
         """
         :param job: the job
         :param result: its result
-        :param run: how it ran (``seconds``: its wall-clock time in its worker, ``cores``: the worker's torch threads)
+        :param run: how it ran (``seconds``: its wall-clock time in its worker, ``cpu_seconds``: the worker's CPU time
+            over the job, ``cores``: the worker's torch threads)
         """
         record = {"job": job.to_dict(), "result": result}
         if run is not None:
@@ -391,10 +392,15 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
     torch.set_num_threads(1)
     store = ResultStore(root)
     if not store.has(job):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         resumed = store.snapshot(job).exists()
         result = job_fn(job, store, progress_bar)
-        run = {"seconds": time.perf_counter() - start, "cores": torch.get_num_threads()}
+        # CPU seconds beside wall-clock ones: on a shared machine the job's core-time, whatever else ran beside it.
+        run = {
+            "seconds": time.perf_counter() - start,
+            "cpu_seconds": time.process_time() - cpu_start,
+            "cores": torch.get_num_threads(),
+        }
         if resumed:
             run["resumed"] = True  # its seconds are those of the last attempt only
         store.save(job, result, run)
