@@ -117,13 +117,22 @@ def test_a_snapshot_of_another_training_is_refused(tmp_path):
         snapshot.learn(other, 2000, other_callbacks)
 
 
-def test_an_unreadable_snapshot_is_reported_and_the_training_starts_over(tmp_path):
+def test_an_unreadable_or_older_snapshot_is_reported_and_the_training_starts_over(tmp_path):
     path = tmp_path / "snapshot.pkl"
     path.write_bytes(b"\x80\x05truncated")
     model, callbacks = training("rl2")
     with pytest.warns(UserWarning, match=r"snapshot.pkl: unreadable snapshot .*; the training starts over"):
         assert not TrainingSnapshot(path, every_seconds=0).learn(model, 800, callbacks)
     assert model.num_timesteps >= 800
+    # A snapshot of another version of the package is not restored.
+    snapshot = TrainingSnapshot(tmp_path / "older.pkl", every_seconds=0)
+    model, callbacks = training("rl2")
+    with pytest.raises(Killed), killed_after(450):
+        snapshot.learn(model, 2000, callbacks)
+    with mock.patch("sb3_meta.common.snapshots.__version__", "0.0.1"):
+        model, callbacks = training("rl2")
+        with pytest.warns(UserWarning, match=r"older.pkl: a snapshot of sb3-meta .*, not 0.0.1; the training"):
+            assert not snapshot.restore(model, callbacks)
     with pytest.raises(ValueError, match="every_seconds must be a non-negative number of seconds, got -1"):
         TrainingSnapshot(path, every_seconds=-1)
 

@@ -21,6 +21,8 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+from sb3_meta.version import __version__
+
 #: Seconds between snapshots by default: a snapshot of a preset writes in well under a second (``docs``), so that
 #: this costs under 1% of a job's time.
 DEFAULT_SNAPSHOT_SECONDS = 300.0
@@ -157,7 +159,8 @@ class TrainingSnapshot:
         try:
             with os.fdopen(handle, "wb") as file:
                 try:
-                    _Pickler(file, live).dump((_describe(live), [_state(obj) for obj in live], _random_state()))
+                    state = [_state(obj) for obj in live]
+                    _Pickler(file, live).dump((__version__, _describe(live), state, _random_state()))
                 except (pickle.PicklingError, TypeError, AttributeError) as error:
                     raise SnapshotError(
                         f"Cannot snapshot the training of {type(model).__name__}: {error}. Snapshots need envs in "
@@ -183,9 +186,16 @@ class TrainingSnapshot:
         live = [model, *callbacks]
         try:
             with open(self.path, "rb") as file:
-                described, states, random_state = _Unpickler(file, live).load()
+                version, described, states, random_state = _Unpickler(file, live).load()
         except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as error:
             warnings.warn(f"{self.path}: unreadable snapshot ({error}); the training starts over", stacklevel=2)
+            return False
+        if version != __version__:
+            # Another version's objects may lack attributes this one sets, or mean other things by them.
+            warnings.warn(
+                f"{self.path}: a snapshot of sb3-meta {version}, not {__version__}; the training starts over",
+                stacklevel=2,
+            )
             return False
         if described != _describe(live):
             raise SnapshotError(
