@@ -263,10 +263,10 @@ def test_a_job_past_its_time_limit_fails_and_the_rest_go_on(tmp_path):
     spec = StudySpec.from_dict(small_spec(seeds=[0], algorithms={"rl2": {"modes": ["gradient"]}}))
     start = time.monotonic()
     with pytest.raises(StudyError) as error:
-        run_study(spec, tmp_path, n_workers=2, job_fn=sleeps_on_left, progress_bar=False, time_limit=5)
+        run_study(spec, tmp_path, n_workers=2, job_fn=sleeps_on_left, progress_bar=False, time_limit=2)
     assert time.monotonic() - start < 300
     (left,) = [job for job in spec.jobs() if job.kind == "meta_train" and job.train.split == "left"]
-    assert f"{left.name}: JobTimeout: {left.name} ran past its time limit of 5 s" in str(error.value)
+    assert f"{left.name}: JobTimeout: {left.name} ran past its time limit of 2 s" in str(error.value)
     # Every job but the hung one and the adaptations of its checkpoint has its result.
     blocked = {left.name} | {job.name for job in spec.jobs() if job.parent == left.name}
     assert {name.removesuffix(".json") for name in _results(tmp_path)} == {job.name for job in spec.jobs()} - blocked
@@ -335,7 +335,8 @@ def test_real_jobs_end_to_end(tmp_path):
             },
         )
     )
-    store = run_study(spec, tmp_path, n_workers=2, progress_bar=False)
+    # One worker: the jobs cross a process boundary as on any backend, at the cost of one process start.
+    store = run_study(spec, tmp_path, n_workers=1, progress_bar=False)
     records = list(store.records())
     assert len(records) == len(spec.jobs())
     assert all(
