@@ -313,14 +313,15 @@ def test_ray_backend_same_results(tmp_path):
 
 def test_real_jobs_end_to_end(tmp_path):
     # The real job function on tiny budgets: checkpoints, baselines and adaptations, then the report's tables. One
-    # train split and two test splits: an in-distribution pair and an OOD one.
+    # train split and two test splits: an in-distribution pair and an OOD one; the multi-task budget is the
+    # meta-training's, so the scratch baseline on the train split is the meta-training.
     spec = StudySpec.from_dict(
         small_spec(
             train={"env": "sb3_meta/PointNav-v0", "splits": ["right"]},
             test={"env": "sb3_meta/PointNav-v0", "splits": ["right", "left"]},
             algorithms={"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
             seeds=[0],
-            budgets={"meta_train": 1200, "adaptation": 800, "multi_task": 800},
+            budgets={"meta_train": 800, "adaptation": 800, "multi_task": 800},
             n_eval_trials=2,
             hyperparams={
                 "rl2": {
