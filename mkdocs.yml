@@ -61,3 +61,4 @@ exclude_docs: |
   results/reproduction/results/
   results/navigation/
   results/navigation-reset/
+  results/navigation-table1-reset/
