@@ -312,6 +312,7 @@ def make_parser() -> argparse.ArgumentParser:
         "--resamples",
         type=int,
         default=N_RESAMPLES,
+        metavar="N",
         help=f"bootstrap resamples of the confidence intervals (default {N_RESAMPLES}; fewer: quicker, rougher)",
     )
     command.set_defaults(func=report)
