@@ -163,8 +163,9 @@ class TrainingSnapshot:
                     _Pickler(file, live).dump((__version__, _describe(live), state, _random_state()))
                 except (pickle.PicklingError, TypeError, AttributeError) as error:
                     raise SnapshotError(
-                        f"Cannot snapshot the training of {type(model).__name__}: {error}. Snapshots need envs in "
-                        "this process (DummyVecEnv), not a SubprocVecEnv"
+                        f"Cannot snapshot the training of {type(model).__name__}: {error}. Every part of it must "
+                        "pickle: callbacks without open files or threads, envs in this process (DummyVecEnv), "
+                        "not a SubprocVecEnv"
                     ) from error
                 file.flush()
                 os.fsync(file.fileno())
