@@ -93,8 +93,8 @@ def calibrate(
         update = update_frames(algorithm, hyperparams, env_id)
         model.learn(warmup_frames(model) + update)
         warm = model.num_timesteps
-        # CPU time of this process (one torch thread): core-seconds, which another load on the machine does not
-        # inflate as it does wall-clock time.
+        # CPU time of this process (one torch thread): core-seconds, which another load on the machine inflates far
+        # less than wall-clock time (1.6x against 3.3x, measured with four other processes on two cores).
         start = time.process_time()
         model.learn(2 * update, reset_num_timesteps=False)
         train_seconds = time.process_time() - start
@@ -203,7 +203,8 @@ def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
     )
     if measured:
         lines.append(
-            "ran: jobs of the study folder that recorded their time; measured: their core-hours (wall-clock x torch "
-            "threads); estimated: this estimate of the same jobs; ratio: measured / estimated."
+            "ran: jobs of the study folder that recorded their time (resumed ones left out); measured: their "
+            "core-hours (CPU time where recorded, else wall-clock x torch threads); estimated: this estimate of the "
+            "same jobs; ratio: measured / estimated."
         )
     return "\n".join(lines)

@@ -395,7 +395,7 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
         start, cpu_start = time.perf_counter(), time.process_time()
         resumed = store.snapshot(job).exists()
         result = job_fn(job, store, progress_bar)
-        # CPU seconds beside wall-clock ones: on a shared machine the job's core-time, whatever else ran beside it.
+        # CPU seconds beside wall-clock ones: on a shared machine they measure the job's core-time far better.
         run = {
             "seconds": time.perf_counter() - start,
             "cpu_seconds": time.process_time() - cpu_start,
