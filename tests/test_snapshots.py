@@ -235,6 +235,17 @@ def _study_results(root: Path) -> dict[str, dict]:
     return {path.name: comparable(json.loads(path.read_text())["result"]) for path in root.glob("results/*/*.json")}
 
 
+def snapshot_written(out: Path, since: float, process: subprocess.Popen, timeout: float = 300) -> bool:
+    """Wait until a job of the study in ``out`` writes a snapshot after ``since``; ``False`` if ``process`` ends."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.poll() is None:
+        if any(path.stat().st_mtime >= since for path in out.glob("running/*/snapshot.pkl")):
+            return True
+        time.sleep(0.05)
+    assert process.poll() is not None, f"no snapshot within {timeout} s"
+    return False
+
+
 @pytest.mark.slow
 def test_a_study_killed_ten_times_ends_as_an_uninterrupted_one(tmp_path):
     spec_path = tmp_path / "spec.yml"
@@ -258,11 +269,19 @@ def test_a_study_killed_ten_times_ends_as_an_uninterrupted_one(tmp_path):
         " snapshot_every=0)\n"
     )
     rng = random.Random(0)
-    for _ in range(10):
+    kills = 0
+    while kills < 10:
+        started = time.time()
         process = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, start_new_session=True)
-        time.sleep(rng.uniform(4, 12))
+        # Killed at a random moment inside a training: up to 2 s after this attempt's first snapshot, whatever the
+        # machine's speed (a kill at a fixed delay can fall before any training on a loaded machine).
+        if not snapshot_written(out, started, process):
+            break  # the study has finished
+        time.sleep(rng.uniform(0.0, 2.0))
         os.killpg(process.pid, signal.SIGKILL)
         process.wait()
+        kills += 1
+    assert kills == 10, f"the study finished after {kills} kills"
     run_study(StudySpec.from_yaml(spec_path), out, n_workers=1, progress_bar=False, snapshot_every=0)
     assert _study_results(out) == _study_results(tmp_path / "plain")
     assert any(run.get("resumed") for _, run in ResultStore(out).runs()), "no kill fell inside a training"
