@@ -340,6 +340,7 @@ def test_real_jobs_end_to_end(tmp_path):
     store = run_study(spec, tmp_path, n_workers=1, progress_bar=False)
     records = list(store.records())
     assert len(records) == len(spec.jobs())
+    assert not (tmp_path / "running").exists(), "the finished jobs left their work"
     assert all(
         (tmp_path / "checkpoints" / result["checkpoint"]).exists()
         for job, result in records

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -404,6 +405,9 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
         if resumed:
             run["resumed"] = True  # its seconds are those of the last attempt only
         store.save(job, result, run)
-    # The result is stored: the work it was made from (snapshot, best checkpoint so far) is no longer needed.
+    # The result is stored: the work it was made from (snapshot, best checkpoint so far) is no longer needed, nor the
+    # folder of running jobs once none is left (another job's work keeps it: rmdir fails on a folder with content).
     shutil.rmtree(store.work_folder(job), ignore_errors=True)
+    with contextlib.suppress(OSError):
+        store.work_folder(job).parent.rmdir()
     return job.name
