@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from unittest import mock
 
@@ -41,10 +41,10 @@ class Killed(Exception):
 
 
 @contextlib.contextmanager
-def killed_after(steps: int | None) -> Iterator[dict[str, int]]:
+def on_env_steps(hook: Callable[[int], None]) -> Iterator[dict[str, int]]:
     """
-    Count the vectorised env steps of the block (training and evaluation alike) and raise ``Killed`` at step
-    ``steps`` (``None``: count only). Patched on the classes, so that nothing of it enters a snapshot.
+    Count the vectorised env steps of the block (training and evaluation alike) and call ``hook(step)`` before each.
+    Patched on the classes, so that nothing of it enters a snapshot.
     """
     counter = {"steps": 0}
     originals = {cls: cls.step_wait for cls in (DummyVecEnv, PointNavVecEnv)}
@@ -52,8 +52,7 @@ def killed_after(steps: int | None) -> Iterator[dict[str, int]]:
     def patched(cls):
         def step_wait(self):
             counter["steps"] += 1
-            if steps is not None and counter["steps"] >= steps:
-                raise Killed
+            hook(counter["steps"])
             return originals[cls](self)
 
         return step_wait
@@ -62,6 +61,16 @@ def killed_after(steps: int | None) -> Iterator[dict[str, int]]:
         for cls in originals:
             stack.enter_context(mock.patch.object(cls, "step_wait", patched(cls)))
         yield counter
+
+
+def killed_after(steps: int | None) -> contextlib.AbstractContextManager[dict[str, int]]:
+    """``on_env_steps`` that raises ``Killed`` at step ``steps`` (``None``: count only)."""
+
+    def hook(step: int) -> None:
+        if steps is not None and step >= steps:
+            raise Killed
+
+    return on_env_steps(hook)
 
 
 def weights(model) -> dict[str, np.ndarray]:
@@ -289,27 +298,17 @@ def test_a_study_killed_ten_times_ends_as_an_uninterrupted_one(tmp_path):
 
 
 def kills_its_worker_once(job, store: ResultStore, progress_bar: bool) -> dict:
-    """``run_job`` whose first attempt at each meta-training kills its own worker process at 60% of its env steps."""
+    """``run_job`` whose first attempt at each meta-training kills its own worker once its first snapshot exists."""
     marker = store.root / f"{job.name}.killed"
     if job.kind != "meta_train" or marker.exists():
         return run_job(job, store, progress_bar, snapshot_every=0)
     marker.touch()
-    originals = {cls: cls.step_wait for cls in (DummyVecEnv, PointNavVecEnv)}
-    counter = {"steps": 0}
 
-    def patched(cls):
-        def step_wait(self):
-            counter["steps"] += 1
-            if counter["steps"] >= 12 and store.snapshot(job).exists():
-                os.kill(os.getpid(), signal.SIGKILL)
-            return originals[cls](self)
+    def hook(step: int) -> None:
+        if step >= 12 and store.snapshot(job).exists():
+            os.kill(os.getpid(), signal.SIGKILL)
 
-        return step_wait
-
-    with (
-        mock.patch.object(DummyVecEnv, "step_wait", patched(DummyVecEnv)),
-        mock.patch.object(PointNavVecEnv, "step_wait", patched(PointNavVecEnv)),
-    ):
+    with on_env_steps(hook):
         return run_job(job, store, progress_bar, snapshot_every=0)
 
 

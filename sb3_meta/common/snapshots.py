@@ -54,9 +54,12 @@ def _set_random_state(state: dict[str, Any]) -> None:
         th.cuda.set_rng_state_all(state["cuda"])
 
 
+def _excluded(obj: Any) -> frozenset[str]:
+    return _CALLBACK_EXCLUDED if isinstance(obj, BaseCallback) else _MODEL_EXCLUDED
+
+
 def _state(obj: Any) -> dict[str, Any]:
-    excluded = _CALLBACK_EXCLUDED if isinstance(obj, BaseCallback) else _MODEL_EXCLUDED
-    return {key: value for key, value in vars(obj).items() if key not in excluded}
+    return {key: value for key, value in vars(obj).items() if key not in _excluded(obj)}
 
 
 def _describe(live: Sequence[Any]) -> list[str]:
@@ -204,11 +207,11 @@ class TrainingSnapshot:
                 "training's (remove it to start over)"
             )
         for obj, state in zip(live, states, strict=True):
-            kept = {key: value for key, value in vars(obj).items() if key not in state}
-            excluded = _CALLBACK_EXCLUDED if isinstance(obj, BaseCallback) else _MODEL_EXCLUDED
+            # The live object's own logger or learn() locals stay; everything else is the snapshot's.
+            kept = {key: value for key, value in vars(obj).items() if key in _excluded(obj)}
             vars(obj).clear()
             vars(obj).update(state)
-            vars(obj).update({key: value for key, value in kept.items() if key in excluded})
+            vars(obj).update(kept)
         _set_random_state(random_state)
         return True
 
