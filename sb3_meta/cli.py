@@ -28,6 +28,7 @@ from sb3_meta.consistency.estimate import estimate_study, estimate_table
 from sb3_meta.consistency.jobs import Condition
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.spec import SETTINGS, StudySpec
+from sb3_meta.consistency.values import MEASURES
 from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.metrics.aggregates import N_RESAMPLES
@@ -176,7 +177,7 @@ def study(args: argparse.Namespace) -> Path | None:
         time_limit=args.job_time_limit,
         snapshot_every=None if args.snapshot_every == 0 else args.snapshot_every,
     )
-    report = write_report(out, paper_rows_only=not args.all_rows)
+    report = write_report(out, paper_rows_only=not args.all_rows, measure=args.measure)
     print((report / "overview.md").read_text())
     print(f"Report: {report / 'index.html'}")
     return report
@@ -190,6 +191,7 @@ def report(args: argparse.Namespace) -> Path:
         paper_rows_only=not args.all_rows,
         resamples=args.resamples,
         figures=not args.no_figures,
+        measure=args.measure,
     )
     print((folder / "overview.md").read_text())
     print(f"Report: {folder / 'index.html'}")
@@ -295,6 +297,12 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument(
         "--all-rows", action="store_true", help="also show rows that are not the paper's (MAML-frozen) in the report"
     )
+    command.add_argument(
+        "--measure",
+        choices=MEASURES,
+        default="return",
+        help="compute the report's metrics on the evaluation return (default) or on the success rate (Meta-World)",
+    )
     command.set_defaults(func=study)
 
     command = commands.add_parser(
@@ -314,6 +322,12 @@ def make_parser() -> argparse.ArgumentParser:
         default=N_RESAMPLES,
         metavar="N",
         help=f"bootstrap resamples of the confidence intervals (default {N_RESAMPLES}; fewer: quicker, rougher)",
+    )
+    command.add_argument(
+        "--measure",
+        choices=MEASURES,
+        default="return",
+        help="compute the metrics on the evaluation return (the paper's, default) or on the success rate (Meta-World)",
     )
     command.set_defaults(func=report)
     return parser

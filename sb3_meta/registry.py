@@ -62,7 +62,8 @@ class EnvEntry:
     What the package knows of one meta-env id; ``register_envs`` registers it with gymnasium.
 
     :param task_family: what a task is: ``"navigation"`` (a goal on the unit circle), ``"velocity"`` (a target
-        speed) or ``"direction"`` (forward or backward)
+        speed), ``"direction"`` (forward or backward) or ``"manipulation"`` (a Meta-World goal, of one family or
+        several)
     :param episodes_per_trial: inner episodes per trial of the context-based algorithms when the env is built from its
         id (``sb3_meta.common.make_trial_env``)
     :param entry_point: the import path of its gymnasium entry point (a ``sb3_meta.envs.MetaEnvEntryPoint``), so that
@@ -91,8 +92,9 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
     ),
 }
 
-#: Meta-env id -> entry. Trials of 3 episodes for navigation and 2 for MuJoCo, as in the VariBAD reference code
-#: (``docs/reference.md``).
+#: Meta-env id -> entry. Trials of 3 episodes for navigation and 2 for MuJoCo, as in the VariBAD reference code, and
+#: 10 for Meta-World, as its RL² baselines (garage's and metaworld-algorithms') and its meta-learning evaluator's
+#: adaptation episodes (``docs/guide/reference.md``).
 ENVS: dict[str, EnvEntry] = {
     "sb3_meta/PointNav-v0": EnvEntry("navigation", 3, "sb3_meta.envs.vec_env:point_nav", native_vec_env=True),
     "sb3_meta/SparsePointNav-v0": EnvEntry(
@@ -101,6 +103,8 @@ ENVS: dict[str, EnvEntry] = {
     "sb3_meta/HalfCheetahVel-v0": EnvEntry("velocity", 2, "sb3_meta.envs.vec_env:half_cheetah_vel"),
     "sb3_meta/HalfCheetahDir-v0": EnvEntry("direction", 2, "sb3_meta.envs.vec_env:half_cheetah_dir"),
     "sb3_meta/AntDir-v0": EnvEntry("direction", 2, "sb3_meta.envs.vec_env:ant_dir"),
+    "sb3_meta/MetaWorldML1-v0": EnvEntry("manipulation", 10, "sb3_meta.envs.vec_env:metaworld_ml1"),
+    "sb3_meta/MetaWorldML10-v0": EnvEntry("manipulation", 10, "sb3_meta.envs.vec_env:metaworld_ml10"),
 }
 
 

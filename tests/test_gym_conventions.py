@@ -31,6 +31,8 @@ HARMLESS_CHECK_ENV_WARNINGS = (
     r"The environment \(.*\) is different from the unwrapped version",
     r"A Box observation space minimum value is -infinity",
     r"A Box observation space maximum value is infinity",
+    # Meta-World hides the goal: its three goal dimensions are the constant 0 (a box of zero width).
+    r"A Box observation space maximum and minimum values are equal",
 )
 
 

@@ -24,6 +24,7 @@ from sb3_meta.envs import (
     META_ENVS,
     Arc,
     DiscreteChoice,
+    GoalSet,
     Interval,
     PointNavVecEnv,
     make_meta_vec_env,
@@ -373,7 +374,7 @@ def test_registered_algorithms(name):
 
 
 #: The task space of each task family's default split.
-FAMILY_SPACES = {"navigation": Arc, "velocity": Interval, "direction": DiscreteChoice}
+FAMILY_SPACES = {"navigation": Arc, "velocity": Interval, "direction": DiscreteChoice, "manipulation": GoalSet}
 
 
 @pytest.mark.parametrize("env_id", sorted(ENVS))

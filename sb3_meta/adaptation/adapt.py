@@ -18,6 +18,7 @@ from sb3_meta.adaptation.auto import calibration_of, detect
 from sb3_meta.adaptation.callbacks import AdaptationCallback, default_eval_seed
 from sb3_meta.adaptation.exploration import ExplorationReset
 from sb3_meta.adaptation.result import AdaptationResult
+from sb3_meta.common.evaluation import Evaluation
 from sb3_meta.common.snapshots import TrainingSnapshot
 from sb3_meta.envs import describe_meta_vec_env, make_meta_vec_env, pinned_task
 from sb3_meta.metrics import LearningCurve
@@ -206,11 +207,23 @@ def adapt_ood(
     if mode == "in_context":
         if seed is not None:
             model.set_random_seed(seed)
-        value, per_episode, stderr = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
+        evaluation = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
+        value, stderr = evaluation.value, evaluation.stderr
         curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
-        episode_returns = [[float(item) for item in per_episode]] * 2
+        episode_returns = [[float(item) for item in evaluation.per_episode]] * 2
         return _result(
-            model, env, mode, total_timesteps, curve, episode_returns, seed, started, 0, eval_freq, eval_seed
+            model,
+            env,
+            mode,
+            total_timesteps,
+            curve,
+            episode_returns,
+            seed,
+            started,
+            0,
+            eval_freq,
+            eval_seed,
+            success_curve=_flat_success(evaluation, total_timesteps),
         )
     adapter = _train(
         model,
@@ -238,8 +251,16 @@ def adapt_ood(
         int(adapter.frames[-1]),
         eval_freq,
         eval_seed,
+        success_curve=adapter.success_curve,
         **_saturation_info(adapter),
     )
+
+
+def _flat_success(evaluation: Evaluation, total_timesteps: int) -> LearningCurve | None:
+    """:return: an in-context evaluation's success rate as a flat curve over the budget, where it was measured"""
+    if evaluation.success is None:
+        return None
+    return LearningCurve([0.0, float(total_timesteps)], [evaluation.success] * 2)
 
 
 def _train(
@@ -382,8 +403,10 @@ def _adapt_auto(
     started = time.perf_counter()
     detection = detect(model, env, seed=seed)
     calibration = calibration_of(model)
-    value, per_episode, stderr = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
-    in_context = [float(item) for item in per_episode]
+    evaluation = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
+    value, stderr = evaluation.value, evaluation.stderr
+    in_context = [float(item) for item in evaluation.per_episode]
+    success_curve = _flat_success(evaluation, total_timesteps)
     switch_frame = detection.frames if detection.switched else None
     remaining = total_timesteps - detection.frames
     info: dict[str, Any] = {"auto": {**detection.to_dict(calibration), "switch_to": switch_to}}
@@ -418,6 +441,12 @@ def _adapt_auto(
         )
         episode_returns = [in_context, *adapter.episode_returns]
         frames_used = switch_frame + int(adapter.frames[-1])
+        gradient_success = adapter.success_curve
+        success_curve = (
+            None
+            if success_curve is None or gradient_success is None
+            else LearningCurve(curve.frames, [success_curve.returns[0], *gradient_success.returns])
+        )
     return _result(
         model,
         env,
@@ -432,4 +461,5 @@ def _adapt_auto(
         eval_seed,
         switch_frame=None if switch_frame is None else float(switch_frame),
         info=info,
+        success_curve=success_curve,
     )

@@ -65,12 +65,21 @@ class _EvaluationCallback(BaseCallback):
         self.returns: list[float] = []
         self.stderrs: list[float] = []
         self.episode_returns: list[list[float]] = []
+        #: the success rate of each evaluation, on envs that report success (``None`` entries on others)
+        self.successes: list[float | None] = []
         self._start = 0
 
     @property
     def curve(self) -> LearningCurve:
         """The evaluations so far as a learning curve, with their standard errors."""
         return LearningCurve(self.frames, self.returns, self.stderrs)
+
+    @property
+    def success_curve(self) -> LearningCurve | None:
+        """The success rate at each evaluation as a learning curve, or ``None`` if the env reports no success."""
+        if not self.successes or any(success is None for success in self.successes):
+            return None
+        return LearningCurve(self.frames, self.successes)  # type: ignore[arg-type]
 
     def _on_training_start(self) -> None:
         self._start = self.num_timesteps
@@ -96,20 +105,23 @@ class _EvaluationCallback(BaseCallback):
         # Every sb3-meta algorithm has evaluate_return (MetaAlgorithmMixin).
         evaluate = self.model.evaluate_return  # type: ignore[attr-defined]
         assert self.eval_seed is not None, "set at training start"
-        value, per_episode, stderr = evaluate(
-            self.eval_env, self.n_eval_trials, meta_test=self.meta_test, seed=self.eval_seed
-        )
+        evaluation = evaluate(self.eval_env, self.n_eval_trials, meta_test=self.meta_test, seed=self.eval_seed)
+        value, stderr = float(evaluation.value), float(evaluation.stderr)
         self.frames.append(self.num_timesteps - self._start)
-        self.returns.append(float(value))
-        self.stderrs.append(float(stderr))
-        self.episode_returns.append([float(item) for item in per_episode])
-        self.logger.record("eval/mean_return", float(value))
-        self.logger.record("eval/return_stderr", float(stderr))
-        for index, item in enumerate(per_episode):
+        self.returns.append(value)
+        self.stderrs.append(stderr)
+        self.episode_returns.append([float(item) for item in evaluation.per_episode])
+        self.successes.append(evaluation.success)
+        self.logger.record("eval/mean_return", value)
+        self.logger.record("eval/return_stderr", stderr)
+        for index, item in enumerate(evaluation.per_episode):
             self.logger.record(f"eval/episode_{index}_return", float(item))
+        if evaluation.success is not None:
+            self.logger.record("eval/success_rate", evaluation.success)
         if self.verbose >= 1:
-            print(f"Eval at {self.frames[-1]} frames: return {value:.2f} +/- {stderr:.2f}")
-        self._on_evaluation(float(value))
+            success = "" if evaluation.success is None else f", success rate {evaluation.success:.2f}"
+            print(f"Eval at {self.frames[-1]} frames: return {value:.2f} +/- {stderr:.2f}{success}")
+        self._on_evaluation(value)
 
     def _on_evaluation(self, value: float) -> None:
         """Called after each evaluation."""
@@ -165,8 +177,8 @@ class BestModelCallback(_EvaluationCallback):
     """
     During meta-training, evaluate every ``eval_freq`` frames and keep the checkpoint with the highest return as
     ``best_model.zip`` in ``save_path``, and the evaluations in ``evaluations.npz`` (rl-zoo's layout: ``timesteps``,
-    ``results``, and sb3-meta's ``stderrs``). Both are written atomically, so an interrupted run never leaves a broken
-    file.
+    ``results``, ``successes`` on envs that report success, and sb3-meta's ``stderrs``). Both are written atomically,
+    so an interrupted run never leaves a broken file.
 
     A meta-training whose best evaluation is its untrained start, or within the evaluation noise of it
     (``learnt_nothing``), meta-learnt nothing: what adapts from its checkpoint adapts an untrained model.
@@ -208,9 +220,10 @@ class BestModelCallback(_EvaluationCallback):
         self.save_path.mkdir(parents=True, exist_ok=True)
         timesteps = np.array(self.frames) + self._start
         temporary = self.save_path / ".evaluations.tmp.npz"
-        np.savez(
-            temporary, timesteps=timesteps, results=np.array(self.returns)[:, None], stderrs=np.array(self.stderrs)
-        )
+        arrays = {"timesteps": timesteps, "results": np.array(self.returns)[:, None], "stderrs": np.array(self.stderrs)}
+        if self.success_curve is not None:
+            arrays["successes"] = np.array(self.successes)[:, None]
+        np.savez(temporary, **arrays)
         os.replace(temporary, self.save_path / "evaluations.npz")
         if value > self.best_return:
             self.best_return, self.best_frame = value, self.frames[-1]

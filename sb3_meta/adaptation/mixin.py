@@ -6,13 +6,13 @@ import io
 import pathlib
 from typing import Any, ClassVar
 
-import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.adaptation.adapt import adapt_ood
 from sb3_meta.adaptation.auto import calibrate
 from sb3_meta.adaptation.calibration import OODCalibration
+from sb3_meta.adaptation.metaworld import InContextAgent
 from sb3_meta.common.checkpoints import (
     ALGORITHM_KEY,
     CALIBRATION_KEY,
@@ -20,7 +20,7 @@ from sb3_meta.common.checkpoints import (
     check_checkpoint_algorithm,
     meta_env_record,
 )
-from sb3_meta.common.evaluation import Evaluation, evaluate_meta, standard_error
+from sb3_meta.common.evaluation import Evaluation, evaluate_trials, standard_error
 from sb3_meta.common.presets import ZOO_CONFIG_DIR, algorithm_kwargs, load_zoo_hyperparams
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS
@@ -41,6 +41,8 @@ class MetaAlgorithmMixin:
 
     adaptation_modes: ClassVar[tuple[str, ...]] = ADAPTATION_MODES
     ood_statistic_names: ClassVar[tuple[str, ...]]
+    #: the class that plays the model in Meta-World's meta-learning evaluator (``metaworld_agent``)
+    metaworld_agent_class: ClassVar[type] = InContextAgent
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -118,6 +120,13 @@ class MetaAlgorithmMixin:
     #: argument.
     adapt_ood = adapt_ood
 
+    def metaworld_agent(self, num_envs: int) -> Any:
+        """
+        :param num_envs: the evaluator's number of envs
+        :return: the model as the agent of Meta-World's ``metalearning_evaluation`` (``sb3_meta.adaptation.metaworld``)
+        """
+        return self.metaworld_agent_class(self, num_envs)
+
     def evaluate_return(
         self, env: VecEnv, n_eval_trials: int, meta_test: bool = True, seed: int | None = None
     ) -> Evaluation:
@@ -131,15 +140,13 @@ class MetaAlgorithmMixin:
             context either way, so it changes nothing here)
         :param seed: evaluate on common random numbers (``sb3_meta.common.evaluation.common_random_numbers``): every
             call with this seed and env runs the same trials, so one model gives one value
-        :return: the return, the mean return of each episode index within the trial, and the standard error over
-            trials
+        :return: the return, the mean return of each episode index within the trial, the standard error over trials,
+            and the success rate of the episodes where the env reports success
         """
-        trial_returns = evaluate_meta(
-            self, env, n_eval_trials, deterministic=True, return_trial_returns=True, seed=seed
-        )
-        assert isinstance(trial_returns, np.ndarray)
-        per_trial = trial_returns.mean(axis=1)
-        return Evaluation(float(per_trial.mean()), trial_returns.mean(axis=0), standard_error(per_trial))
+        record = evaluate_trials(self, env, n_eval_trials, deterministic=True, seed=seed)
+        per_trial = record.returns.mean(axis=1)
+        success = None if record.successes is None else float(record.successes.mean())
+        return Evaluation(float(per_trial.mean()), record.returns.mean(axis=0), standard_error(per_trial), success)
 
     def prepare_adaptation(self, env: VecEnv, mode: str) -> None:
         """

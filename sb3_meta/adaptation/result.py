@@ -31,6 +31,8 @@ class AdaptationResult:
         ``statistic_names``, the ``running_statistic``, the ``threshold`` and the ``false_alarm_rate``)
     :param switch_frame: ``"auto"`` only: the frame of the curve at which gradient adaptation started (``None``: it
         did not switch, or another mode); a figure marks it on the curve
+    :param success_curve: the success rate at the same evaluations, on envs that report success (Meta-World); ``None``
+        on others
     """
 
     curve: LearningCurve
@@ -44,6 +46,7 @@ class AdaptationResult:
     seed: int | None = None
     info: dict[str, Any] = field(default_factory=dict)
     switch_frame: float | None = None
+    success_curve: LearningCurve | None = None
 
     @property
     def final_return(self) -> float:
@@ -53,12 +56,18 @@ class AdaptationResult:
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["curve"] = self.curve.to_dict()
+        # Only where success was measured: results on envs without it keep their layout.
+        data.pop("success_curve")
+        if self.success_curve is not None:
+            data["success_curve"] = self.success_curve.to_dict()
         return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> AdaptationResult:
         fields = dict(data)
         fields["curve"] = LearningCurve.from_dict(fields["curve"])
+        if fields.get("success_curve") is not None:
+            fields["success_curve"] = LearningCurve.from_dict(fields["success_curve"])
         return cls(**fields)
 
     def save(self, path: str | pathlib.Path) -> None:

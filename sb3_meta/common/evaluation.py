@@ -1,5 +1,6 @@
 """
-Evaluation of meta-RL models: ``evaluate_meta`` (the return of each episode index within a trial), ``Evaluation``
+Evaluation of meta-RL models: ``evaluate_meta`` (the return of each episode index within a trial),
+``evaluate_trials`` (every episode's return and success), ``evaluate_episodes`` (without trials), ``Evaluation``
 and ``common_random_numbers``.
 """
 
@@ -11,6 +12,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.env_util import episodes_per_trial_of
@@ -25,11 +27,27 @@ class Evaluation(NamedTuple):
     :param per_episode: the mean return of each episode index within a trial (one value for MAML)
     :param stderr: the standard error of ``value`` over the evaluation's independent units (trials; tasks for MAML's
         meta-test on a split, episodes otherwise); 0 with a single unit
+    :param success: the success rate over the same episodes, on envs that report ``info["is_success"]`` (Meta-World);
+        ``None`` on others
     """
 
     value: float
     per_episode: np.ndarray
     stderr: float
+    success: float | None = None
+
+
+class TrialOutcomes(NamedTuple):
+    """
+    The trials of an evaluation (``evaluate_trials``).
+
+    :param returns: ``(n_trials, episodes_per_trial)`` the return of each episode of each trial
+    :param successes: the same shape, whether each episode succeeded (``info["is_success"]`` at its end), or ``None``
+        when the env does not say
+    """
+
+    returns: np.ndarray
+    successes: np.ndarray | None
 
 
 def standard_error(samples: np.ndarray) -> float:
@@ -86,6 +104,25 @@ def evaluate_meta(
     :return: mean and standard deviation over trials of the return of each episode index, each
         ``(episodes_per_trial,)``
     """
+    record = evaluate_trials(model, env, n_trials, deterministic, seed)
+    if return_trial_returns:
+        return record.returns
+    return record.returns.mean(axis=0), record.returns.std(axis=0)
+
+
+def evaluate_trials(
+    model: Any, env: VecEnv, n_trials: int = 10, deterministic: bool = True, seed: int | None = None
+) -> TrialOutcomes:
+    """
+    Run ``n_trials`` trials as ``evaluate_meta`` does, and keep every episode's return and, where the env reports it,
+    its success.
+
+    :param model: an object with ``predict(observation, state, episode_start, deterministic)``
+    :param env: a VecEnv of trials (see ``sb3_meta.envs.make_meta_vec_env``)
+    :param n_trials: number of trials
+    :param deterministic: use deterministic actions
+    :param seed: evaluate on common random numbers (``common_random_numbers``)
+    """
     if not isinstance(env, VecEnv):
         raise TypeError(f"evaluate_meta needs a VecEnv of trials, got {type(env).__name__}")
     if not isinstance(n_trials, int | np.integer) or n_trials < 1:
@@ -97,6 +134,7 @@ def evaluate_meta(
     counts = np.zeros(n_envs, dtype=int)
     # Per env, in order: trial returns do not depend on which env finishes first, so a seeded call repeats exactly.
     returns: list[list[list[float]]] = [[] for _ in range(n_envs)]
+    successes: list[list[list[bool]]] = [[] for _ in range(n_envs)]
     with common_random_numbers(env, seed):
         observations = env.reset()
         states = None
@@ -109,12 +147,38 @@ def evaluate_meta(
             for index in np.flatnonzero(dones):
                 if counts[index] < targets[index]:
                     returns[index].append(list(infos[index]["trial_episode_returns"]))
+                    successes[index].append(list(infos[index].get("trial_episode_successes", ())))
                     counts[index] += 1
             episode_starts = dones
     trial_returns = np.array([trial for env_trials in returns for trial in env_trials])
-    if return_trial_returns:
-        return trial_returns
-    return trial_returns.mean(axis=0), trial_returns.std(axis=0)
+    trial_successes = np.array([trial for env_trials in successes for trial in env_trials], dtype=bool)
+    return TrialOutcomes(trial_returns, trial_successes if trial_successes.shape == trial_returns.shape else None)
+
+
+def evaluate_episodes(
+    model: Any, env: VecEnv, n_episodes: int, deterministic: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """
+    SB3's ``evaluate_policy`` on envs without trials, keeping each episode's success too.
+
+    :param model: a policy or model with ``predict``
+    :param env: the VecEnv to evaluate on
+    :param n_episodes: episodes, counted as ``evaluate_policy`` counts them
+    :param deterministic: use deterministic actions
+    :return: the return of each episode, and whether each succeeded (``info["is_success"]`` at its end), or ``None``
+        when the env does not say
+    """
+    successes: list[bool] = []
+
+    def record(step_locals: dict[str, Any], _: dict[str, Any]) -> None:
+        if step_locals["done"] and "is_success" in step_locals["info"]:
+            successes.append(bool(step_locals["info"]["is_success"]))
+
+    returns, _ = evaluate_policy(
+        model, env, n_episodes, deterministic=deterministic, return_episode_rewards=True, callback=record
+    )
+    returns_array = np.asarray(returns, dtype=np.float64)
+    return returns_array, np.array(successes) if len(successes) == len(returns_array) else None
 
 
 def record_paths(model: Any, env: VecEnv, seed: int | None = None, deterministic: bool = True) -> list[np.ndarray]:

@@ -330,7 +330,7 @@ def run_job(
         # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
         os.replace(folder / "best_model.zip", checkpoint)
         # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
-        return {
+        result = {
             "checkpoint": checkpoint.name,
             "num_timesteps": int(model.num_timesteps),
             "curve": callback.curve.to_dict(),
@@ -338,6 +338,9 @@ def run_job(
             "best_return": float(callback.best_return),
             "learnt_nothing": bool(callback.learnt_nothing),
         }
+        if callback.success_curve is not None:
+            result["success_curve"] = callback.success_curve.to_dict()
+        return result
     assert job.test is not None, f"job {job.name} has no test condition"
     options = {
         "eval_freq": _eval_freq(job),

@@ -44,6 +44,7 @@ from sb3_meta.consistency.values import (
     method_name,
     pair_values,
     paper_row,
+    records_on,
     setting_of,
     value_matrix,
 )
@@ -59,6 +60,7 @@ def write_report(
     learned_shift: bool = True,
     resamples: int = N_RESAMPLES,
     figures: bool = True,
+    measure: str = "return",
 ) -> Path:
     """
     Write the report of a study folder.
@@ -74,6 +76,8 @@ def write_report(
         fewer give a quicker, rougher report)
     :param figures: draw the heatmaps, curves, profiles and scatters (``False``: the tables and CSVs alone, in a
         fraction of the time)
+    :param measure: what the metrics and curves are computed on (``values.MEASURES``): ``"return"``, the paper's
+        evaluation return, or ``"success"``, the success rate of envs that report it (Meta-World)
     :return: the report folder (its ``index.html`` links the rest)
     """
     root = Path(root)
@@ -86,7 +90,7 @@ def write_report(
     store = ResultStore(root)
     # Results of an earlier version of the spec may share the folder: only this version's jobs count.
     names = set(study["jobs"])
-    records = [(job, result) for job, result in store.records() if job.name in names]
+    records = records_on([(job, result) for job, result in store.records() if job.name in names], measure)
     values = pair_values(records)
     train = [Condition.from_dict(c) for c in study["train"]]
     test = [Condition.from_dict(c) for c in study["test"]]
@@ -102,6 +106,9 @@ def write_report(
     shifts = pair_shifts(values, records, store, out / "learned-shift.json", learned_shift)
     shared = shared_scratch(records, order)
     summary = summary_markdown(study["name"], rows, untrained, domain, comparison, gains, shared_scratch=shared)
+    if measure != "return":
+        title, _, rest = summary.partition("\n")
+        summary = f"{title}\n\nMeasured on the {measure} rate: every score, rate and curve below is of it, not the return.\n{rest}"
     summary += "\n".join(shift_markdown(shift_correlations(values, shifts, order)))
     (out / "summary.md").write_text(summary)
     brief = summary_markdown(

@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import record_trials
 from sb3_meta.consistency.jobs import Condition
-from sb3_meta.envs import Arc, DiscreteChoice, Interval, TaskSpace, unwrapped_meta_env
+from sb3_meta.envs import Arc, DiscreteChoice, GoalSet, Interval, TaskSpace, unwrapped_meta_env
 
 if TYPE_CHECKING:
     # The learned shift is given its model (the study loads it): these measures import no algorithm.
@@ -95,9 +95,32 @@ def wasserstein(train: TaskSpace, test: TaskSpace, n_points: int = ARC_QUANTILES
         costs = cdist(arc_quantiles(train, n_points), arc_quantiles(test, n_points))
         rows, columns = linear_sum_assignment(costs)
         return float(costs[rows, columns].mean())
-    if isinstance(train, Arc) or isinstance(test, Arc):
-        raise ValueError(f"No common task space for {train!r} and {test!r}: W1 needs two arcs or two scalar spaces")
+    if isinstance(train, GoalSet) and isinstance(test, GoalSet):
+        return goal_set_wasserstein(train, test)
+    if isinstance(train, Arc | GoalSet) or isinstance(test, Arc | GoalSet):
+        raise ValueError(
+            f"No common task space for {train!r} and {test!r}: W1 needs two arcs, two goal sets or two scalar spaces"
+        )
     return scalar_wasserstein(train, test)
+
+
+def goal_set_wasserstein(train: GoalSet, test: GoalSet) -> float:
+    """
+    Exact ``W1`` between two finite task sets of equal weights (Euclidean distance between task vectors: Meta-World's
+    goal positions; for ML10 the family index is one coordinate too): the optimal assignment between the sets, each
+    repeated to their sizes' least common multiple.
+
+    :param train: the train split's goals
+    :param test: the test split's goals, vectors of the same size
+    """
+    if train.shape != test.shape:
+        raise ValueError(f"No common task space for {train!r} and {test!r}: their tasks differ in size")
+    size = math.lcm(len(train.vectors), len(test.vectors))
+    first = np.repeat(train.vectors, size // len(train.vectors), axis=0)
+    second = np.repeat(test.vectors, size // len(test.vectors), axis=0)
+    costs = cdist(first, second)
+    rows, columns = linear_sum_assignment(costs)
+    return float(costs[rows, columns].mean())
 
 
 def outside_support(train: TaskSpace, test: TaskSpace, n_points: int = ARC_QUANTILES) -> float:
@@ -111,19 +134,21 @@ def outside_support(train: TaskSpace, test: TaskSpace, n_points: int = ARC_QUANT
     """
     if isinstance(test, DiscreteChoice):
         tasks = np.array(test.values)[:, None]
+    elif isinstance(test, GoalSet):
+        tasks = test.vectors
     elif isinstance(test, Arc):
         tasks = arc_quantiles(test, n_points)
     elif isinstance(test, Interval):
         tasks = (test.low + (np.arange(n_points) + 0.5) * (test.high - test.low) / n_points)[:, None]
     else:
-        raise ValueError(f"Unknown task space {test!r}; accepted: Interval, Arc, DiscreteChoice")
+        raise ValueError(f"Unknown task space {test!r}; accepted: Interval, Arc, DiscreteChoice, GoalSet")
     return float(np.mean([not train.contains(task) for task in tasks]))
 
 
 def diameter(spaces: Sequence[TaskSpace], n_points: int = ARC_QUANTILES) -> float:
     """
-    The largest distance between two tasks of the union of ``spaces``: exact for scalar spaces, over ``n_points + 1``
-    goals per arc (its ends included) for arcs.
+    The largest distance between two tasks of the union of ``spaces``: exact for scalar spaces and goal sets, over
+    ``n_points + 1`` goals per arc (its ends included) for arcs.
 
     :param spaces: task spaces of one kind
     :param n_points: intervals of the grid of each arc
@@ -132,13 +157,16 @@ def diameter(spaces: Sequence[TaskSpace], n_points: int = ARC_QUANTILES) -> floa
         angles = [np.linspace(space.low, space.high, n_points + 1) for space in spaces]
         goals = np.concatenate([np.stack([np.cos(a), np.sin(a)], axis=1) for a in angles])
         return float(pdist(goals).max())
+    if all(isinstance(space, GoalSet) for space in spaces):
+        return float(pdist(np.concatenate([space.vectors for space in spaces])).max())  # type: ignore[attr-defined]
     ends = [value for space in spaces for piece in _quantile_pieces(space) for value in piece[2:]]
     return max(ends) - min(ends)
 
 
 @functools.cache
-def _named_splits(env_id: str) -> tuple[TaskSpace, ...]:
-    env = gym.make(env_id)
+def _named_splits(env_id: str, split: str) -> tuple[TaskSpace, ...]:
+    # The env of the split: an ML1 env's named splits are its family's.
+    env = gym.make(env_id, split=split)
     splits = tuple(unwrapped_meta_env(env).splits.values())
     env.close()
     return splits
@@ -165,9 +193,8 @@ def task_shift(train: Condition, test: Condition) -> TaskShift:
         return TaskShift(math.nan, math.nan, math.nan)
     train_space, test_space = train.task_space(), test.task_space()
     distance = wasserstein(train_space, test_space)
-    return TaskShift(
-        distance, distance / diameter(_named_splits(train.env_id)), outside_support(train_space, test_space)
-    )
+    scale = diameter(_named_splits(train.env_id, train.split))
+    return TaskShift(distance, distance / scale, outside_support(train_space, test_space))
 
 
 class ELBOShift(NamedTuple):

@@ -128,6 +128,38 @@ def meta_trainings_that_learnt_nothing(records: Sequence[tuple[Job, dict[str, An
     return [job for job, result in records if job.kind == "meta_train" and result.get("learnt_nothing", False)]
 
 
+#: What a report's consistency metrics are computed on: the evaluation return (the paper's), or the success rate of
+#: envs that report success (Meta-World's measure).
+MEASURES = ("return", "success")
+
+
+def records_on(records: Sequence[tuple[Job, dict[str, Any]]], measure: str) -> list[tuple[Job, dict[str, Any]]]:
+    """
+    The records with the curves of ``measure``: as they are for ``"return"``; for ``"success"``, each result's curve
+    replaced by its success-rate curve (``success_curve``).
+
+    :param records: (job, result) of a study
+    :param measure: one of ``MEASURES``
+    :raises ValueError: for an unknown measure, or a result without a success curve (its env reports no success)
+    """
+    if measure not in MEASURES:
+        raise ValueError(f"Unknown measure {measure!r}; accepted: {', '.join(MEASURES)}")
+    if measure == "return":
+        return list(records)
+    swapped = []
+    for job, result in records:
+        if "curve" not in result:
+            swapped.append((job, result))
+            continue
+        if "success_curve" not in result:
+            raise ValueError(
+                f"Job {job.name} has no success curve: its env ({job.test or job.train}) reports no success; "
+                "measure 'success' needs envs that do (Meta-World's)"
+            )
+        swapped.append((job, {**result, "curve": result["success_curve"]}))
+    return swapped
+
+
 def pair_values(records: Sequence[tuple[Job, dict[str, Any]]]) -> list[PairValue]:
     """
     Compute score and rate for every adaptation whose baseline is among the records too.

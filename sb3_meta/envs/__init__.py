@@ -3,6 +3,8 @@ The paper's meta-env suite: task spaces and splits, meta-envs, trials, padding a
 gymnasium on import.
 """
 
+import importlib
+
 from sb3_meta.envs.core import KEEP_TASK, MetaEnv
 from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import (
@@ -11,6 +13,7 @@ from sb3_meta.envs.tasks import (
     VELOCITY_SPLITS,
     Arc,
     DiscreteChoice,
+    GoalSet,
     Interval,
     TaskSpace,
     parse_split,
@@ -32,15 +35,20 @@ from sb3_meta.registry import register_envs
 
 register_envs()
 
-#: The MuJoCo meta-envs, imported when first named: MuJoCo loads its simulator only for them.
-_MUJOCO_ENVS = ("AntDirEnv", "HalfCheetahDirEnv", "HalfCheetahVelEnv")
+#: The MuJoCo and Meta-World meta-envs, imported when first named: MuJoCo loads its simulator only for them.
+_LAZY_ENVS = {
+    "AntDirEnv": "mujoco",
+    "HalfCheetahDirEnv": "mujoco",
+    "HalfCheetahVelEnv": "mujoco",
+    "MetaWorldML1Env": "metaworld",
+    "MetaWorldML10Env": "metaworld",
+}
 
 
 def __getattr__(name: str) -> type:
-    if name in _MUJOCO_ENVS:
-        from sb3_meta.envs import mujoco
-
-        return getattr(mujoco, name)
+    if name in _LAZY_ENVS:
+        module = importlib.import_module(f"sb3_meta.envs.{_LAZY_ENVS[name]}")
+        return getattr(module, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -53,11 +61,14 @@ __all__ = [
     "AntDirEnv",
     "Arc",
     "DiscreteChoice",
+    "GoalSet",
     "HalfCheetahDirEnv",
     "HalfCheetahVelEnv",
     "Interval",
     "MetaEnv",
     "MetaEnvEntryPoint",
+    "MetaWorldML1Env",
+    "MetaWorldML10Env",
     "PadObservationAction",
     "PointNavEnv",
     "PointNavVecEnv",

@@ -136,6 +136,39 @@ class DiscreteChoice(TaskSpace):
         return hash((DiscreteChoice, self.values))
 
 
+class GoalSet(TaskSpace):
+    """
+    A task drawn uniformly from a finite set of task vectors (for example the goals of a Meta-World split).
+
+    :param name: what the set is, for its repr (e.g. ``"reach-v3:train"``)
+    :param vectors: ``(n_tasks, task_size)`` the tasks
+    """
+
+    def __init__(self, name: str, vectors: np.ndarray | Sequence[Sequence[float]]) -> None:
+        array = np.array(vectors, dtype=np.float64)
+        if array.ndim != 2 or len(array) == 0 or not np.all(np.isfinite(array)):
+            raise ValueError(f"GoalSet needs an (n_tasks, task_size) array of finite tasks, got shape {array.shape}")
+        array.flags.writeable = False
+        self.name, self.vectors = name, array
+        self.shape = (array.shape[1],)
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return _frozen(self.vectors[rng.integers(len(self.vectors))])
+
+    def contains(self, task: np.ndarray | Sequence[float]) -> bool:
+        value = np.asarray(task, dtype=np.float64).reshape(-1)
+        return value.shape == self.shape and bool(np.any(np.all(np.abs(self.vectors - value) <= 1e-9, axis=1)))
+
+    def __repr__(self) -> str:
+        return f"GoalSet({self.name}, {len(self.vectors)} tasks)"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, GoalSet) and self.name == other.name and np.array_equal(self.vectors, other.vectors)
+
+    def __hash__(self) -> int:
+        return hash((GoalSet, self.name, self.vectors.tobytes()))
+
+
 _PI = math.pi
 #: Goal-angle splits of 2D navigation (paper section 4.1).
 NAVIGATION_SPLITS: dict[str, TaskSpace] = {

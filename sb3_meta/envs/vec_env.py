@@ -100,6 +100,9 @@ sparse_point_nav = MetaEnvEntryPoint(SparsePointNavEnv, NAVIGATION_STEPS)
 half_cheetah_vel = MetaEnvEntryPoint("sb3_meta.envs.mujoco:HalfCheetahVelEnv", MUJOCO_EPISODE_STEPS)
 half_cheetah_dir = MetaEnvEntryPoint("sb3_meta.envs.mujoco:HalfCheetahDirEnv", MUJOCO_EPISODE_STEPS)
 ant_dir = MetaEnvEntryPoint("sb3_meta.envs.mujoco:AntDirEnv", MUJOCO_EPISODE_STEPS)
+#: Meta-World's episodes last its max_path_length, 500 steps (``sb3_meta.envs.metaworld.METAWORLD_EPISODE_STEPS``).
+metaworld_ml1 = MetaEnvEntryPoint("sb3_meta.envs.metaworld:MetaWorldML1Env", 500)
+metaworld_ml10 = MetaEnvEntryPoint("sb3_meta.envs.metaworld:MetaWorldML10Env", 500)
 
 #: id -> (entry point, episode length) of every meta-env of the suite: the registry's entry points, the
 #: ``MetaEnvEntryPoint`` objects above.

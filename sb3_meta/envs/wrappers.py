@@ -83,8 +83,11 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Infos: at each inner episode end ``info["inner_episode"] = {"r", "l", "index", "truncated"}`` (``truncated``: the
     episode ended by its time limit, not by a termination); at an inner end within the
     trial, ``info["inner_terminal_observation"]``, the episode's last observation (the returned one starts the next
-    episode); at trial end ``info["trial_episode_returns"]``, the list of per-episode returns. Wrap the result in
-    ``Monitor`` so that SB3's ``ep_rew_mean`` and ``evaluate_policy`` count whole trials.
+    episode); at trial end ``info["trial_episode_returns"]``, the list of per-episode returns. An env that reports
+    ``info["is_success"]`` at its episodes' ends (SB3's convention; Meta-World's envs do) has it in
+    ``info["inner_episode"]["is_success"]`` too, and at trial end ``info["trial_episode_successes"]`` and
+    ``info["is_success"]``, whether the last episode succeeded. Wrap the result in ``Monitor`` so that SB3's
+    ``ep_rew_mean`` and ``evaluate_policy`` count whole trials.
 
     ``gym.make(env_id, episodes_per_trial=...)`` builds it over the suite's ids. Its constructor arguments are recorded
     (``gym.utils.RecordConstructorArgs``), so that ``gym.make(env.spec)`` rebuilds an env wrapped by hand too.
@@ -110,6 +113,7 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._episode_return = 0.0
         self._episode_length = 0
         self._episode_returns: list[float] = []
+        self._episode_successes: list[bool] = []
 
     def _trial_obs(self, obs: np.ndarray, action: np.ndarray | None, reward: float, done: bool) -> np.ndarray:
         trial_obs = np.zeros(self.layout.size, dtype=np.float32)
@@ -126,6 +130,7 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._episode_return = 0.0
         self._episode_length = 0
         self._episode_returns = []
+        self._episode_successes = []
         return self._trial_obs(obs, None, 0.0, False), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -142,11 +147,16 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "truncated": bool(truncated and not terminated),
         }
         self._episode_returns.append(self._episode_return)
+        if "is_success" in info:
+            info["inner_episode"]["is_success"] = bool(info["is_success"])
+            self._episode_successes.append(bool(info["is_success"]))
         self._episode_index += 1
         self._episode_return = 0.0
         self._episode_length = 0
         if self._episode_index == self.episodes_per_trial:
             info["trial_episode_returns"] = list(self._episode_returns)
+            if len(self._episode_successes) == self.episodes_per_trial:
+                info["trial_episode_successes"] = list(self._episode_successes)
             return self._trial_obs(obs, np.asarray(action), reward, True), reward, True, False, info
         # The last observation of the inner episode, as SB3 keeps "terminal_observation" at an episode end.
         info["inner_terminal_observation"] = self._trial_obs(obs, np.asarray(action), reward, True)

@@ -22,10 +22,17 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_meta.adaptation.mixin import MetaAlgorithmMixin
 from sb3_meta.common.conjugate_gradient import conjugate_gradient
-from sb3_meta.common.evaluation import Evaluation, OODStatistics, common_random_numbers, standard_error
+from sb3_meta.common.evaluation import (
+    Evaluation,
+    OODStatistics,
+    common_random_numbers,
+    evaluate_episodes,
+    standard_error,
+)
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
 from sb3_meta.maml.baseline import LinearFeatureBaseline
 from sb3_meta.maml.losses import TaskSamples, inner_update
+from sb3_meta.maml.metaworld import MAMLAgent
 from sb3_meta.maml.objective import MetaObjective
 from sb3_meta.maml.policies import FunctionalActor, MlpPolicy, Params, batched_actor_forward
 from sb3_meta.maml.returns import discounted_returns, gae_advantages
@@ -44,6 +51,13 @@ class EpisodeBatch(NamedTuple):
     def mean_return(self) -> float:
         """:return: the undiscounted episode return, averaged over all episodes"""
         return float((self.rewards * self.mask).sum(1).mean())
+
+
+def _success_rate(successes: list[np.ndarray | None]) -> float | None:
+    """:return: the success rate of the episodes of every task, or ``None`` if the env reports no success"""
+    if any(item is None for item in successes):
+        return None
+    return float(np.mean(np.concatenate(successes)))  # type: ignore[arg-type]
 
 
 class MAML(MetaAlgorithmMixin, BaseAlgorithm):
@@ -91,6 +105,7 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     #: the TRPO problem of a meta-iteration: surrogate, meta-gradient and KL Hessian-vector products
     meta_objective_class: ClassVar[type[MetaObjective]] = MetaObjective
     ood_statistic_names: ClassVar[tuple[str, ...]] = ("negative_post_adaptation_return",)
+    metaworld_agent_class: ClassVar[type] = MAMLAgent
     policy: ActorCriticPolicy
 
     def __init__(
@@ -462,29 +477,26 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
         """
         if not meta_test:
             with common_random_numbers(env, seed):
-                returns, _ = evaluate_policy(
-                    self.policy, env, n_eval_trials, deterministic=True, return_episode_rewards=True
-                )
+                returns, successes = evaluate_episodes(self.policy, env, n_eval_trials)
             value = float(np.mean(returns))
-            return Evaluation(value, np.array([value]), standard_error(np.asarray(returns)))
+            return Evaluation(value, np.array([value]), standard_error(returns), _success_rate([successes]))
         rng = self._task_rng if seed is None else np.random.default_rng(seed)
         description = describe_meta_vec_env(env)
         pinned = description.pop("task", None)
         task_env = make_meta_vec_env(**description, n_envs=self.fast_batch_size, seed=int(rng.integers(2**31)))
         tasks = [pinned] if pinned is not None else [description["split"].sample(rng) for _ in range(n_eval_trials)]
-        per_task = []
+        per_task, per_task_successes = [], []
         with common_random_numbers(None, seed):
             for task in tasks:
                 task_env.env_method("fix_task", task)
                 adapted = self.adapt(task_env, n_steps=self.num_inner_steps)
-                returns = evaluate_policy(
-                    adapted, task_env, task_env.num_envs, deterministic=True, return_episode_rewards=True
-                )[0]
-                per_task.append(np.asarray(returns, dtype=np.float64))
+                returns, successes = evaluate_episodes(adapted, task_env, task_env.num_envs)
+                per_task.append(returns)
+                per_task_successes.append(successes)
         task_env.close()
         value = float(np.mean(np.concatenate(per_task)))
         units = per_task[0] if len(per_task) == 1 else np.array([returns.mean() for returns in per_task])
-        return Evaluation(value, np.array([value]), standard_error(units))
+        return Evaluation(value, np.array([value]), standard_error(units), _success_rate(per_task_successes))
 
     def ood_statistics(self, env: VecEnv, n_trials: int, seed: int | None = None) -> OODStatistics:
         """
@@ -585,6 +597,41 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
             if step % 10 == 0:
                 self._dump_logs(step)
         callback_list.on_training_end()
+
+    def adapt_on_episodes(
+        self,
+        episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+        params: Params | None = None,
+        action_mask: th.Tensor | None = None,
+    ) -> Params:
+        """
+        One inner step on episodes of one task that another loop collected (Meta-World's evaluator:
+        ``sb3_meta.maml.metaworld.MAMLAgent``), as meta-training's inner step on its own episodes.
+
+        :param episodes: per episode, its observations ``(steps, obs_dim)``, its actions as sampled (before clipping)
+            ``(steps, action_dim)`` and its rewards ``(steps,)``
+        :param params: the weights to step from, named as ``FunctionalActor(policy).parameter_dict()`` (``None``: the
+            meta-learned ones)
+        :param action_mask: the action dimensions that reach the env (``None``: all)
+        :return: the adapted weights, named as ``params``
+        """
+        if not episodes:
+            raise ValueError("adapt_on_episodes needs at least one episode")
+        n_steps = max(len(rewards) for _, _, rewards in episodes)
+        obs_dim, action_dim = episodes[0][0].shape[1], episodes[0][1].shape[1]
+        shape = (1, n_steps, len(episodes))
+        observations, actions = th.zeros((*shape, obs_dim)), th.zeros((*shape, action_dim))
+        rewards, mask = th.zeros(shape), th.zeros(shape)
+        for index, (episode_obs, episode_actions, episode_rewards) in enumerate(episodes):
+            length = len(episode_rewards)
+            observations[0, :length, index] = th.as_tensor(episode_obs, dtype=th.float32)
+            actions[0, :length, index] = th.as_tensor(episode_actions, dtype=th.float32)
+            rewards[0, :length, index] = th.as_tensor(episode_rewards, dtype=th.float32)
+            mask[0, :length, index] = 1.0
+        batch = EpisodeBatch(*(tensor.to(self.device) for tensor in (observations, actions, rewards, mask)))
+        actor = FunctionalActor(self.policy)
+        start = self._theta() if params is None else params
+        return self._adapt_all(actor, [start], self._task_samples(batch), action_mask)[0]
 
     def adapt(self, env: VecEnv, n_steps: int = 1, policy: ActorCriticPolicy | None = None) -> ActorCriticPolicy:
         """

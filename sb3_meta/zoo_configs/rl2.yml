@@ -86,3 +86,49 @@ sb3_meta/AntDir-v0:
   clip_range_vf: 0.05
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
+
+# Meta-World (pip install 'sb3-meta[metaworld]'): Meta-World's own RL² baselines, metaworld-algorithms
+# (github.com/rainx0r/metaworld-algorithms, examples/meta_learning/rl2_ml1.py and rl2_ml10.py at commit 37ccb24): 10
+# (ML1) or 20 (ML10) tasks per update, each a trial of 10 episodes of 500 steps collected whole (n_steps 5000), 10
+# epochs, clip 0.2, lr 5e-4, gradient norm clipped at 1, gamma 0.99, GAE lambda 0.95, entropy 5e-3, GRU 256,
+# backpropagation through chunks of 250 steps (their chunk_len; their chunks overlap by 50, ours do not) in 20
+# minibatches per epoch (theirs: one step per chunk), advantages not normalised on ML1 (normalised on ML10), and
+# their budgets (2e6 frames on ML1, 2e7 on ML10). What stays sb3-meta's: the learned value head of RL2Policy where they
+# fit a linear feature baseline, and its trial embeddings before the GRU where they put a 2 x 256 tanh MLP.
+# ML1's family is the split's ("reach-v3:train") or env_kwargs' env_name (reach-v3 by default).
+sb3_meta/MetaWorldML1-v0:
+  n_timesteps: !!float 2e6
+  policy: MlpRL2Policy
+  n_envs: 10
+  env_kwargs: {episodes_per_trial: 10}
+  n_steps: 5000
+  batch_size: 2500
+  sequence_length: 250
+  n_epochs: 10
+  learning_rate: !!float 5e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  clip_range_vf: 0.2
+  ent_coef: !!float 5e-3
+  max_grad_norm: 1.0
+  normalize_advantage: false
+  policy_kwargs: "dict(hidden_size=256, latent_dim=256, net_arch=[256])"
+
+sb3_meta/MetaWorldML10-v0:
+  n_timesteps: !!float 2e7
+  policy: MlpRL2Policy
+  n_envs: 20
+  env_kwargs: {episodes_per_trial: 10}
+  n_steps: 5000
+  batch_size: 5000
+  sequence_length: 250
+  n_epochs: 10
+  learning_rate: !!float 5e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  clip_range_vf: 0.2
+  ent_coef: !!float 5e-3
+  max_grad_norm: 1.0
+  policy_kwargs: "dict(hidden_size=256, latent_dim=256, net_arch=[256])"

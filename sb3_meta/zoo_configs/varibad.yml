@@ -129,3 +129,64 @@ sb3_meta/AntDir-v0:
   batch_size: 3200
   n_epochs: 2
   policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
+
+# Meta-World (pip install 'sb3-meta[metaworld]'): the official VariBAD code has no Meta-World config. The settings are
+# those of the one published VariBAD run on Meta-World we know of, GLiBRL's (github.com/RDLLab/GLiBRL, a fork of
+# metaworld-algorithms; examples/meta_learning/varibad_ml10.py at commit 44bfd8d): 20 tasks per update, policy 128 x
+# 128 tanh, clip 0.1, 2 epochs of 8 minibatches, 3 VAE updates per update, 2e7 frames on ML10 (2e6 on ML1, as the RL²
+# baseline's ML1 budget); the VAE and the rest are the reference's MuJoCo settings (config/mujoco/args_ant_dir_varibad.py
+# at 57e1795: lr 7e-4, gamma 0.97, GAE 0.9, entropy 1e-2, KL weight 0.1, ELBO subsampled 50 x 50). Deliberate
+# differences: trials of 10 episodes (GLiBRL: 2), as the other Meta-World presets and the benchmark's 10 adaptation
+# episodes, with rollouts of 1000 steps (2 episodes, GLiBRL's rollout per task); a VAE buffer of 1,000 trials (a
+# Meta-World trial is 5,000 steps: 10,000 would not fit in memory).
+sb3_meta/MetaWorldML1-v0:
+  n_timesteps: !!float 2e6
+  policy: MlpVariBADPolicy
+  n_envs: 20
+  env_kwargs: {episodes_per_trial: 10}
+  learning_rate: !!float 7e-4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  clip_range_vf: 0.1
+  ent_coef: !!float 1e-2
+  vae_learning_rate: !!float 1e-3
+  vae_buffer_size: 1000
+  vae_batch_trials: 10
+  vae_updates: 3
+  vae_precollect_frames: 5000
+  kl_weight: 0.1
+  elbo_terms: 50
+  decode_steps: 50
+  vae_bptt_steps: 50
+  vae_max_grad_norm: 1.0
+  n_steps: 1000
+  batch_size: 2500
+  n_epochs: 2
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
+
+sb3_meta/MetaWorldML10-v0:
+  n_timesteps: !!float 2e7
+  policy: MlpVariBADPolicy
+  n_envs: 20
+  env_kwargs: {episodes_per_trial: 10}
+  learning_rate: !!float 7e-4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  clip_range_vf: 0.1
+  ent_coef: !!float 1e-2
+  vae_learning_rate: !!float 1e-3
+  vae_buffer_size: 1000
+  vae_batch_trials: 10
+  vae_updates: 3
+  vae_precollect_frames: 5000
+  kl_weight: 0.1
+  elbo_terms: 50
+  decode_steps: 50
+  vae_bptt_steps: 50
+  vae_max_grad_norm: 1.0
+  n_steps: 1000
+  batch_size: 2500
+  n_epochs: 2
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
