@@ -108,7 +108,8 @@ def write_report(
     summary = summary_markdown(study["name"], rows, untrained, domain, comparison, gains, shared_scratch=shared)
     if measure != "return":
         title, _, rest = summary.partition("\n")
-        summary = f"{title}\n\nMeasured on the {measure} rate: every score, rate and curve below is of it, not the return.\n{rest}"
+        note = f"Measured on the {measure} rate: every score, rate and curve below is of it, not of the return."
+        summary = f"{title}\n\n{note}\n{rest}"
     summary += "\n".join(shift_markdown(shift_correlations(values, shifts, order)))
     (out / "summary.md").write_text(summary)
     brief = summary_markdown(
