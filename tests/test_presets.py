@@ -13,6 +13,7 @@ from typing import Any
 import pytest
 
 from sb3_meta import MAML, RL2, VariBAD
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
 
 NAV, SPARSE = "sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0"
 CHEETAH_VEL, CHEETAH_DIR, ANT_DIR = "sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_meta/AntDir-v0"
@@ -190,3 +191,70 @@ def test_maml_presets_are_the_reference(env_id):
     assert values == MAML_REFERENCE
     assert model.policy.action_scale == MAML_ACTION_SCALE[env_id]
     assert model.n_envs == 100
+
+
+ML1, ML10 = "sb3_meta/MetaWorldML1-v0", "sb3_meta/MetaWorldML10-v0"
+#: Meta-World's presets, read off their sources (zoo_configs name them): metaworld-algorithms' RL² (rl2_ml1.py,
+#: rl2_ml10.py at 37ccb24), GLiBRL's VariBAD (varibad_ml10.py at 44bfd8d) with the VariBAD reference's MuJoCo VAE, and
+#: garage's MAML-TRPO (maml_trpo_metaworld_ml1_push.py, maml_trpo_metaworld_ml10.py at 2d59480). The entries' values
+#: as the study and rl-zoo pass them to the constructors.
+RL2_METAWORLD = {
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,  # clip_eps
+    "n_epochs": 10,  # num_epochs
+    "learning_rate": 5e-4,  # OptimizerConfig(lr=5e-4)
+    "max_grad_norm": 1.0,
+    "ent_coef": 5e-3,  # entropy_coefficient
+    "n_steps": 5000,  # rollouts_per_task 10 x 500 steps
+    "sequence_length": 250,  # chunk_len
+    "env_kwargs": {"episodes_per_trial": 10},
+}
+METAWORLD_REFERENCE: dict[tuple[str, str], dict[str, Any]] = {
+    ("rl2", ML1): {**RL2_METAWORLD, "n_envs": 10, "normalize_advantage": False, "n_timesteps": 2e6},
+    ("rl2", ML10): {**RL2_METAWORLD, "n_envs": 20, "n_timesteps": 2e7},
+    **{
+        ("varibad", env_id): {
+            "n_envs": 20,  # meta_batch_size
+            "clip_range": 0.1,  # clip_eps
+            "n_epochs": 2,  # num_epochs
+            "vae_updates": 3,  # n_vae_updates
+            "n_timesteps": budget,
+            "kl_weight": 0.1,
+            "elbo_terms": 50,
+            "decode_steps": 50,
+        }
+        for env_id, budget in ((ML1, 2e6), (ML10, 2e7))
+    },
+    **{
+        ("maml", env_id): {
+            "n_envs": 200,
+            "meta_batch_size": 20,
+            "fast_batch_size": 10,  # rollouts_per_task / episodes_per_task
+            "fast_lr": 0.1,  # inner_lr
+            "num_inner_steps": 1,  # num_grad_updates
+            "gamma": 0.99,
+            "gae_lambda": 1.0,
+            "target_kl": 0.01,
+            "n_timesteps": budget,
+        }
+        for env_id, budget in ((ML1, 2e6), (ML10, 1.5e7))
+    },
+}
+
+
+@pytest.mark.parametrize(("algorithm", "env_id"), list(METAWORLD_REFERENCE))
+def test_metaworld_presets_are_their_sources(algorithm, env_id):
+    entry = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{algorithm}.yml", env_id)
+    expected = METAWORLD_REFERENCE[algorithm, env_id]
+    assert {key: entry.get(key) for key in expected} == expected
+    if algorithm == "rl2":
+        # 20 minibatches per epoch: the number of their chunks per trial (5000 / 250).
+        assert entry["n_envs"] * entry["n_steps"] // entry["batch_size"] == 20
+        assert "hidden_size=256" in entry["policy_kwargs"]
+    if algorithm == "varibad":
+        # GLiBRL's 8 minibatches of its 20 tasks x 2 episodes; the policy is 128 x 128 (tanh, the default).
+        assert entry["n_envs"] * entry["n_steps"] // entry["batch_size"] == 8
+        assert "pi=[128, 128]" in entry["policy_kwargs"]
+    if algorithm == "maml":
+        assert "net_arch=[100, 100], activation_fn=nn.Tanh" in entry["policy_kwargs"]

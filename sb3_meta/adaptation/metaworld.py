@@ -96,7 +96,12 @@ class InContextAgent:
         self._last_action = np.zeros((self.num_envs, self.layout.action_dim), dtype=np.float32)
         self._last_reward = np.zeros(self.num_envs, dtype=np.float32)
 
-    def _act(self, observations: np.ndarray, deterministic: bool) -> np.ndarray:
+    def trial_observations(self, observations: np.ndarray) -> np.ndarray:
+        """
+        :param observations: the evaluator's observations, with Meta-World's recurrent information
+        :return: them as the model's trials give them: at an episode's start, the done flag, the last action and the
+            last reward known
+        """
         trial_obs = np.asarray(observations, dtype=np.float32).copy()
         if trial_obs.shape != (self.num_envs, self.layout.size):
             raise ValueError(
@@ -107,6 +112,10 @@ class InContextAgent:
         trial_obs[starts, self.layout.action] = self._last_action[starts]
         trial_obs[starts, self.layout.reward] = self._last_reward[starts]
         trial_obs[starts, self.layout.done] = 1.0
+        return trial_obs
+
+    def _act(self, observations: np.ndarray, deterministic: bool) -> np.ndarray:
+        trial_obs = self.trial_observations(observations)
         actions, self._state = self.model.predict(
             trial_obs, state=self._state, episode_start=self._episode_start, deterministic=deterministic
         )
