@@ -9,6 +9,7 @@ import functools
 import importlib.metadata
 import os
 import pickle
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -18,6 +19,10 @@ import numpy as np
 
 from sb3_meta.envs.core import MetaEnv
 from sb3_meta.envs.tasks import GoalSet, TaskSpace
+
+# Meta-World hides the goal as three constant zeros of the observation, a box of zero width, which gymnasium's checker
+# points out at every gym.make; it is true and harmless.
+warnings.filterwarnings("ignore", message=".*maximum and minimum values are equal", module="gymnasium")
 
 #: Steps of a Meta-World episode (the benchmark's ``max_path_length``).
 METAWORLD_EPISODE_STEPS = 500
