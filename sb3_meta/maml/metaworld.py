@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch as th
 
 from sb3_meta.maml.policies import FunctionalActor, Params, batched_actor_forward
-
-if TYPE_CHECKING:
-    from sb3_meta.maml.maml import MAML
 
 
 class MAMLAgent:
@@ -21,14 +18,14 @@ class MAMLAgent:
     Each further ``adapt()`` (the evaluator's ``adaptation_steps``) steps on from the last adapted weights, on the
     episodes since.
 
-    :param model: the meta-trained MAML
+    :param model: the meta-trained MAML (``sb3_meta.maml.MAML``, which names this class its ``metaworld_agent_class``)
     :param num_envs: the evaluator's number of envs
     """
 
     #: whether the agent's envs give trial observations (``metaworld_eval_envs`` reads it): MAML's episodes have none
     reads_trials = False
 
-    def __init__(self, model: MAML, num_envs: int) -> None:
+    def __init__(self, model: Any, num_envs: int) -> None:
         self.model = model
         self.num_envs = int(num_envs)
         self.actor = FunctionalActor(model.policy)
