@@ -24,6 +24,15 @@ OPTIONS = {
     "padded-trials": {"episodes_per_trial": 2, "pad_to": (120, 9)},
 }
 
+#: (env id, options) of the check and round-trip tests: every option on the paper's envs; Meta-World's, whose 500-step
+#: bodies cost the most, without the padded variants (padding is a wrapper on any env, checked on the five others).
+CASES = [
+    pytest.param(env_id, options, id=f"{env_id}-{name}")
+    for env_id in ENV_IDS
+    for name, options in OPTIONS.items()
+    if "MetaWorld" not in env_id or "pad_to" not in options
+]
+
 #: check_env warnings that are true and harmless here: every env it gets is wrapped (a trial env is a wrapper, and
 #: gym.make adds its checker), and observations are unbounded (a point can walk anywhere, the MuJoCo bodies'
 #: observations are unbounded in gymnasium's v5 too, and a trial observation carries the unbounded reward).
@@ -48,8 +57,7 @@ def _rollout(env: gym.Env, seed: int, n_steps: int) -> list:
     return record
 
 
-@pytest.mark.parametrize("options", OPTIONS.values(), ids=OPTIONS.keys())
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(("env_id", "options"), CASES)
 def test_check_env(env_id, options):
     env = gym.make(env_id, **options)
     with warnings.catch_warnings(record=True) as caught:
@@ -64,8 +72,7 @@ def test_check_env(env_id, options):
     assert unexpected == []
 
 
-@pytest.mark.parametrize("options", OPTIONS.values(), ids=OPTIONS.keys())
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(("env_id", "options"), CASES)
 def test_spec_round_trip(env_id, options):
     env = gym.make(env_id, split=gym.make(env_id).unwrapped.split, **options)
     assert env.spec.id == env_id and env.spec.max_episode_steps is None
