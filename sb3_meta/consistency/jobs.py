@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -53,10 +54,7 @@ class Condition:
 
     def task_space(self) -> Any:
         """:return: the task space of the split (raises for an unknown split)"""
-        env = gym.make(self.env_id, split=self.split)
-        space = unwrapped_meta_env(env).task_space
-        env.close()
-        return space
+        return _task_space(self.env_id, self.split)
 
     def to_dict(self) -> dict[str, str]:
         return {"env_id": self.env_id, "split": self.split}
@@ -64,6 +62,15 @@ class Condition:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Condition:
         return cls(data["env_id"], data["split"])
+
+
+@functools.cache
+def _task_space(env_id: str, split: str) -> Any:
+    # Task spaces are immutable: one env made per condition, however many jobs draw their tasks from it.
+    env = gym.make(env_id, split=split)
+    space = unwrapped_meta_env(env).task_space
+    env.close()
+    return space
 
 
 def _slug(text: str) -> str:
