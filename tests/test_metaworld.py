@@ -15,7 +15,7 @@ from metaworld.evaluation import metalearning_evaluation
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import adapt_ood
 from sb3_meta.adaptation.metaworld import InContextAgent, metaworld_agent, metaworld_eval_envs
-from sb3_meta.envs import GoalSet, make_meta_vec_env, unwrapped_meta_env
+from sb3_meta.envs import GoalSet, describe_meta_vec_env, make_meta_vec_env, unwrapped_meta_env
 from sb3_meta.envs import metaworld as metaworld_envs
 from sb3_meta.maml.policies import FunctionalActor
 
@@ -56,6 +56,14 @@ def test_ml1_sets_the_drawn_goal_on_the_body():
     assert np.array_equal(meta_env._active._last_rand_vec, info["task"])
     # Goal hidden, as the benchmark has it: the observation's last three entries are zero.
     assert obs.shape == (39,) and not obs[-3:].any()
+
+
+def test_an_ml1_env_made_again_from_its_description_is_of_its_family():
+    # Evaluation envs and checkpoints' records are made from the env's description: the family must survive it.
+    env = make_meta_vec_env(ML1, env_name="push-v3", split="test")
+    assert env.get_attr("split") == ["push-v3:test"]
+    again = make_meta_vec_env(**describe_meta_vec_env(env))
+    assert again.get_attr("env_name") == ["push-v3"] and again.get_attr("task_space") == env.get_attr("task_space")
 
 
 @pytest.mark.parametrize(

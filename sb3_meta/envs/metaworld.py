@@ -281,7 +281,8 @@ class MetaWorldML1Env(_MetaWorldEnv):
 
     The splits are the benchmark's own goals, ``metaworld.ML1(env_name, seed=benchmark_seed)``'s ``train_tasks``
     (``"train"``) and ``test_tasks`` (``"test"``), set with ``set_task``. ``"FAMILY:train"`` and ``"FAMILY:test"``
-    name a family's split directly (``split="push-v3:test"``), as a study's conditions do.
+    name a family's split directly (``split="push-v3:test"``), as a study's conditions do; ``split`` reads so after
+    construction either way.
 
     :param split: ``"train"``, ``"test"``, ``"FAMILY:train"``, ``"FAMILY:test"``, or a ``TaskSpace`` of goal vectors
     :param task: pin the env to this goal vector
@@ -296,9 +297,11 @@ class MetaWorldML1Env(_MetaWorldEnv):
         env_name: str | None = None,
         benchmark_seed: int = BENCHMARK_SEED,
     ) -> None:
+        # A split names its family ("push-v3:test"), as does a goal set of one (an env described and made again).
+        name = split if isinstance(split, str) else split.name if isinstance(split, GoalSet) else ""
         family = env_name
-        if isinstance(split, str) and ":" in split:
-            named = split.partition(":")[0]
+        if ":" in name:
+            named = name.partition(":")[0]
             if family is not None and family != named:
                 raise ValueError(f"Split {split!r} is of task family {named!r}, but env_name is {family!r}")
             family = named
@@ -309,6 +312,9 @@ class MetaWorldML1Env(_MetaWorldEnv):
         test = GoalSet(f"{self.env_name}:test", goals.test[self.env_name])
         self.splits = {"train": train, "test": test, train.name: train, test.name: test}
         self._init_task(split, task)
+        if self.split in ("train", "test"):
+            # The family's own name of the split, so that a checkpoint's record of it makes this family's env again.
+            self.split = f"{self.env_name}:{self.split}"
         self._setup({self.env_name: _env_class(self.env_name)}, goals.arguments)
         self._set_goal()
 
