@@ -112,6 +112,7 @@ def test_ml10_has_the_benchmarks_families_and_switches_bodies():
         env.reset()
         family = meta_env.families[int(task[0])]
         assert type(meta_env._active) is metaworld.env_dict.ALL_V3_ENVIRONMENTS[family]
+        assert list(meta_env._envs) == [family]  # one body at a time
         size = len(meta_env._active._last_rand_vec)
         assert np.array_equal(meta_env._active._last_rand_vec, task[1 : 1 + size]) and not task[1 + size :].any()
 

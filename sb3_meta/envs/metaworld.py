@@ -127,9 +127,10 @@ def _env_class(family: str) -> type:
 
 class _MetaWorldEnv(MetaEnv, gym.Env):
     """
-    What ML1 and ML10 share: one simulator per task family (built when first used), the task set on it with
-    Meta-World's ``set_task``, ``info["success"]`` (the step's success flag) and ``info["is_success"]`` (whether the
-    episode has succeeded so far: at its end, the episode's success, SB3's convention).
+    What ML1 and ML10 share: the simulator of the current task's family (built when a task of another family is set),
+    the task set on it with Meta-World's ``set_task``, ``info["success"]`` (the step's success flag) and
+    ``info["is_success"]`` (whether the episode has succeeded so far: at its end, the episode's success, SB3's
+    convention).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -141,13 +142,19 @@ class _MetaWorldEnv(MetaEnv, gym.Env):
         self._envs: dict[str, Any] = {}
         self._goal_on: tuple[str, bytes] | None = None
         self._succeeded = False
-        first = self._family_env(next(iter(classes)))
-        self.observation_space = first.observation_space
-        self.action_space = first.action_space
+        # Every family has the same spaces (39 observations, 4 actions): those of the first task's body.
+        family, _ = self._family_and_goal(self._task)
+        body = self._family_env(family)
+        self.observation_space = body.observation_space
+        self.action_space = body.action_space
 
     def _family_env(self, family: str) -> Any:
         if family not in self._envs:
-            self._envs[family] = self._classes[family]()
+            # One body at a time: a Sawyer body holds about 21 MB of MuJoCo data, and a MAML batch of 200 ML10 envs
+            # keeping all 15 would take 60 GB. Building one takes a fraction of a second, once per task change.
+            for body in self._envs.values():
+                body.close()
+            self._envs = {family: self._classes[family]()}
         return self._envs[family]
 
     def _family_and_goal(self, task: np.ndarray) -> tuple[str, np.ndarray]:
