@@ -6,7 +6,7 @@ record its learning curve (paper section 3).
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -89,6 +89,20 @@ def adaptation_env(
     if task is not None:
         env.env_method("fix_task", task)
     return env
+
+
+class _Run(NamedTuple):
+    """The settings an adaptation's phases share: its envs, evaluations, callbacks, seeds and snapshot."""
+
+    env: VecEnv
+    eval_env: VecEnv
+    eval_freq: int
+    n_eval_trials: int
+    callback: BaseCallback | list[BaseCallback] | None
+    progress_bar: bool
+    seed: int | None
+    eval_seed: int
+    snapshot: TrainingSnapshot | None
 
 
 def adapt_ood(
@@ -186,21 +200,9 @@ def adapt_ood(
     check_adaptation_spaces(model, eval_env)
     eval_freq = eval_freq or max(1, total_timesteps // DEFAULT_EVALUATIONS)
 
+    run = _Run(env, eval_env, eval_freq, n_eval_trials, callback, progress_bar, seed, eval_seed, snapshot)
     if mode == AUTO_MODE:
-        result = _adapt_auto(
-            model,
-            env,
-            total_timesteps,
-            eval_freq,
-            n_eval_trials,
-            callback,
-            progress_bar,
-            eval_env,
-            seed,
-            eval_seed,
-            switch_to,
-            snapshot,
-        )
+        result = _adapt_auto(model, run, total_timesteps, switch_to)
         result.info["auto"]["calibrated_now"] = calibrated_now
         return result
     started = time.perf_counter()
@@ -213,44 +215,25 @@ def adapt_ood(
         episode_returns = [[float(item) for item in evaluation.per_episode]] * 2
         return _result(
             model,
-            env,
+            run,
             mode,
             total_timesteps,
             curve,
             episode_returns,
-            seed,
             started,
             0,
-            eval_freq,
-            eval_seed,
             success_curve=_flat_success(evaluation, total_timesteps),
         )
-    adapter = _train(
-        model,
-        env,
-        mode,
-        total_timesteps,
-        eval_env,
-        eval_freq,
-        n_eval_trials,
-        callback,
-        progress_bar,
-        seed,
-        eval_seed,
-        snapshot,
-    )
+    adapter = _train(model, run, mode, total_timesteps)
     return _result(
         model,
-        env,
+        run,
         mode,
         total_timesteps,
         adapter.curve,
         adapter.episode_returns,
-        seed,
         started,
         int(adapter.frames[-1]),
-        eval_freq,
-        eval_seed,
         success_curve=adapter.success_curve,
         **_saturation_info(adapter),
     )
@@ -263,46 +246,38 @@ def _flat_success(evaluation: Evaluation, total_timesteps: int) -> LearningCurve
     return LearningCurve([0.0, float(total_timesteps)], [evaluation.success] * 2)
 
 
-def _train(
-    model: Adaptable,
-    env: VecEnv,
-    mode: str,
-    total_timesteps: int,
-    eval_env: VecEnv,
-    eval_freq: int,
-    n_eval_trials: int,
-    callback: BaseCallback | list[BaseCallback] | None,
-    progress_bar: bool,
-    seed: int | None,
-    eval_seed: int,
-    snapshot: TrainingSnapshot | None = None,
-) -> AdaptationCallback:
+def _train(model: Adaptable, run: _Run, mode: str, total_timesteps: int) -> AdaptationCallback:
     """
     Train ``model`` for an adaptation in a training mode (``GRADIENT_MODES`` or ``"cmt"``) and record its curve;
-    with a ``snapshot``, resumably.
+    with the run's ``snapshot``, resumably.
 
     :return: the adapter callback, with the curve and, for the gradient modes, the actions' saturation
     """
     # gradient_reset is gradient adaptation from a re-initialised action layer.
     base = "gradient" if mode in GRADIENT_MODES else mode
-    model.prepare_adaptation(env, base)
-    if seed is not None:
-        model.set_random_seed(seed)
+    model.prepare_adaptation(run.env, base)
+    if run.seed is not None:
+        model.set_random_seed(run.seed)
     adapter = AdaptationCallback(
-        eval_env, eval_freq, n_eval_trials, meta_test=mode == "cmt", eval_seed=eval_seed, saturation=base == "gradient"
+        run.eval_env,
+        run.eval_freq,
+        run.n_eval_trials,
+        meta_test=mode == "cmt",
+        eval_seed=run.eval_seed,
+        saturation=base == "gradient",
     )
     resets = [ExplorationReset(log_std=None, action_net=True)] if mode == "gradient_reset" else []
-    given = callback if isinstance(callback, list) else [callback] if callback else []
+    given = run.callback if isinstance(run.callback, list) else [run.callback] if run.callback else []
     # The reset runs first, so that the adapter's frame-0 evaluation sees the re-initialised layer.
     callbacks = [*resets, adapter, *given]
-    if snapshot is None:
-        model.adaptation_learn(total_timesteps, callbacks, progress_bar, base)
+    if run.snapshot is None:
+        model.adaptation_learn(total_timesteps, callbacks, run.progress_bar, base)
     else:
 
         def learn(total: int, given: list[BaseCallback], reset: bool) -> None:
-            model.adaptation_learn(total, given, progress_bar, base, reset_num_timesteps=reset)
+            model.adaptation_learn(total, given, run.progress_bar, base, reset_num_timesteps=reset)
 
-        snapshot.learn(model, total_timesteps, callbacks, learn)
+        run.snapshot.learn(model, total_timesteps, callbacks, learn)
     return adapter
 
 
@@ -345,24 +320,21 @@ def _calibrate_if_needed(model: Adaptable, seed: int | None) -> bool:
 
 def _result(
     model: Adaptable,
-    env: VecEnv,
+    run: _Run,
     mode: str,
     total_timesteps: int,
     curve: LearningCurve,
     episode_returns: list[list[float]],
-    seed: int | None,
     started: float,
     frames_used: int,
-    eval_freq: int,
-    eval_seed: int,
     **fields: Any,
 ) -> AdaptationResult:
-    task = pinned_task(env)
+    task = pinned_task(run.env)
     info = {
         "wall_time_s": time.perf_counter() - started,
         "frames": frames_used,
-        "eval_freq": eval_freq,
-        "eval_seed": eval_seed,
+        "eval_freq": run.eval_freq,
+        "eval_seed": run.eval_seed,
         **fields.pop("info", {}),
     }
     return AdaptationResult(
@@ -371,29 +343,16 @@ def _result(
         mode=mode,
         budget=int(total_timesteps),
         algorithm=type(model).__name__,
-        env_id=describe_meta_vec_env(env)["env_id"],
-        split=env.get_attr("split", indices=[0])[0],
+        env_id=describe_meta_vec_env(run.env)["env_id"],
+        split=run.env.get_attr("split", indices=[0])[0],
         task=None if task is None else [float(item) for item in task],
-        seed=seed,
+        seed=run.seed,
         info=info,
         **fields,
     )
 
 
-def _adapt_auto(
-    model: Adaptable,
-    env: VecEnv,
-    total_timesteps: int,
-    eval_freq: int,
-    n_eval_trials: int,
-    callback: BaseCallback | list[BaseCallback] | None,
-    progress_bar: bool,
-    eval_env: VecEnv,
-    seed: int | None,
-    eval_seed: int,
-    switch_to: str,
-    snapshot: TrainingSnapshot | None = None,
-) -> AdaptationResult:
+def _adapt_auto(model: Adaptable, run: _Run, total_timesteps: int, switch_to: str) -> AdaptationResult:
     """
     ``mode="auto"``: the in-context phase (``sb3_meta.adaptation.auto.detect``, its trials seeded apart: common random
     numbers), then, if the test switched and budget is left, ``switch_to`` (gradient adaptation) for the rest of the
@@ -401,9 +360,9 @@ def _adapt_auto(
     budget.
     """
     started = time.perf_counter()
-    detection = detect(model, env, seed=seed)
+    detection = detect(model, run.env, seed=run.seed)
     calibration = calibration_of(model)
-    evaluation = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
+    evaluation = model.evaluate_return(run.eval_env, run.n_eval_trials, meta_test=True, seed=run.eval_seed)
     value, stderr = evaluation.value, evaluation.stderr
     in_context = [float(item) for item in evaluation.per_episode]
     success_curve = _flat_success(evaluation, total_timesteps)
@@ -415,20 +374,7 @@ def _adapt_auto(
         episode_returns, frames_used = [in_context, in_context], min(detection.frames, int(total_timesteps))
     else:
         # Seeded as the gradient mode is: from the switch on, the run is that mode's on a budget shorter by the switch.
-        adapter = _train(
-            model,
-            env,
-            switch_to,
-            remaining,
-            eval_env,
-            eval_freq,
-            n_eval_trials,
-            callback,
-            progress_bar,
-            seed,
-            eval_seed,
-            snapshot,
-        )
+        adapter = _train(model, run, switch_to, remaining)
         info.update(_saturation_info(adapter, float(switch_frame)).get("info", {}))
         # The in-context evaluation at frame 0, then the gradient phase's evaluations from the switch on (its first
         # evaluates the weights as the in-context phase left them, as gradient mode's first point does).
@@ -449,16 +395,13 @@ def _adapt_auto(
         )
     return _result(
         model,
-        env,
+        run,
         AUTO_MODE,
         total_timesteps,
         curve,
         episode_returns,
-        seed,
         started,
         frames_used,
-        eval_freq,
-        eval_seed,
         switch_frame=None if switch_frame is None else float(switch_frame),
         info=info,
         success_curve=success_curve,
