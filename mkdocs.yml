@@ -34,6 +34,7 @@ nav:
       - Speed: results/speed.md
       - Navigation study: results/navigation.md
       - Navigation, GA with reset: results/navigation-reset.md
+      - Meta-World: results/metaworld.md
   - Contributing: contributing.md
   - Design notes: design.md
   - Changelog: changelog.md
@@ -62,3 +63,4 @@ exclude_docs: |
   results/navigation/
   results/navigation-reset/
   results/navigation-table1-reset/
+  results/metaworld-ml1/

@@ -264,3 +264,36 @@ def test_pairs_csv_has_the_shift_of_each_pair(study):
     assert "| RL²-GA | `shift_normalised` | NaN | NaN | 1 | NaN | NaN | 1 |" in markdown
     assert "| RL²-CMT | `shift_normalised` | NaN | NaN | 2 | NaN | NaN | 2 |" in markdown
     assert (report / "shift" / "rl2.png").stat().st_size > 0
+
+
+def with_success(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """``fake_job`` whose curves have a success-rate twin: the return's curve rescaled into [0, 1]."""
+    result = fake_job(job, store, progress_bar)
+    if "curve" in result:
+        curve = result["curve"]
+        result["success_curve"] = {"frames": curve["frames"], "returns": [(r + 10.0) / 8.0 for r in curve["returns"]]}
+    return result
+
+
+def test_a_report_on_the_success_rate_scores_the_success_curves(tmp_path):
+    spec = StudySpec.from_dict(small_spec(algorithms={"rl2": {"modes": ["in_context", "gradient"]}}, seeds=[0]))
+    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=with_success, progress_bar=False)
+    on_return = write_report(tmp_path, tmp_path / "return", resamples=REPORT_RESAMPLES, figures=False)
+    on_success = write_report(
+        tmp_path, tmp_path / "success", resamples=REPORT_RESAMPLES, figures=False, measure="success"
+    )
+    returns, successes = read_csv(on_return / "pairs.csv"), read_csv(on_success / "pairs.csv")
+    # The success curves are the return's rescaled: the same scores, and returns in [0, 1].
+    assert [float(row["score"]) for row in successes] == pytest.approx([float(row["score"]) for row in returns])
+    assert all(0.0 <= float(row["adapted_return"]) <= 1.0 for row in successes)
+    assert "Measured on the success rate" in (on_success / "overview.md").read_text()
+    assert "Measured on" not in (on_return / "summary.md").read_text()
+
+
+def test_a_report_on_success_needs_success_curves(tmp_path):
+    spec = StudySpec.from_dict(small_spec(algorithms={"rl2": {"modes": ["gradient"]}}, seeds=[0]))
+    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    with pytest.raises(ValueError, match=r"Job rl2_.* has no success curve: its env .* reports no success"):
+        write_report(tmp_path, figures=False, measure="success")
+    with pytest.raises(ValueError, match=r"Unknown measure 'wins'; accepted: return, success"):
+        write_report(tmp_path, figures=False, measure="wins")

@@ -106,17 +106,14 @@ def write_report(
     shifts = pair_shifts(values, records, store, out / "learned-shift.json", learned_shift)
     shared = shared_scratch(records, order)
     summary = summary_markdown(study["name"], rows, untrained, domain, comparison, gains, shared_scratch=shared)
-    if measure != "return":
-        title, _, rest = summary.partition("\n")
-        note = f"Measured on the {measure} rate: every score, rate and curve below is of it, not of the return."
-        summary = f"{title}\n\n{note}\n{rest}"
+    summary = _with_measure(summary, measure)
     summary += "\n".join(shift_markdown(shift_correlations(values, shifts, order)))
     (out / "summary.md").write_text(summary)
     brief = summary_markdown(
         study["name"], rows, untrained, domain, comparison, gains, brief=True, shared_scratch=shared
     )
     (out / "overview.md").write_text(
-        brief + "\nThe budgets, what each column counts, the shift correlations: summary.md\n"
+        _with_measure(brief, measure) + "\nThe budgets, what each column counts, the shift correlations: summary.md\n"
     )
     write_summary_csv(out / "summary.csv", rows, domain)
     write_pairs_csv(out / "pairs.csv", values, shifts)
@@ -124,6 +121,15 @@ def write_report(
     images = _write_figures(out, records, values, shifts, order, train, test, resamples) if figures else {}
     (out / "index.html").write_text(index_html(study, summary, images, len(records), len(names)))
     return out
+
+
+def _with_measure(summary: str, measure: str) -> str:
+    """:return: ``summary`` with a line under its title naming the measure, unless it is the return (the paper's)"""
+    if measure == "return":
+        return summary
+    title, _, rest = summary.partition("\n")
+    note = f"Measured on the {measure} rate: every score, rate and curve below is of it, not of the return."
+    return f"{title}\n\n{note}\n{rest}"
 
 
 def shared_scratch(records: list[tuple[Job, dict[str, Any]]], order: list[tuple[str, str]]) -> list[str]:
