@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_meta.envs.metaworld import BENCHMARK_SEED, _import_metaworld
+from sb3_meta.envs.metaworld import BENCHMARK_SEED, import_metaworld
 from sb3_meta.envs.wrappers import TrialObsLayout
 
 
@@ -55,7 +55,7 @@ def metaworld_eval_envs(
     :param seed: the benchmark's seed (the one sb3-meta's Meta-World envs draw their splits with, by default)
     :param kwargs: passed to ``metaworld.make_ml_envs``
     """
-    metaworld = _import_metaworld()
+    metaworld = import_metaworld()
     in_context = model.metaworld_agent_class.reads_trials
     options = {"recurrent_info_in_obs": in_context, "normalize_reward_in_recurrent_info": False, **kwargs}
     return metaworld.make_ml_envs(

@@ -35,7 +35,8 @@ ML10_TASK_SIZE = 7
 DEFAULT_ML1_FAMILY = "reach-v3"
 
 
-def _import_metaworld() -> Any:
+def import_metaworld() -> Any:
+    """:return: the ``metaworld`` module; ``ImportError`` saying how to install it"""
     try:
         import metaworld
     except ImportError as error:
@@ -47,7 +48,7 @@ def _import_metaworld() -> Any:
 
 def ml1_families() -> list[str]:
     """:return: the task families ML1 accepts (``metaworld.ML1.ENV_NAMES``: the v3 envs)"""
-    return list(_import_metaworld().ML1.ENV_NAMES)
+    return list(import_metaworld().ML1.ENV_NAMES)
 
 
 class BenchmarkGoals(NamedTuple):
@@ -72,7 +73,7 @@ def goals_cache_folder() -> Path:
 
 
 def _draw_goals(benchmark: str, seed: int) -> BenchmarkGoals:
-    metaworld = _import_metaworld()
+    metaworld = import_metaworld()
     if benchmark == "ML10":
         built = metaworld.ML10(seed=seed)
     else:
@@ -100,7 +101,7 @@ def benchmark_goals(benchmark: str, seed: int = BENCHMARK_SEED) -> BenchmarkGoal
     :param benchmark: a task family of ML1 (``ml1_families()``), or ``"ML10"``
     :param seed: the benchmark's seed
     """
-    _import_metaworld()
+    import_metaworld()
     version = importlib.metadata.version("metaworld")
     path = goals_cache_folder() / f"metaworld-{version}-{benchmark}-seed{seed}.pkl"
     if path.exists():
@@ -122,7 +123,7 @@ def _rand_vecs(tasks: Sequence[Any], family: str) -> np.ndarray:
 
 
 def _env_class(family: str) -> type:
-    return _import_metaworld().env_dict.ALL_V3_ENVIRONMENTS[family]
+    return import_metaworld().env_dict.ALL_V3_ENVIRONMENTS[family]
 
 
 class _MetaWorldEnv(MetaEnv, gym.Env):
@@ -166,7 +167,7 @@ class _MetaWorldEnv(MetaEnv, gym.Env):
         env = self._family_env(family)
         key = (family, goal.tobytes())
         if self._goal_on != key:
-            task = _import_metaworld().Task
+            task = import_metaworld().Task
             arguments = {**self._template, "rand_vec": goal, "env_cls": self._classes[family]}
             env.set_task(task(env_name=family, data=pickle.dumps(arguments)))
             self._goal_on = key
