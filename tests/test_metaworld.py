@@ -30,7 +30,7 @@ def _goals(tasks: list) -> np.ndarray:
 
 def _reach_action(env: gym.Env, target: np.ndarray) -> np.ndarray:
     """A proportional step of the hand toward ``target``, the gripper open."""
-    hand = unwrapped_meta_env(env)._active.tcp_center
+    hand = unwrapped_meta_env(env)._body.tcp_center
     return np.append(np.clip(10.0 * (target - hand), -1.0, 1.0), -1.0).astype(np.float32)
 
 
@@ -53,7 +53,7 @@ def test_ml1_sets_the_drawn_goal_on_the_body():
     obs, info = env.reset(seed=3)
     meta_env = unwrapped_meta_env(env)
     assert meta_env.task_space.contains(info["task"])
-    assert np.array_equal(meta_env._active._last_rand_vec, info["task"])
+    assert np.array_equal(meta_env._body._last_rand_vec, info["task"])
     # Goal hidden, as the benchmark has it: the observation's last three entries are zero.
     assert obs.shape == (39,) and not obs[-3:].any()
 
@@ -111,10 +111,10 @@ def test_ml10_has_the_benchmarks_families_and_switches_bodies():
         meta_env.fix_task(task)
         env.reset()
         family = meta_env.families[int(task[0])]
-        assert type(meta_env._active) is metaworld.env_dict.ALL_V3_ENVIRONMENTS[family]
-        assert list(meta_env._envs) == [family]  # one body at a time
-        size = len(meta_env._active._last_rand_vec)
-        assert np.array_equal(meta_env._active._last_rand_vec, task[1 : 1 + size]) and not task[1 + size :].any()
+        assert type(meta_env._body) is metaworld.env_dict.ALL_V3_ENVIRONMENTS[family]
+        assert meta_env._body_family == family
+        size = len(meta_env._body._last_rand_vec)
+        assert np.array_equal(meta_env._body._last_rand_vec, task[1 : 1 + size]) and not task[1 + size :].any()
 
 
 def test_every_ml10_body_has_the_same_spaces():
@@ -131,7 +131,7 @@ def test_every_ml10_body_has_the_same_spaces():
 def test_episodes_last_500_steps_and_success_is_kept_to_the_end():
     env = gym.make(ML1, episodes_per_trial=2)
     env.reset(seed=0)
-    target = unwrapped_meta_env(env)._active._target_pos.copy()
+    target = unwrapped_meta_env(env)._body._target_pos.copy()
     away = target + np.array([0.0, -0.25, 0.1])
     episodes, successes = [], []
     for step in range(1000):

@@ -211,7 +211,7 @@ def adapt_ood(
             model.set_random_seed(seed)
         evaluation = model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=eval_seed)
         value, stderr = evaluation.value, evaluation.stderr
-        curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
+        curve = LearningCurve.flat(value, float(total_timesteps), stderr)
         episode_returns = [[float(item) for item in evaluation.per_episode]] * 2
         return _result(
             model,
@@ -243,7 +243,7 @@ def _flat_success(evaluation: Evaluation, total_timesteps: int) -> LearningCurve
     """:return: an in-context evaluation's success rate as a flat curve over the budget, where it was measured"""
     if evaluation.success is None:
         return None
-    return LearningCurve([0.0, float(total_timesteps)], [evaluation.success] * 2)
+    return LearningCurve.flat(evaluation.success, float(total_timesteps))
 
 
 def _train(model: Adaptable, run: _Run, mode: str, total_timesteps: int) -> AdaptationCallback:
@@ -370,7 +370,7 @@ def _adapt_auto(model: Adaptable, run: _Run, total_timesteps: int, switch_to: st
     remaining = total_timesteps - detection.frames
     info: dict[str, Any] = {"auto": {**detection.to_dict(calibration), "switch_to": switch_to}}
     if switch_frame is None or remaining < 1:
-        curve = LearningCurve([0.0, float(total_timesteps)], [value, value], [stderr, stderr])
+        curve = LearningCurve.flat(value, float(total_timesteps), stderr)
         episode_returns, frames_used = [in_context, in_context], min(detection.frames, int(total_timesteps))
     else:
         # Seeded as the gradient mode is: from the switch on, the run is that mode's on a budget shorter by the switch.

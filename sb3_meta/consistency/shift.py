@@ -92,9 +92,7 @@ def wasserstein(train: TaskSpace, test: TaskSpace, n_points: int = ARC_QUANTILES
     :param n_points: goals per arc in the discretised W1 between arcs
     """
     if isinstance(train, Arc) and isinstance(test, Arc):
-        costs = cdist(arc_quantiles(train, n_points), arc_quantiles(test, n_points))
-        rows, columns = linear_sum_assignment(costs)
-        return float(costs[rows, columns].mean())
+        return _assignment_w1(arc_quantiles(train, n_points), arc_quantiles(test, n_points))
     if isinstance(train, GoalSet) and isinstance(test, GoalSet):
         return goal_set_wasserstein(train, test)
     if isinstance(train, Arc | GoalSet) or isinstance(test, Arc | GoalSet):
@@ -118,6 +116,11 @@ def goal_set_wasserstein(train: GoalSet, test: GoalSet) -> float:
     size = math.lcm(len(train.vectors), len(test.vectors))
     first = np.repeat(train.vectors, size // len(train.vectors), axis=0)
     second = np.repeat(test.vectors, size // len(test.vectors), axis=0)
+    return _assignment_w1(first, second)
+
+
+def _assignment_w1(first: np.ndarray, second: np.ndarray) -> float:
+    """:return: ``W1`` between two equally weighted point sets of one size: the mean cost of their optimal assignment"""
     costs = cdist(first, second)
     rows, columns = linear_sum_assignment(costs)
     return float(costs[rows, columns].mean())

@@ -140,23 +140,25 @@ class _MetaWorldEnv(MetaEnv, gym.Env):
         # classes: family -> its Meta-World env class; template: the keyword arguments of a benchmark task
         self._classes = classes
         self._template = template
-        self._envs: dict[str, Any] = {}
+        self._body: Any = None
+        self._body_family: str | None = None
         self._goal_on: tuple[str, bytes] | None = None
         self._succeeded = False
         # Every family has the same spaces (39 observations, 4 actions): those of the first task's body.
         family, _ = self._family_and_goal(self._task)
-        body = self._family_env(family)
+        body = self._family_body(family)
         self.observation_space = body.observation_space
         self.action_space = body.action_space
 
-    def _family_env(self, family: str) -> Any:
-        if family not in self._envs:
+    def _family_body(self, family: str) -> Any:
+        """:return: the body of ``family``, built in place of the current one if it is of another family"""
+        if family != self._body_family:
             # One body at a time: a Sawyer body holds about 21 MB of MuJoCo data, and a MAML batch of 200 ML10 envs
             # keeping all 15 would take 60 GB. Building one takes a fraction of a second, once per task change.
-            for body in self._envs.values():
-                body.close()
-            self._envs = {family: self._classes[family]()}
-        return self._envs[family]
+            if self._body is not None:
+                self._body.close()
+            self._body, self._body_family, self._goal_on = self._classes[family](), family, None
+        return self._body
 
     def _family_and_goal(self, task: np.ndarray) -> tuple[str, np.ndarray]:
         """:return: the task family and the goal vector (``rand_vec``) of ``task``"""
@@ -164,15 +166,14 @@ class _MetaWorldEnv(MetaEnv, gym.Env):
 
     def _set_goal(self) -> Any:
         family, goal = self._family_and_goal(self._task)
-        env = self._family_env(family)
+        body = self._family_body(family)
         key = (family, goal.tobytes())
         if self._goal_on != key:
             task = import_metaworld().Task
             arguments = {**self._template, "rand_vec": goal, "env_cls": self._classes[family]}
-            env.set_task(task(env_name=family, data=pickle.dumps(arguments)))
+            body.set_task(task(env_name=family, data=pickle.dumps(arguments)))
             self._goal_on = key
-        self._active = env
-        return env
+        return body
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
@@ -184,7 +185,7 @@ class _MetaWorldEnv(MetaEnv, gym.Env):
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self._active.step(np.asarray(action, dtype=np.float32))
+        obs, reward, terminated, truncated, info = self._body.step(np.asarray(action, dtype=np.float32))
         info["success"] = bool(info["success"])
         self._succeeded = self._succeeded or info["success"]
         info["is_success"] = self._succeeded
@@ -201,49 +202,38 @@ class _MetaWorldEnv(MetaEnv, gym.Env):
             self._set_goal()
 
     def close(self) -> None:
-        for env in self._envs.values():
-            env.close()
+        self._body.close()
 
     # Pickled with the simulator's full integration state (positions, velocities, controls, mocap, time), the rest of
-    # each body's attributes as they are, and without MuJoCo's model, data and renderer (21 MB each for the Sawyer
-    # arm): unpickling builds each body afresh and restores that state, so that a training snapshot continues the
+    # the body's attributes as they are, and without MuJoCo's model, data and renderer (21 MB each for the Sawyer
+    # arm): unpickling builds the body afresh and restores that state, so that a training snapshot continues the
     # running episodes. (Meta-World's own pickling keeps the model and data and restores the mocap alone.)
     def __getstate__(self) -> dict[str, Any]:
         import mujoco
 
-        state = self.__dict__.copy()
-        bodies = {}
-        for family, env in self._envs.items():
-            spec = mujoco.mjtState.mjSTATE_INTEGRATION
-            physics = np.empty(mujoco.mj_stateSize(env.model, spec))
-            mujoco.mj_getState(env.model, env.data, physics, spec)
-            attributes = {
-                key: _DataView.of(value, env.data) or value
-                for key, value in vars(env).items()
-                if key not in _SIMULATOR_ATTRIBUTES
-            }
-            placed = {name: getattr(env.model, name).copy() for name in _PLACED_MODEL_FIELDS}
-            bodies[family] = (attributes, placed, physics)
-        state["_envs"] = bodies
-        state.pop("_active", None)
-        return state
+        body, spec = self._body, mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(body.model, spec))
+        mujoco.mj_getState(body.model, body.data, physics, spec)
+        attributes = {
+            key: _DataView.of(value, body.data) or value
+            for key, value in vars(body).items()
+            if key not in _SIMULATOR_ATTRIBUTES
+        }
+        placed = {name: getattr(body.model, name).copy() for name in _PLACED_MODEL_FIELDS}
+        return {**self.__dict__, "_body": (attributes, placed, physics)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         import mujoco
 
-        envs = {}
-        for family, (attributes, placed, physics) in state["_envs"].items():
-            env = state["_classes"][family]()
-            env.__dict__.update(
-                {key: item.on(env.data) if isinstance(item, _DataView) else item for key, item in attributes.items()}
-            )
-            for name, value in placed.items():
-                getattr(env.model, name)[:] = value
-            mujoco.mj_setState(env.model, env.data, physics, mujoco.mjtState.mjSTATE_INTEGRATION)
-            envs[family] = env
-        self.__dict__.update({**state, "_envs": envs})
-        if self._goal_on is not None:
-            self._active = envs[self._goal_on[0]]
+        attributes, placed, physics = state["_body"]
+        body = state["_classes"][state["_body_family"]]()
+        body.__dict__.update(
+            {key: item.on(body.data) if isinstance(item, _DataView) else item for key, item in attributes.items()}
+        )
+        for name, value in placed.items():
+            getattr(body.model, name)[:] = value
+        mujoco.mj_setState(body.model, body.data, physics, mujoco.mjtState.mjSTATE_INTEGRATION)
+        self.__dict__.update({**state, "_body": body})
 
 
 class _DataView(NamedTuple):

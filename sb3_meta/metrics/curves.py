@@ -71,9 +71,13 @@ class LearningCurve:
         object.__setattr__(self, "stderrs", stderrs_t)
 
     @classmethod
-    def flat(cls, value: float, budget: float) -> LearningCurve:
-        """The curve of an agent that does not learn (in-context adaptation): ``value`` at frame 0 and at ``budget``."""
-        return cls([0.0, budget], [value, value])
+    def flat(cls, value: float, budget: float, stderr: float | None = None) -> LearningCurve:
+        """
+        The curve of an agent that does not learn (in-context adaptation): ``value`` at frame 0 and at ``budget``.
+
+        :param stderr: the standard error of the evaluation, at both points (``None``: not recorded)
+        """
+        return cls([0.0, budget], [value, value], None if stderr is None else [stderr, stderr])
 
     def to_dict(self) -> dict[str, list[float]]:
         data = {"frames": list(self.frames), "returns": list(self.returns)}
