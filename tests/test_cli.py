@@ -11,7 +11,7 @@ import yaml
 
 from sb3_meta.cli import SCRIPT_HELP, main
 from sb3_meta.common.presets import ZOO_CONFIG_DIR
-from sb3_meta.consistency.backends import LocalBackend, run_study
+from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.study import StudySpec
 from sb3_meta.zoo import SCRIPTS, with_default_config
 from tests.helpers import NAV, TINY, ZOO, fake_job, small_spec
@@ -39,9 +39,9 @@ def test_the_command_loads_rl_zoo_for_its_scripts_only():
     assert with_default_config(["--algo", "ppo"]) == ["--algo", "ppo"]  # rl-zoo's own algorithms: its own files
 
 
-def test_report_command(tmp_path, capsys):
+def test_report_command(tmp_path, capsys, undrawn_figures):
     spec = StudySpec.from_dict(small_spec(algorithms={"maml": {"modes": ["gradient", "in_context"]}}, seeds=[0]))
-    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     assert main(["report", str(tmp_path), "--resamples", "200"]) == 0
     out = capsys.readouterr().out
     assert "| MAML |" in out and "MAML-frozen" not in out and (tmp_path / "report" / "index.html").exists()

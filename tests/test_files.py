@@ -6,7 +6,7 @@ import pytest
 
 from sb3_meta import RL2
 from sb3_meta.common.files import read_json, read_yaml
-from sb3_meta.consistency.backends import LocalBackend, run_study
+from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.study import ResultStore, StudySpec
 from tests.helpers import fake_job, small_model, small_spec
 
@@ -36,7 +36,7 @@ def test_corrupted_json_names_file_line_and_column(tmp_path):
 
 def test_a_study_reruns_a_job_whose_result_is_corrupted(tmp_path):
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
-    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     store = ResultStore(tmp_path)
     job = next(job for job in spec.jobs() if job.kind == "expert")
     store.path(job).write_text('{"job": ')  # as a disk that filled up mid-write on another tool
@@ -44,7 +44,7 @@ def test_a_study_reruns_a_job_whose_result_is_corrupted(tmp_path):
         assert not store.has(job)
     (tmp_path / "calls.log").unlink()
     with pytest.warns(UserWarning, match="will run again"):
-        run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+        run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     assert (tmp_path / "calls.log").read_text().split() == [job.name]
     assert store.has(job) and "curve" in store.load(job)
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from sb3_meta.consistency.backends import LocalBackend, run_study
+from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.paper import PAPER_SCORES, budget_comparison, paper_domain, paper_score
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import StudySpec
@@ -55,7 +55,7 @@ def test_budget_comparison():
 
 def test_the_summary_prints_the_papers_score_beside_each_row(tmp_path):
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
-    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     report = write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False)
     markdown = (report / "summary.md").read_text()
     assert "paper's 2D navigation domain" in markdown and " paper's score |" in markdown

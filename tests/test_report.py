@@ -9,7 +9,7 @@ import pytest
 import scipy.stats
 from rliable import library, metrics
 
-from sb3_meta.consistency.backends import LocalBackend, run_study
+from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
 from sb3_meta.consistency.values import method_name
@@ -31,7 +31,7 @@ def study(tmp_path_factory):
     spec = StudySpec.from_dict(
         small_spec(algorithms={"rl2": {"modes": ["in_context", "gradient", "cmt"]}}, seeds=[0, 1, 2])
     )
-    run_study(spec, root, backend=LocalBackend(1), job_fn=flat_left_expert, progress_bar=False)
+    run_study(spec, root, backend="serial", job_fn=flat_left_expert, progress_bar=False)
     return root, spec, write_report(root, resamples=REPORT_RESAMPLES)
 
 
@@ -161,7 +161,7 @@ def hand_made_curves(job: Job, store: ResultStore, progress_bar: bool) -> dict:
 def test_flagged_pairs_are_marked_and_their_rates_left_out(tmp_path):
     spec = small_spec(train={"env": "sb3_meta/PointNav-v0", "splits": ["right", "left", "up"]}, seeds=[0])
     spec["algorithms"] = {"rl2": {"modes": ["gradient"]}}
-    run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=hand_made_curves, progress_bar=False)
+    run_study(StudySpec.from_dict(spec), tmp_path, backend="serial", job_fn=hand_made_curves, progress_bar=False)
     report = write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False)
     pairs = {(r["train_split"], r["test_split"]): r for r in read_csv(report / "pairs.csv")}
     flat, falls, rises = pairs["right", "left"], pairs["left", "right"], pairs["up", "right"]
@@ -196,7 +196,7 @@ def test_adaptations_of_a_meta_training_that_learnt_nothing_are_counted_apart(tm
     run_study(
         StudySpec.from_dict(spec),
         tmp_path,
-        backend=LocalBackend(1),
+        backend="serial",
         job_fn=right_meta_training_learns_nothing,
         progress_bar=False,
     )
@@ -214,11 +214,11 @@ def test_adaptations_of_a_meta_training_that_learnt_nothing_are_counted_apart(tm
     assert "## Meta-trainings that learnt nothing" in markdown and "`right`, seed 0" in markdown
 
 
-def test_maml_rows_are_the_papers(tmp_path):
+def test_maml_rows_are_the_papers(tmp_path, undrawn_figures):
     assert method_name("maml", "gradient") == "MAML" and method_name("maml", "in_context") == "MAML-frozen"
     assert method_name("maml", "cmt") == "MAML-CMT" and method_name("rl2", "in_context") == "RL²-default"
     spec = small_spec(algorithms={"maml": {"modes": ["in_context", "gradient", "cmt"]}}, seeds=[0])
-    run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    run_study(StudySpec.from_dict(spec), tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     report = write_report(tmp_path, resamples=REPORT_RESAMPLES)
     summary = (report / "summary.md").read_text()
     assert "| MAML |" in summary and "| MAML-CMT |" in summary and "MAML-frozen" not in summary
@@ -245,7 +245,7 @@ def test_report_ignores_results_of_an_earlier_spec(tmp_path):
     old = small_spec(algorithms={"maml": {"modes": ["gradient"]}}, seeds=[0])
     new = {**old, "budgets": {**old["budgets"], "adaptation": 800}}
     for spec in (old, new):
-        run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+        run_study(StudySpec.from_dict(spec), tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     rows = read_csv(write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False) / "pairs.csv")
     assert len(rows) == 4 and all(row["n_tasks"] == "1" for row in rows)
     assert "8 of 8 jobs have results" in (tmp_path / "report" / "index.html").read_text()
@@ -277,7 +277,7 @@ def with_success(job: Job, store: ResultStore, progress_bar: bool) -> dict:
 
 def test_a_report_on_the_success_rate_scores_the_success_curves(tmp_path):
     spec = StudySpec.from_dict(small_spec(algorithms={"rl2": {"modes": ["in_context", "gradient"]}}, seeds=[0]))
-    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=with_success, progress_bar=False)
+    run_study(spec, tmp_path, backend="serial", job_fn=with_success, progress_bar=False)
     on_return = write_report(tmp_path, tmp_path / "return", resamples=REPORT_RESAMPLES, figures=False)
     on_success = write_report(
         tmp_path, tmp_path / "success", resamples=REPORT_RESAMPLES, figures=False, measure="success"
@@ -292,7 +292,7 @@ def test_a_report_on_the_success_rate_scores_the_success_curves(tmp_path):
 
 def test_a_report_on_success_needs_success_curves(tmp_path):
     spec = StudySpec.from_dict(small_spec(algorithms={"rl2": {"modes": ["gradient"]}}, seeds=[0]))
-    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     with pytest.raises(ValueError, match=r"Job rl2_.* has no success curve: its env .* reports no success"):
         write_report(tmp_path, figures=False, measure="success")
     with pytest.raises(ValueError, match=r"Unknown measure 'wins'; accepted: return, success"):

@@ -10,7 +10,7 @@ import pytest
 import scipy.stats
 
 from sb3_meta.common.evaluation import record_trials
-from sb3_meta.consistency.backends import LocalBackend, run_study
+from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.jobs import Condition, job_env
 from sb3_meta.consistency.pair_shifts import SHIFT_MEASURES
 from sb3_meta.consistency.report import write_report
@@ -171,7 +171,7 @@ def test_learned_shift_grows_with_the_task_space_shift():
 def test_report_correlates_scores_with_the_task_space_shift(tmp_path):
     spec = small_spec(train={"env": NAV, "splits": ["right", "up", "left"]}, seeds=[0, 1])
     spec["algorithms"] = {"rl2": {"modes": ["in_context", "gradient"]}}
-    run_study(StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    run_study(StudySpec.from_dict(spec), tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
     report = write_report(tmp_path, resamples=REPORT_RESAMPLES)
     rows = read_csv(report / "pairs.csv")
     assert set(SHIFT_MEASURES) <= set(rows[0])
@@ -215,9 +215,7 @@ def test_report_gives_every_pair_the_learned_shift_of_its_varibad(tmp_path):
     # Trials of 2 episodes, one per env: the learned shift's 10 trials take one step of 200 frames.
     small = {"n_envs": 10, "env_kwargs": {"episodes_per_trial": 2}, **SMALL_VARIBAD}
     spec["hyperparams"] = {"varibad": {NAV: small}}
-    run_study(
-        StudySpec.from_dict(spec), tmp_path, backend=LocalBackend(1), job_fn=varibad_checkpoints, progress_bar=False
-    )
+    run_study(StudySpec.from_dict(spec), tmp_path, backend="serial", job_fn=varibad_checkpoints, progress_bar=False)
     report = write_report(tmp_path, resamples=REPORT_RESAMPLES)
     rows = read_csv(report / "pairs.csv")
     learned = {}

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import gymnasium as gym
 import pytest
+import torch as th
 import yaml
 
 import sb3_meta
 from sb3_meta.common import make_trial_env
-from sb3_meta.consistency.backends import LocalBackend, StudyError, driver_lock, run_study
+from sb3_meta.consistency.backends import LocalBackend, StudyError, driver_lock, make_backend, run_study
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec, algorithm_class
 from sb3_meta.envs import (
@@ -210,15 +211,35 @@ def test_run_and_rerun(tmp_path):
     assert not list(tmp_path.rglob(".*tmp*")), "temporary files were left behind"
 
 
-def test_failed_jobs_reported_and_retried(tmp_path):
+@pytest.mark.parametrize(
+    ("backend", "options", "message"),
+    [
+        ("threads", {}, r"Unknown backend 'threads'; accepted: local, serial, ray"),
+        ("local", {"address": "auto"}, r"address 'auto' is only for the ray backend"),
+        ("serial", {"n_workers": 2}, r"the serial backend runs one job at a time, got n_workers=2"),
+    ],
+)
+def test_bad_backend_options_are_refused(backend, options, message):
+    with pytest.raises(ValueError, match=message):
+        make_backend(backend, **options)
+
+
+@pytest.mark.parametrize("backend", ["local", "serial"])
+def test_failed_jobs_reported_and_retried(tmp_path, monkeypatch, backend):
     spec = StudySpec.from_dict(small_spec(algorithms=["rl2"], seeds=[0]))
+    monkeypatch.setattr(th, "get_num_threads", lambda: 2)  # as if the user's process ran 2 threads
+    threads = []
+    monkeypatch.setattr(th, "set_num_threads", threads.append)
     with pytest.raises(StudyError, match=r"its meta-training .* failed") as error:
-        run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=failing_meta_train, progress_bar=False)
+        run_study(spec, tmp_path, backend=backend, n_workers=1, job_fn=failing_meta_train, progress_bar=False)
     assert "RuntimeError: diverged" in str(error.value)
     failed = [job for job in spec.jobs() if job.kind == "adapt" and job.train.split == "left"]
     assert len(_results(tmp_path)) == len(spec.jobs()) - len(failed) - 1
-    run_study(spec, tmp_path, backend=LocalBackend(1), job_fn=fake_job, progress_bar=False)
+    run_study(spec, tmp_path, backend=backend, n_workers=1, job_fn=fake_job, progress_bar=False)
     assert len(_results(tmp_path)) == len(spec.jobs())
+    # A serial backend's jobs (each once, the failed meta-training twice) run in this process on one thread each,
+    # and leave it its 2 threads after.
+    assert threads == ([] if backend == "local" else [1, 2] * (len(spec.jobs()) + 1))
 
 
 def test_resume_after_kill(tmp_path):
@@ -244,7 +265,7 @@ def test_resume_after_kill(tmp_path):
     spec = StudySpec.from_yaml(spec_path)
     assert 8 <= len(before) < len(spec.jobs()), "the study was not killed mid-run"
     calls_before = (out / "calls.log").read_text().split()
-    run_study(spec, out, n_workers=2, job_fn=fake_job, progress_bar=False)
+    run_study(spec, out, backend="serial", job_fn=fake_job, progress_bar=False)
     after = _results(out)
     assert set(after) == {f"{job.name}.json" for job in spec.jobs()}
     assert all(after[name] == result for name, result in before.items()), "a stored result changed"
@@ -264,10 +285,10 @@ def test_a_job_past_its_time_limit_fails_and_the_rest_go_on(tmp_path):
     spec = StudySpec.from_dict(small_spec(seeds=[0], algorithms={"rl2": {"modes": ["gradient"]}}))
     start = time.monotonic()
     with pytest.raises(StudyError) as error:
-        run_study(spec, tmp_path, n_workers=2, job_fn=sleeps_on_left, progress_bar=False, time_limit=2)
+        run_study(spec, tmp_path, n_workers=2, job_fn=sleeps_on_left, progress_bar=False, time_limit=1)
     assert time.monotonic() - start < 300
     (left,) = [job for job in spec.jobs() if job.kind == "meta_train" and job.train.split == "left"]
-    assert f"{left.name}: JobTimeout: {left.name} ran past its time limit of 2 s" in str(error.value)
+    assert f"{left.name}: JobTimeout: {left.name} ran past its time limit of 1 s" in str(error.value)
     # Every job but the hung one and the adaptations of its checkpoint has its result.
     blocked = {left.name} | {job.name for job in spec.jobs() if job.parent == left.name}
     assert {name.removesuffix(".json") for name in _results(tmp_path)} == {job.name for job in spec.jobs()} - blocked
@@ -312,7 +333,7 @@ def test_ray_backend_same_results(tmp_path):
     assert len(local) == len(spec.jobs()) and local == on_ray
 
 
-def test_real_jobs_end_to_end(tmp_path):
+def test_real_jobs_end_to_end(tmp_path, undrawn_figures):
     # The real job function on tiny budgets: checkpoints, baselines and adaptations, then the report's tables. One
     # train split and two test splits: an in-distribution pair and an OOD one; the multi-task budget is the
     # meta-training's, so the scratch baseline on the train split is the meta-training.

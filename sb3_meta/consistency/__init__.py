@@ -15,6 +15,7 @@ _EXPORTS = {
     "LocalBackend": "sb3_meta.consistency.backends",
     "RayBackend": "sb3_meta.consistency.backends",
     "ResultStore": "sb3_meta.consistency.jobs",
+    "SerialBackend": "sb3_meta.consistency.backends",
     "StudyError": "sb3_meta.consistency.backends",
     "StudySpec": "sb3_meta.consistency.spec",
     "TaskShift": "sb3_meta.consistency.shift",

@@ -23,7 +23,7 @@ from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
 from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, TimeLimit, execute_job, run_job
 from sb3_meta.consistency.spec import StudySpec
 
-BACKENDS = ("local", "ray")
+BACKENDS = ("local", "serial", "ray")
 
 
 class StudyError(RuntimeError):
@@ -93,6 +93,47 @@ class LocalBackend(Backend):
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+class _SerialJob:
+    """A job submitted to ``SerialBackend``: its call, then its outcome once run."""
+
+    def __init__(self, *args: Any) -> None:
+        self.args = args
+        self.name = ""
+        self.error: Exception | None = None
+
+
+class SerialBackend(Backend):
+    """
+    Each job in this process, one at a time: no worker to start, and a debugger or a traceback sees into the job (as
+    ``DummyVecEnv`` beside ``SubprocVecEnv``). A job runs when ``wait`` asks for it; its failure is reported as on
+    the other backends, and the process keeps its torch thread count.
+    """
+
+    n_workers = 1
+
+    def submit(self, job: Job, root: str, job_fn: JobFunction, progress_bar: bool) -> _SerialJob:
+        return _SerialJob(job, root, job_fn, progress_bar)
+
+    def wait(self, handles: Sequence[_SerialJob]) -> list[_SerialJob]:
+        handle = handles[0]
+        threads = torch.get_num_threads()
+        try:
+            handle.name = execute_job(*handle.args)
+        except Exception as error:
+            handle.error = error
+        finally:
+            torch.set_num_threads(threads)
+        return [handle]
+
+    def result(self, handle: _SerialJob) -> str:
+        if handle.error is not None:
+            raise handle.error
+        return handle.name
+
+    def close(self) -> None:
+        pass
+
+
 class RayBackend(Backend):
     """
     Ray tasks: started on a cluster (``address="auto"``) or on a local one that this backend starts and stops.
@@ -135,14 +176,18 @@ class RayBackend(Backend):
 
 def make_backend(name: str = "local", n_workers: int | None = None, address: str | None = None) -> Backend:
     """
-    :param name: ``"local"`` or ``"ray"``
-    :param n_workers: jobs at once (local workers, or the CPUs of a local Ray cluster)
+    :param name: ``"local"``, ``"serial"`` or ``"ray"``
+    :param n_workers: jobs at once (local workers, or the CPUs of a local Ray cluster); the serial backend runs one
     :param address: Ray cluster address (``"auto"`` for the running one); only for ``"ray"``
     """
+    if name in ("local", "serial") and address is not None:
+        raise ValueError(f"address {address!r} is only for the ray backend")
     if name == "local":
-        if address is not None:
-            raise ValueError(f"address {address!r} is only for the ray backend")
         return LocalBackend(n_workers)
+    if name == "serial":
+        if n_workers not in (None, 1):
+            raise ValueError(f"the serial backend runs one job at a time, got n_workers={n_workers!r}")
+        return SerialBackend()
     if name == "ray":
         return RayBackend(address=address, n_workers=n_workers)
     raise ValueError(f"Unknown backend {name!r}; accepted: {', '.join(BACKENDS)}")
@@ -167,7 +212,7 @@ def run_study(
 
     :param spec: the study
     :param root: the output folder (results, checkpoints, a copy of the spec)
-    :param backend: ``"local"``, ``"ray"`` or a ``Backend``
+    :param backend: ``"local"``, ``"serial"`` (in this process, for debugging), ``"ray"`` or a ``Backend``
     :param n_workers: jobs at once (``None``: one per core)
     :param address: Ray cluster address (``"auto"`` for the running one)
     :param job_fn: the job function (``run_job``; tests inject their own)

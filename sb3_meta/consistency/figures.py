@@ -149,6 +149,9 @@ def save(figure: Any, path: Path) -> list[Path]:
     fit_texts(figure)
     pdf = path.with_suffix(".pdf")
     figure.savefig(path, dpi=DPI)
+    # The PNG's draw placed every axes (in figure fractions, the same at any DPI): the PDF keeps that layout rather
+    # than computing it again.
+    figure.set_layout_engine("none")
     figure.savefig(pdf)
     return [path, pdf]
 
