@@ -80,9 +80,9 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     runs = dict((job.name, run) for job, run in store.runs())
     assert set(runs) == {job.name for job in meta_trainings} and all(run["cores"] == 1 for run in runs.values())
     assert all(run["cpu_seconds"] >= 0 for run in runs.values())
-    # The measure is the CPU time where recorded, else the wall-clock time on the job's cores.
+    # The measure is the CPU time; a result that recorded its wall-clock time alone (an older version's) is left out.
     store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 90.0, "cpu_seconds": 36.0, "cores": 1})
-    store.save(meta_trainings[1], store.load(meta_trainings[1]), {"seconds": 18.0, "cores": 2})
+    store.save(meta_trainings[1], store.load(meta_trainings[1]), {"seconds": 18.0, "cpu_seconds": 36.0, "cores": 2})
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
     measured = rows["rl2", "meta_train"]
     assert measured.n_measured == 2 and measured.measured_hours == pytest.approx(72.0 / 3600)
@@ -93,6 +93,13 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     assert table.splitlines()[0].split()[-4:] == ["ran", "measured", "estimated", "ratio"]
     assert f"{72.0 / expected:6.2f}" in table
     # A resumed job recorded its last attempt only: it is no measure of the job.
-    store.save(meta_trainings[1], store.load(meta_trainings[1]), {"seconds": 5.0, "cores": 1, "resumed": True})
+    store.save(
+        meta_trainings[1],
+        store.load(meta_trainings[1]),
+        {"seconds": 5.0, "cpu_seconds": 5.0, "cores": 1, "resumed": True},
+    )
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
     assert rows["rl2", "meta_train"].n_measured == 1
+    store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 90.0, "cores": 1})
+    rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
+    assert rows["rl2", "meta_train"].n_measured == 0

@@ -181,7 +181,7 @@ def test_report_correlates_scores_with_the_task_space_shift(tmp_path):
         assert float(row["shift_normalised"]) == pytest.approx(expected, abs=ARC_TOLERANCE)
         # No VariBAD in the study: no learned shift, and no error.
         assert row["shift_elbo_ratio"] == "nan" and row["shift_reward_error_ratio"] == "nan"
-    assert json.loads((report / "learned-shift.json").read_text()) == {}
+    assert json.loads((tmp_path / "learned-shift.json").read_text()) == {}
     # The table's correlation: Spearman's over the OOD pairs' means over seeds, here n = 6 pairs.
     gradient = [row for row in rows if row["mode"] == "gradient" and row["ood"] == "True"]
     pairs = sorted({(row["train_split"], row["test_split"]) for row in gradient})
@@ -226,13 +226,19 @@ def test_report_gives_every_pair_the_learned_shift_of_its_varibad(tmp_path):
         learned.setdefault((row["train_split"], row["test_split"]), set()).add(ratio)
     # RL² rows get the learned shift of the VariBAD of their split and seed.
     assert len(rows) == 8 and all(len(ratios) == 1 for ratios in learned.values())
-    cache = json.loads((report / "learned-shift.json").read_text())
+    cache = json.loads((tmp_path / "learned-shift.json").read_text())
     assert len(cache) == 2 and all(len(entry["tests"]) == 2 and entry["n_trials"] == 10 for entry in cache.values())
-    # The next report reads the cached values instead of running the agents again.
+    # The next report, in any folder, reads the cached values instead of running the agents again.
     for entry in cache.values():
         for terms in entry["tests"].values():
             terms["test_loss"] = 3 * terms["train_loss"]
-    (report / "learned-shift.json").write_text(json.dumps(cache))
+    (tmp_path / "learned-shift.json").write_text(json.dumps(cache))
+    elsewhere = write_report(tmp_path, tmp_path / "elsewhere", resamples=REPORT_RESAMPLES, figures=False)
+    rows = read_csv(elsewhere / "pairs.csv")
+    assert all(float(row["shift_elbo_ratio"]) == pytest.approx(3.0) for row in rows)
+    # A cache where earlier versions kept it, in the default report folder, is read where the study has none.
+    (tmp_path / "learned-shift.json").rename(report / "learned-shift.json")
     rows = read_csv(write_report(tmp_path, resamples=REPORT_RESAMPLES, figures=False) / "pairs.csv")
     assert all(float(row["shift_elbo_ratio"]) == pytest.approx(3.0) for row in rows)
+    assert (tmp_path / "learned-shift.json").exists()
     assert (report / "shift" / "varibad.png").exists()

@@ -122,6 +122,26 @@ def job_seconds(job: Job, speed: Speed) -> float:
     return job.budget / speed.frames_per_second + evaluations * speed.seconds_per_evaluation
 
 
+def calibrate_study(spec: StudySpec, progress: bool = False) -> dict[tuple[str, str], Speed]:
+    """
+    :param spec: the study
+    :param progress: print each calibration as it runs
+    :return: the speeds of each algorithm on each env id of the study (``calibrate``, on the first split of the env
+        that the study trains or tests the algorithm on)
+    """
+    speeds: dict[tuple[str, str], Speed] = {}
+    for job in spec.jobs():
+        env_id, split = _env_of(job)
+        if (job.algorithm, env_id) not in speeds:
+            if progress:
+                print(f"Calibrating {job.algorithm} on {env_id}...", flush=True)
+            hyperparams = dict(job.settings["hyperparams"])
+            speeds[job.algorithm, env_id] = calibrate(
+                job.algorithm, hyperparams, env_id, split, job.settings["n_eval_trials"], job.settings["pad_to"]
+            )
+    return speeds
+
+
 def estimate_study(
     spec: StudySpec,
     speeds: dict[tuple[str, str], Speed] | None = None,
@@ -139,26 +159,18 @@ def estimate_study(
     """
     jobs = spec.jobs()
     if speeds is None:
-        speeds = {}
-        for job in jobs:
-            env_id, split = _env_of(job)
-            if (job.algorithm, env_id) not in speeds:
-                if progress:
-                    print(f"Calibrating {job.algorithm} on {env_id}...", flush=True)
-                hyperparams = dict(job.settings["hyperparams"])
-                speeds[job.algorithm, env_id] = calibrate(
-                    job.algorithm, hyperparams, env_id, split, job.settings["n_eval_trials"], job.settings["pad_to"]
-                )
+        speeds = calibrate_study(spec, progress)
     ran: dict[str, float] = {}
     if root is not None:
         names = {job.name for job in jobs}
         runs = ResultStore(root).runs()
-        # A job's core-time: its CPU time where recorded (a shared machine's load does not inflate it), else its
-        # wall-clock time on its cores. A resumed job recorded its last attempt only: not a measure of the whole.
+        # A job's core-time is its CPU time, which a shared machine's load inflates far less than its wall-clock time:
+        # results that recorded their wall-clock time alone (of earlier versions) are no measure, nor is a resumed job,
+        # which recorded its last attempt only.
         ran = {
-            job.name: run.get("cpu_seconds", run["seconds"] * run.get("cores", 1))
+            job.name: run["cpu_seconds"]
             for job, run in runs
-            if job.name in names and not run.get("resumed")
+            if job.name in names and "cpu_seconds" in run and not run.get("resumed")
         }
     totals: dict[tuple[str, str], list[float]] = defaultdict(lambda: [0, 0, 0.0, 0, 0.0, 0.0])
     for job in jobs:
@@ -203,8 +215,7 @@ def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
     )
     if measured:
         lines.append(
-            "ran: jobs of the study folder that recorded their time (resumed ones left out); measured: their "
-            "core-hours (CPU time where recorded, else wall-clock x torch threads); estimated: this estimate of the "
-            "same jobs; ratio: measured / estimated."
+            "ran: jobs of the study folder that recorded their CPU time (resumed ones left out); measured: their "
+            "core-hours (CPU time); estimated: this estimate of the same jobs; ratio: measured / estimated."
         )
     return "\n".join(lines)

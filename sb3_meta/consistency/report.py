@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_meta.common.files import write_json_atomic
 from sb3_meta.consistency.figures import (
     HeatmapPanel,
     curves_figure,
@@ -70,7 +71,8 @@ def write_report(
     :param paper_rows_only: tables, heatmaps and curves show only the paper's rows, leaving out the registry's
         ``non_paper_modes`` (MAML-frozen); ``pairs.csv`` has every pair either way
     :param learned_shift: compute the learned shift from the study's VariBAD checkpoints (``pair_shifts``; a few
-        seconds per meta-training and test split, kept in ``learned-shift.json`` for the next report); ``False``: its
+        seconds per meta-training and test split, kept in ``ROOT/learned-shift.json`` for every later report, whatever
+        its folder); ``False``: its
         columns are NaN
     :param resamples: bootstrap resamples of every confidence interval and band (rliable recommends at least 2,000;
         fewer give a quicker, rougher report)
@@ -103,7 +105,7 @@ def write_report(
     comparison = [] if domain is None else budget_comparison(domain, study["budgets"], len(study["seeds"]))
     untrained = meta_trainings_that_learnt_nothing(records)
     gains = improvements(values, order, resamples)
-    shifts = pair_shifts(values, records, store, out / "learned-shift.json", learned_shift)
+    shifts = pair_shifts(values, records, store, learned_shift_cache(root), learned_shift)
     shared = shared_scratch(records, order)
     summary = summary_markdown(study["name"], rows, untrained, domain, comparison, gains, shared_scratch=shared)
     summary = _with_measure(summary, measure)
@@ -121,6 +123,17 @@ def write_report(
     images = _write_figures(out, records, values, shifts, order, train, test, resamples) if figures else {}
     (out / "index.html").write_text(index_html(study, summary, images, len(records), len(names)))
     return out
+
+
+def learned_shift_cache(root: Path) -> Path:
+    """
+    :return: the study folder's cache of learned shifts, ``ROOT/learned-shift.json``; where it is missing and the
+        default report folder has one (where reports of earlier versions kept it), that one is copied there first
+    """
+    cache, earlier = root / "learned-shift.json", root / "report" / "learned-shift.json"
+    if not cache.exists() and earlier.exists():
+        write_json_atomic(cache, json.loads(earlier.read_text()))
+    return cache
 
 
 def _with_measure(summary: str, measure: str) -> str:
