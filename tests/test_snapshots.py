@@ -20,6 +20,7 @@ from unittest import mock
 import numpy as np
 import pytest
 import yaml
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_meta.adaptation.callbacks import AdaptationCallback
@@ -86,13 +87,29 @@ def training(algorithm: str):
     return model, [adapter, CheckFinite()]
 
 
+class RolloutStarts(BaseCallback):
+    """Records the frames at each rollout's (MAML: meta-iteration's) start, where snapshots are written."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.frames: list[int] = []
+
+    def _on_rollout_start(self) -> None:
+        self.frames.append(self.num_timesteps)
+
+    def _on_step(self) -> bool:
+        return True
+
+
 @pytest.mark.parametrize("algorithm", ["rl2", "varibad", "maml"])
 def test_a_killed_training_resumes_bit_identically(tmp_path, algorithm):
     budget = 2000
     model, callbacks = training(algorithm)
+    starts = RolloutStarts()
     with killed_after(None) as counter:
-        model.learn(budget, callback=callbacks)
+        model.learn(budget, callback=[*callbacks, starts])
     plain = (weights(model), callbacks[0].curve, model.num_timesteps)
+    update_frames = max(np.diff([*starts.frames, model.num_timesteps]))
 
     # Snapshots change nothing.
     model, callbacks = training(algorithm)
@@ -102,11 +119,18 @@ def test_a_killed_training_resumes_bit_identically(tmp_path, algorithm):
 
     # Killed twice, resumed twice: the snapshot is restored into a model and callbacks built as the first were.
     snapshot = TrainingSnapshot(tmp_path / "killed.pkl", every_seconds=0)
-    for fraction in (0.4, 0.3):  # the second kill counts from where the first run resumed
+    lost = []
+    for fraction in (0.45, 0.25):  # the second kill counts from where the first run resumed
         model, callbacks = training(algorithm)
         with pytest.raises(Killed), killed_after(int(counter["steps"] * fraction)):
             snapshot.learn(model, budget, callbacks)
         assert snapshot.exists()
+        # The frames this kill lost: those stepped since the snapshot it resumes from.
+        restored, restored_callbacks = training(algorithm)
+        assert snapshot.restore(restored, restored_callbacks)
+        lost.append(model.num_timesteps - restored.num_timesteps)
+    # Snapshotting at every rollout (MAML: meta-iteration), a kill loses at most one update's frames.
+    assert min(lost) >= 0 and 0 < max(lost) <= update_frames, (lost, update_frames)
     model, callbacks = training(algorithm)
     assert snapshot.learn(model, budget, callbacks), "the training did not resume"
     assert model.num_timesteps == plain[2]
