@@ -100,6 +100,12 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     )
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
     assert rows["rl2", "meta_train"].n_measured == 1
+    # One that recorded the CPU time of its earlier attempts (in its cpu_seconds) is.
+    run = {"seconds": 5.0, "cpu_seconds": 30.0, "cores": 1, "resumed": True, "earlier_cpu_seconds": 25.0}
+    store.save(meta_trainings[1], store.load(meta_trainings[1]), run)
+    rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
+    assert rows["rl2", "meta_train"].n_measured == 2
+    assert rows["rl2", "meta_train"].measured_hours == pytest.approx(66.0 / 3600)
     store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 90.0, "cores": 1})
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
-    assert rows["rl2", "meta_train"].n_measured == 0
+    assert rows["rl2", "meta_train"].n_measured == 1

@@ -264,6 +264,24 @@ def test_every_kind_of_job_resumes_bit_identically(tmp_path, algorithm):
             assert_same(weights(cls.load(resumed.checkpoint(job.name))), weights(cls.load(plain.checkpoint(job.name))))
 
 
+def test_a_resumed_job_records_the_cpu_time_of_every_attempt(tmp_path):
+    store = ResultStore(tmp_path)
+    (job,) = [job for job in job_spec("rl2").jobs() if job.kind == "meta_train"]
+    job_fn = functools.partial(run_job, snapshot_every=0)
+    with killed_after(None) as counter:
+        execute_job(job, tmp_path / "plain", job_fn)
+    with pytest.raises(Killed), killed_after(int(counter["steps"] * 0.6)):
+        execute_job(job, tmp_path, job_fn)
+    # The snapshot counts the CPU time of the attempt up to it, as the run record will.
+    earlier = store.snapshot(job).recorded_cpu_seconds()
+    assert earlier is not None and earlier > 0
+    execute_job(job, tmp_path, job_fn)
+    run = next(run for stored, run in store.runs() if stored == job)
+    assert run["resumed"] and run["earlier_cpu_seconds"] == earlier and run["cpu_seconds"] > earlier
+    plain = next(run for _, run in ResultStore(tmp_path / "plain").runs())
+    assert "earlier_cpu_seconds" not in plain and "resumed" not in plain
+
+
 def _study_results(root: Path) -> dict[str, dict]:
     return {path.name: comparable(json.loads(path.read_text())["result"]) for path in root.glob("results/*/*.json")}
 

@@ -141,6 +141,9 @@ class TrainingSnapshot:
             raise ValueError(f"every_seconds must be a non-negative number of seconds, got {every_seconds!r}")
         self.path = Path(path)
         self.every_seconds = float(every_seconds)
+        # CPU time of the training: this attempt's since the snapshot was made, plus the earlier attempts' up to the
+        # snapshot it resumes from.
+        self._cpu_start, self._earlier_cpu_seconds = time.process_time(), 0.0
 
     def exists(self) -> bool:
         """Whether a snapshot has been written."""
@@ -163,7 +166,10 @@ class TrainingSnapshot:
             with os.fdopen(handle, "wb") as file:
                 try:
                     state = [_state(obj) for obj in live]
-                    _Pickler(file, live).dump((__version__, _describe(live), state, _random_state()))
+                    cpu_seconds = self._earlier_cpu_seconds + time.process_time() - self._cpu_start
+                    # A header of its own, readable without the live objects (``recorded_cpu_seconds``).
+                    pickle.dump((__version__, cpu_seconds), file)
+                    _Pickler(file, live).dump((_describe(live), state, _random_state()))
                 except (pickle.PicklingError, TypeError, AttributeError) as error:
                     raise SnapshotError(
                         f"Cannot snapshot the training of {type(model).__name__}: {error}. Every part of it must "
@@ -190,8 +196,10 @@ class TrainingSnapshot:
         live = [model, *callbacks]
         try:
             with open(self.path, "rb") as file:
-                version, described, states, random_state = _Unpickler(file, live).load()
-        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as error:
+                version, cpu_seconds = _Unpickler(file, live).load()[:2]
+                if version == __version__:
+                    described, states, random_state = _Unpickler(file, live).load()
+        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError, TypeError) as error:
             warnings.warn(f"{self.path}: unreadable snapshot ({error}); the training starts over", stacklevel=2)
             return False
         if version != __version__:
@@ -213,7 +221,21 @@ class TrainingSnapshot:
             vars(obj).update(state)
             vars(obj).update(kept)
         _set_random_state(random_state)
+        self._earlier_cpu_seconds = float(cpu_seconds)
         return True
+
+    def recorded_cpu_seconds(self) -> float | None:
+        """
+        :return: the CPU seconds the training had taken when its snapshot was written, over every attempt up to it
+            (from the snapshot's construction in each, one process's); ``None`` without a readable snapshot of this
+            version
+        """
+        try:
+            with open(self.path, "rb") as file:
+                version, cpu_seconds = pickle.load(file)
+        except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError):
+            return None
+        return float(cpu_seconds) if version == __version__ else None
 
     def learn(
         self,

@@ -165,12 +165,12 @@ def estimate_study(
         names = {job.name for job in jobs}
         runs = ResultStore(root).runs()
         # A job's core-time is its CPU time, which a shared machine's load inflates far less than its wall-clock time:
-        # results that recorded their wall-clock time alone (of earlier versions) are no measure, nor is a resumed job,
-        # which recorded its last attempt only.
+        # results that recorded their wall-clock time alone (of earlier versions) are no measure, nor is a resumed job
+        # without the CPU time of its earlier attempts.
         ran = {
             job.name: run["cpu_seconds"]
             for job, run in runs
-            if job.name in names and "cpu_seconds" in run and not run.get("resumed")
+            if job.name in names and "cpu_seconds" in run and (not run.get("resumed") or "earlier_cpu_seconds" in run)
         }
     totals: dict[tuple[str, str], list[float]] = defaultdict(lambda: [0, 0, 0.0, 0, 0.0, 0.0])
     for job in jobs:
@@ -215,7 +215,8 @@ def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
     )
     if measured:
         lines.append(
-            "ran: jobs of the study folder that recorded their CPU time (resumed ones left out); measured: their "
-            "core-hours (CPU time); estimated: this estimate of the same jobs; ratio: measured / estimated."
+            "ran: jobs of the study folder that recorded their CPU time (over every attempt of a resumed one); "
+            "measured: their core-hours (CPU time); estimated: this estimate of the same jobs; ratio: measured / "
+            "estimated."
         )
     return "\n".join(lines)

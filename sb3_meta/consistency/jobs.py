@@ -220,7 +220,9 @@ class ResultStore:
         :param job: the job
         :param result: its result
         :param run: how it ran (``seconds``: its wall-clock time in its worker, ``cpu_seconds``: the worker's CPU time
-            over the job, ``cores``: the worker's torch threads)
+            over the job, ``cores``: the worker's torch threads; a resumed job's ``resumed``, and its
+            ``earlier_cpu_seconds``, the CPU time of its earlier attempts up to its snapshot, counted in
+            ``cpu_seconds``)
         """
         record = {"job": job.to_dict(), "result": result}
         if run is not None:
@@ -404,16 +406,22 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
     store = ResultStore(root)
     if not store.has(job):
         start, cpu_start = time.perf_counter(), time.process_time()
-        resumed = store.snapshot(job).exists()
+        snapshot = store.snapshot(job)
+        resumed = snapshot.exists()
+        # The CPU time of the earlier attempts, up to the snapshot this one resumes from (their work past it is lost,
+        # and done again in this attempt).
+        earlier = snapshot.recorded_cpu_seconds() if resumed else None
         result = job_fn(job, store, progress_bar)
         # CPU seconds beside wall-clock ones: on a shared machine they measure the job's core-time far better.
         run = {
             "seconds": time.perf_counter() - start,
-            "cpu_seconds": time.process_time() - cpu_start,
+            "cpu_seconds": time.process_time() - cpu_start + (earlier or 0.0),
             "cores": torch.get_num_threads(),
         }
         if resumed:
             run["resumed"] = True  # its seconds are those of the last attempt only
+            if earlier is not None:
+                run["earlier_cpu_seconds"] = earlier  # in cpu_seconds, which counts every attempt
         store.save(job, result, run)
     # The result is stored: the work it was made from (snapshot, best checkpoint so far) is no longer needed, nor the
     # folder of running jobs once none is left (another job's work keeps it: rmdir fails on a folder with content).
