@@ -211,6 +211,17 @@ def test_run_and_rerun(tmp_path):
     assert not list(tmp_path.rglob(".*tmp*")), "temporary files were left behind"
 
 
+def test_a_rerun_removes_the_work_left_by_a_finished_job(tmp_path):
+    # A driver killed after a job stored its result and before it removed its work (its snapshot) leaves that work.
+    spec = StudySpec.from_dict(small_spec(algorithms=["rl2"], seeds=[0]))
+    store = run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    job = spec.jobs()[0]
+    store.work_folder(job).mkdir(parents=True)
+    (store.work_folder(job) / "snapshot.pkl").write_bytes(b"left over")
+    run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    assert not (tmp_path / "running").exists()
+
+
 @pytest.mark.parametrize(
     ("backend", "options", "message"),
     [

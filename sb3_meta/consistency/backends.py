@@ -273,6 +273,9 @@ def _run(
     write_json_atomic(root / "study.json", spec_summary(spec))
     jobs = spec.jobs()
     done = {job.name for job in jobs if store.has(job)}
+    for job in jobs:
+        if job.name in done and store.work_folder(job).exists():
+            store.remove_work(job)  # a driver killed between storing a result and removing the job's work left it
     pending = [job for job in jobs if job.name not in done]
     failed: dict[str, str] = {}
     runner = make_backend(backend, n_workers, address) if isinstance(backend, str) else backend

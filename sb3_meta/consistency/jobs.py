@@ -182,6 +182,15 @@ class ResultStore:
         """:return: where the job keeps its work while it runs (removed once its result is stored)"""
         return self.root / "running" / job.name
 
+    def remove_work(self, job: Job) -> None:
+        """
+        Remove a job's work folder once its result is stored: the work it was made from (snapshot, best checkpoint so
+        far) is no longer needed, nor the folder of running jobs once none is left (another job's work keeps it).
+        """
+        shutil.rmtree(self.work_folder(job), ignore_errors=True)
+        with contextlib.suppress(OSError):  # rmdir fails on a folder with content
+            self.work_folder(job).parent.rmdir()
+
     def snapshot(self, job: Job, every_seconds: float = DEFAULT_SNAPSHOT_SECONDS) -> TrainingSnapshot:
         """:return: the job's resumable training snapshot, written every ``every_seconds``"""
         return TrainingSnapshot(self.work_folder(job) / "snapshot.pkl", every_seconds)
@@ -423,9 +432,5 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
             if earlier is not None:
                 run["earlier_cpu_seconds"] = earlier  # in cpu_seconds, which counts every attempt
         store.save(job, result, run)
-    # The result is stored: the work it was made from (snapshot, best checkpoint so far) is no longer needed, nor the
-    # folder of running jobs once none is left (another job's work keeps it: rmdir fails on a folder with content).
-    shutil.rmtree(store.work_folder(job), ignore_errors=True)
-    with contextlib.suppress(OSError):
-        store.work_folder(job).parent.rmdir()
+    store.remove_work(job)
     return job.name
