@@ -289,7 +289,7 @@ def reference_of(run: Run, n_eval_trials: int, expert: tuple[int, int, str], out
     frames, n_tasks, algorithm = expert
     found = expert_return(run.env_id, run.split, frames, n_tasks, run.seed, out, algorithm)
     still = still_return(run.env_id, run.split, n_eval_trials, run.seed + 30_000)
-    name = f"{algorithm} expert ({n_tasks} tasks, {frames:.0e} frames)"
+    name = f"{algorithm} expert ({len(found['tasks'])} tasks, {frames:.0e} frames)"
     return {"name": name, "return": found["return"], "still": still}
 
 
