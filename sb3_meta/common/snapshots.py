@@ -226,9 +226,9 @@ class TrainingSnapshot:
 
     def recorded_cpu_seconds(self) -> float | None:
         """
-        :return: the CPU seconds the training had taken when its snapshot was written, over every attempt up to it
-            (from the snapshot's construction in each, one process's); ``None`` without a readable snapshot of this
-            version
+        :return: the CPU time of the training when its snapshot was written, summed over the attempts up to it (each
+            counted from the construction of its ``TrainingSnapshot``, in its process); ``None`` without a readable
+            snapshot of this version
         """
         try:
             with open(self.path, "rb") as file:

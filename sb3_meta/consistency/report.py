@@ -72,8 +72,7 @@ def write_report(
         ``non_paper_modes`` (MAML-frozen); ``pairs.csv`` has every pair either way
     :param learned_shift: compute the learned shift from the study's VariBAD checkpoints (``pair_shifts``; a few
         seconds per meta-training and test split, kept in ``ROOT/learned-shift.json`` for every later report, whatever
-        its folder); ``False``: its
-        columns are NaN
+        its folder); ``False``: its columns are NaN
     :param resamples: bootstrap resamples of every confidence interval and band (rliable recommends at least 2,000;
         fewer give a quicker, rougher report)
     :param figures: draw the heatmaps, curves, profiles and scatters (``False``: the tables and CSVs alone, in a
