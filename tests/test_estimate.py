@@ -35,6 +35,10 @@ def test_estimate_from_given_speeds():
     assert rows["maml", "expert"].core_hours == pytest.approx(2 * (500 / 500 + 5 * 4.0) / 3600)
     table = estimate_table(list(rows.values()), n_workers=2)
     assert table.splitlines()[0].split() == ["algorithm", "kind", "jobs", "frames", "core-hours"]
+    # Every job pays its set-up (its envs and model) once.
+    with_setup = {("rl2", NAV): Speed(1000.0, 2.0, 0.5), ("maml", NAV): Speed(500.0, 4.0, 0.5)}
+    rows_with_setup = {(row.algorithm, row.kind): row for row in estimate_study(spec, with_setup)}
+    assert rows_with_setup["rl2", "adapt"].core_hours == pytest.approx((expected + 12 * 0.5) / 3600)
     assert "on 2 cores" in table
 
 
@@ -47,7 +51,7 @@ def test_calibration_measures_this_machine():
     hyperparams = {"policy": "MlpRL2Policy", "n_envs": 2, "n_steps": 100, "batch_size": 100}
     hyperparams["env_kwargs"] = {"episodes_per_trial": 2}
     speed = calibrate("rl2", {**hyperparams, "policy_kwargs": "dict(hidden_size=16)"}, NAV, "left", 2)
-    assert speed.frames_per_second > 100 and 0 < speed.seconds_per_evaluation < 60
+    assert speed.frames_per_second > 100 and 0 < speed.seconds_per_evaluation < 60 and 0 < speed.seconds_per_setup < 60
 
 
 def test_calibration_times_past_the_warm_up(monkeypatch):
@@ -62,7 +66,8 @@ def test_calibration_times_past_the_warm_up(monkeypatch):
     hyperparams = {"policy": "MlpVariBADPolicy", "n_envs": 2, "n_steps": 50, "batch_size": 100, "vae_batch_trials": 2}
     hyperparams |= {"vae_updates": 1, "vae_precollect_frames": 300, "env_kwargs": {"episodes_per_trial": 2}}
     speed = calibrate("varibad", hyperparams, NAV, "left", 2)
-    (model,) = made
+    model, setup_model = made  # the second one times a job's set-up, and trains nothing
+    assert setup_model.num_timesteps == 0
     # Untimed: the 300 precollect frames and one update of 100 frames; timed: two updates more.
     assert model.num_timesteps == 300 + 100 + 2 * 100 and speed.frames_per_second > 0
     assert len(model.vae_buffer) > 0 and model._n_updates > 0

@@ -23,10 +23,14 @@ from sb3_meta.envs import META_ENVS
 
 @dataclass(frozen=True)
 class Speed:
-    """Measured speeds of one algorithm on one env id: training frames per CPU second and CPU seconds per evaluation."""
+    """
+    Measured speeds of one algorithm on one env id: training frames per CPU second, CPU seconds per evaluation, and
+    the CPU seconds every job spends before it trains or evaluates (making its envs and model).
+    """
 
     frames_per_second: float
     seconds_per_evaluation: float
+    seconds_per_setup: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -73,9 +77,10 @@ def calibrate(
     pad_to: str | None = None,
 ) -> Speed:
     """
-    Time two updates of an algorithm on an env, past its warm-up, and one evaluation (one torch thread). The warm-up
-    (``warmup_frames`` and one update, which pays the first call's costs) runs untimed: timed, VariBAD's precollect
-    rollouts, which skip every update, would price it at about twice its speed.
+    Time two updates of an algorithm on an env, past its warm-up, one evaluation, and the making of a job's envs and
+    model (one torch thread). The warm-up (``warmup_frames`` and one update, which pays the first call's costs) runs
+    untimed: timed, VariBAD's precollect rollouts, which skip every update, would price it at about twice its speed.
+    The envs and model are timed on a second making: the first pays the imports.
 
     :param algorithm: the algorithm's name
     :param hyperparams: its rl-zoo entry for ``env_id``, as the study uses it
@@ -90,6 +95,12 @@ def calibrate(
         env = make_env(hyperparams, env_id, split, seed=0, pad_to=pad_to)
         eval_env = make_env(hyperparams, env_id, split, seed=1, pad_to=pad_to)
         model = make_model(algorithm, hyperparams, env, seed=0)
+        start = time.process_time()
+        setup_envs = [make_env(hyperparams, env_id, split, seed=seed, pad_to=pad_to) for seed in (2, 3)]
+        make_model(algorithm, hyperparams, setup_envs[0], seed=0)
+        setup_seconds = time.process_time() - start
+        for setup_env in setup_envs:
+            setup_env.close()
         update = update_frames(algorithm, hyperparams, env_id)
         model.learn(warmup_frames(model) + update)
         warm = model.num_timesteps
@@ -105,7 +116,7 @@ def calibrate(
         eval_env.close()
     finally:
         torch.set_num_threads(threads)
-    return Speed((model.num_timesteps - warm) / train_seconds, eval_seconds)
+    return Speed((model.num_timesteps - warm) / train_seconds, eval_seconds, setup_seconds)
 
 
 def _env_of(job: Job) -> tuple[str, str]:
@@ -115,11 +126,12 @@ def _env_of(job: Job) -> tuple[str, str]:
 
 
 def job_seconds(job: Job, speed: Speed) -> float:
-    """:return: the estimated seconds of one job at ``speed``: its frames and its evaluations"""
+    """:return: the estimated seconds of one job at ``speed``: its set-up, its frames and its evaluations"""
     if job.kind == "adapt" and job.mode == "in_context":
-        return speed.seconds_per_evaluation  # one evaluation, no training
+        return speed.seconds_per_setup + speed.seconds_per_evaluation  # one evaluation, no training
     evaluations = job.settings["n_evaluations"] + 1
-    return job.budget / speed.frames_per_second + evaluations * speed.seconds_per_evaluation
+    training = job.budget / speed.frames_per_second + evaluations * speed.seconds_per_evaluation
+    return speed.seconds_per_setup + training
 
 
 def calibrate_study(spec: StudySpec, progress: bool = False) -> dict[tuple[str, str], Speed]:
