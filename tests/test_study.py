@@ -332,7 +332,8 @@ def test_ray_backend_same_results(tmp_path):
     import ray
 
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
-    run_study(spec, tmp_path / "local", n_workers=2, job_fn=fake_job, progress_bar=False)
+    # The reference results in this process: a fake job's result does not depend on where it runs.
+    run_study(spec, tmp_path / "local", backend="serial", job_fn=fake_job, progress_bar=False)
     ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
     try:
         run_study(spec, tmp_path / "ray", backend="ray", job_fn=dies_once, progress_bar=False)
