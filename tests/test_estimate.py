@@ -47,10 +47,19 @@ def test_update_frames():
     assert update_frames("rl2", {"n_envs": 16, "n_steps": 600}, NAV) == 9600
 
 
-def test_calibration_measures_this_machine():
+def test_calibration_measures_this_machine(monkeypatch):
     hyperparams = {"policy": "MlpRL2Policy", "n_envs": 2, "n_steps": 100, "batch_size": 100}
     hyperparams["env_kwargs"] = {"episodes_per_trial": 2}
-    speed = calibrate("rl2", {**hyperparams, "policy_kwargs": "dict(hidden_size=16)"}, NAV, "left", 2)
+    made = []
+
+    def spy(*args, **kwargs):
+        made.append(make_model(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(estimate, "make_model", spy)
+    speed = calibrate("rl2", {**hyperparams, "policy_kwargs": "dict(hidden_size=16)"}, NAV, "left", 2, min_seconds=0.5)
+    # Updates of 200 frames until half a second of CPU time has passed, after one untimed: more than the two least.
+    assert made[0].num_timesteps > 3 * 200
     assert speed.frames_per_second > 100 and 0 < speed.seconds_per_evaluation < 60 and 0 < speed.seconds_per_setup < 60
 
 
@@ -65,7 +74,7 @@ def test_calibration_times_past_the_warm_up(monkeypatch):
     monkeypatch.setattr(estimate, "make_model", spy)
     hyperparams = {"policy": "MlpVariBADPolicy", "n_envs": 2, "n_steps": 50, "batch_size": 100, "vae_batch_trials": 2}
     hyperparams |= {"vae_updates": 1, "vae_precollect_frames": 300, "env_kwargs": {"episodes_per_trial": 2}}
-    speed = calibrate("varibad", hyperparams, NAV, "left", 2)
+    speed = calibrate("varibad", hyperparams, NAV, "left", 2, min_seconds=0)
     model, setup_model = made  # the second one times a job's set-up, and trains nothing
     assert setup_model.num_timesteps == 0
     # Untimed: the 300 precollect frames and one update of 100 frames; timed: two updates more.

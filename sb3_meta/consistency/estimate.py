@@ -51,6 +51,10 @@ class KindEstimate:
     estimated_measured_hours: float = 0.0
 
 
+#: The least CPU time of the timed updates of a calibration.
+CALIBRATION_SECONDS = 10.0
+
+
 def update_frames(algorithm: str, hyperparams: dict[str, Any], env_id: str) -> int:
     """:return: the frames of one update of an algorithm with these hyper-parameters (one rollout or meta-batch)"""
     if algorithm == "maml":
@@ -75,11 +79,13 @@ def calibrate(
     split: str,
     n_eval_trials: int,
     pad_to: str | None = None,
+    min_seconds: float = CALIBRATION_SECONDS,
 ) -> Speed:
     """
-    Time two updates of an algorithm on an env, past its warm-up, one evaluation, and the making of a job's envs and
-    model (one torch thread). The warm-up (``warmup_frames`` and one update, which pays the first call's costs) runs
-    untimed: timed, VariBAD's precollect rollouts, which skip every update, would price it at about twice its speed.
+    Time updates of an algorithm on an env (``min_seconds`` of them, two at least) past its warm-up, one evaluation,
+    and the making of a job's envs and model (one torch thread). The warm-up (``warmup_frames`` and one update, which
+    pays the first call's costs) runs untimed: timed, VariBAD's precollect rollouts, which skip every update, would
+    price it at about twice its speed.
     The envs and model are timed on a second making: the first pays the imports.
 
     :param algorithm: the algorithm's name
@@ -88,6 +94,8 @@ def calibrate(
     :param split: a split of the env to train and evaluate on
     :param n_eval_trials: trials (tasks for MAML's meta-test) of an evaluation
     :param pad_to: the study's padding
+    :param min_seconds: time updates until they have taken at least this much CPU time (two at least): a shared
+        machine's load changes from second to second, and two short updates see only its load of the moment
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -106,8 +114,10 @@ def calibrate(
         warm = model.num_timesteps
         # CPU time of this process (one torch thread): core-seconds, which another load on the machine inflates far
         # less than wall-clock time (1.6x against 3.3x, measured with four other processes on two cores).
-        start = time.process_time()
-        model.learn(2 * update, reset_num_timesteps=False)
+        start, n_updates = time.process_time(), 0
+        while n_updates < 2 or time.process_time() - start < min_seconds:
+            model.learn(update, reset_num_timesteps=False)
+            n_updates += 1
         train_seconds = time.process_time() - start
         start = time.process_time()
         model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=0)
