@@ -11,6 +11,7 @@ import yaml
 
 from sb3_meta.cli import SCRIPT_HELP, main
 from sb3_meta.common.presets import ZOO_CONFIG_DIR
+from sb3_meta.consistency import estimate
 from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.study import StudySpec
 from sb3_meta.zoo import SCRIPTS, with_default_config
@@ -102,7 +103,8 @@ def test_adapt_a_checkpoint_outside_any_logs_folder(tmp_path, capsys):
     assert "Test task drawn from split 'right'" in capsys.readouterr().out
 
 
-def test_study_dry_run_prints_the_cost_and_runs_nothing(tmp_path, capsys):
+def test_study_dry_run_prints_the_cost_and_runs_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(estimate, "CALIBRATION_SECONDS", 0.0)  # two updates: the table, not its precision, is tested
     spec = small_spec(seeds=[0], algorithms={"maml": {"modes": ["gradient"]}})
     spec["hyperparams"] = {"maml": {NAV: {"n_envs": 4, "meta_batch_size": 2, "fast_batch_size": 2}}}
     path = tmp_path / "spec.yml"

@@ -79,7 +79,7 @@ def calibrate(
     split: str,
     n_eval_trials: int,
     pad_to: str | None = None,
-    min_seconds: float = CALIBRATION_SECONDS,
+    min_seconds: float | None = None,
 ) -> Speed:
     """
     Time updates of an algorithm on an env (``min_seconds`` of them, two at least) past its warm-up, one evaluation,
@@ -94,8 +94,9 @@ def calibrate(
     :param split: a split of the env to train and evaluate on
     :param n_eval_trials: trials (tasks for MAML's meta-test) of an evaluation
     :param pad_to: the study's padding
-    :param min_seconds: time updates until they have taken at least this much CPU time (two at least): a shared
-        machine's load changes from second to second, and two short updates see only its load of the moment
+    :param min_seconds: time updates until they have taken at least this much CPU time (two at least; ``None``:
+        ``CALIBRATION_SECONDS``): a shared machine's load changes from second to second, and two short updates see
+        only its load of the moment
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -114,8 +115,9 @@ def calibrate(
         warm = model.num_timesteps
         # CPU time of this process (one torch thread): core-seconds, which another load on the machine inflates far
         # less than wall-clock time (1.6x against 3.3x, measured with four other processes on two cores).
+        least = CALIBRATION_SECONDS if min_seconds is None else min_seconds
         start, n_updates = time.process_time(), 0
-        while n_updates < 2 or time.process_time() - start < min_seconds:
+        while n_updates < 2 or time.process_time() - start < least:
             model.learn(update, reset_num_timesteps=False)
             n_updates += 1
         train_seconds = time.process_time() - start
