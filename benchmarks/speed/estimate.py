@@ -13,6 +13,7 @@ far less. The ratio is measured / estimated; the estimate aims at a ratio within
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -88,7 +89,7 @@ def main() -> None:
         for job in sample_jobs(spec):
             print(f"Running {job.name}...", flush=True)
             execute_job(job, root)
-            measured = dict((done.name, run) for done, run in store.runs())[job.name]["cpu_seconds"]
+            measured = json.loads(store.path(job).read_text())["run"]["cpu_seconds"]  # this job's record alone
             condition = job.train if job.kind == "meta_train" else job.test
             estimated = job_seconds(job, speeds[job.algorithm, condition.env_id])
             frames = "-" if job.mode == "in_context" else f"{job.budget:.0e}"
