@@ -40,6 +40,9 @@ def test_estimate_from_given_speeds():
     rows_with_setup = {(row.algorithm, row.kind): row for row in estimate_study(spec, with_setup)}
     assert rows_with_setup["rl2", "adapt"].core_hours == pytest.approx((expected + 12 * 0.5) / 3600)
     assert "on 2 cores" in table
+    # Without a study folder every job is left to run, and the table has no column for it.
+    assert all(row.n_left == row.n_jobs and row.left_hours == row.core_hours for row in rows.values())
+    assert "left" not in table.splitlines()[0].split()
 
 
 def test_update_frames():
@@ -98,13 +101,20 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 90.0, "cpu_seconds": 36.0, "cores": 1})
     store.save(meta_trainings[1], store.load(meta_trainings[1]), {"seconds": 18.0, "cpu_seconds": 36.0, "cores": 2})
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
+    # The jobs with a result are done: what is left is the rest, and the wall-clock line prices what is left.
+    assert rows["rl2", "meta_train"].n_left == 0 and rows["rl2", "meta_train"].left_hours == 0
+    assert rows["rl2", "adapt"].n_left == rows["rl2", "adapt"].n_jobs
+    assert rows["rl2", "adapt"].left_hours == pytest.approx(rows["rl2", "adapt"].core_hours)
+    left = sum(row.left_hours for row in rows.values())
+    assert left < sum(row.core_hours for row in rows.values())
     measured = rows["rl2", "meta_train"]
     assert measured.n_measured == 2 and measured.measured_hours == pytest.approx(72.0 / 3600)
     expected = sum(job_seconds(job, speeds["rl2", NAV]) for job in meta_trainings)
     assert measured.estimated_measured_hours == pytest.approx(expected / 3600)
     assert rows["rl2", "adapt"].n_measured == 0
     table = estimate_table(list(rows.values()), n_workers=2)
-    assert table.splitlines()[0].split()[-4:] == ["ran", "measured", "estimated", "ratio"]
+    assert table.splitlines()[0].split()[-6:] == ["left", "left-hours", "ran", "measured", "estimated", "ratio"]
+    assert f"About {left / 2:.1f} h on 2 cores for what is left" in table
     assert f"{72.0 / expected:6.2f}" in table
     # A resumed job recorded its last attempt only: it is no measure of the job.
     store.save(

@@ -36,9 +36,9 @@ class Speed:
 @dataclass(frozen=True)
 class KindEstimate:
     """
-    The jobs of one algorithm and kind: how many, their frames, and the core-hours they need; and, for those of them
-    that already ran (their results say how long they took), the measured core-hours beside the estimate of the same
-    jobs.
+    The jobs of one algorithm and kind: how many, their frames, and the core-hours they need; how many of them have no
+    result yet and the core-hours those need; and, for those of them that already ran (their results say how long they
+    took), the measured core-hours beside the estimate of the same jobs.
     """
 
     algorithm: str
@@ -46,6 +46,8 @@ class KindEstimate:
     n_jobs: int
     frames: int
     core_hours: float
+    n_left: int
+    left_hours: float
     n_measured: int = 0
     measured_hours: float = 0.0
     estimated_measured_hours: float = 0.0
@@ -178,16 +180,19 @@ def estimate_study(
     :param spec: the study
     :param speeds: speeds per (algorithm, env id) (``None``: ``calibrate`` each, on the first split of the env)
     :param progress: print each calibration as it runs
-    :param root: the study's output folder: the jobs that ran there give their measured times beside the estimate
-        (``None``: none)
+    :param root: the study's output folder: its jobs with a result are done (what is left is the rest), and those that
+        recorded how long they ran give their measured times beside the estimate (``None``: none, every job is left)
     """
     jobs = spec.jobs()
     if speeds is None:
         speeds = calibrate_study(spec, progress)
     ran: dict[str, float] = {}
+    done: set[str] = set()
     if root is not None:
+        store = ResultStore(root)
         names = {job.name for job in jobs}
-        runs = ResultStore(root).runs()
+        done = {job.name for job in jobs if store.has(job)}
+        runs = store.runs()
         # A job's core-time is its CPU time, which a shared machine's load inflates far less than its wall-clock time:
         # results that recorded their wall-clock time alone (of earlier versions) are no measure, nor is a resumed job
         # without the CPU time of its earlier attempts.
@@ -196,22 +201,20 @@ def estimate_study(
             for job, run in runs
             if job.name in names and "cpu_seconds" in run and (not run.get("resumed") or "earlier_cpu_seconds" in run)
         }
-    totals: dict[tuple[str, str], list[float]] = defaultdict(lambda: [0, 0, 0.0, 0, 0.0, 0.0])
+    # Per (algorithm, kind), KindEstimate's fields after the kind, with seconds where it has hours.
+    totals: dict[tuple[str, str], list[float]] = defaultdict(lambda: [0, 0, 0.0, 0, 0.0, 0, 0.0, 0.0])
     for job in jobs:
         seconds = job_seconds(job, speeds[job.algorithm, _env_of(job)[0]])
-        total = totals[job.algorithm, job.kind]
-        total[0] += 1
-        total[1] += 0 if job.kind == "adapt" and job.mode == "in_context" else job.budget
-        total[2] += seconds
-        if job.name in ran:
-            total[3] += 1
-            total[4] += ran[job.name]
-            total[5] += seconds
+        frames = 0 if job.kind == "adapt" and job.mode == "in_context" else job.budget
+        left = job.name not in done
+        measured = job.name in ran
+        row = (1, frames, seconds, int(left), seconds * left, int(measured), ran.get(job.name, 0.0), seconds * measured)
+        totals[job.algorithm, job.kind] = [a + b for a, b in zip(totals[job.algorithm, job.kind], row, strict=True)]
     order = {kind: index for index, kind in enumerate(JOB_KINDS)}
     keys = sorted(totals, key=lambda key: (key[0], order[key[1]]))
     return [
-        KindEstimate(a, k, int(t[0]), int(t[1]), t[2] / 3600, int(t[3]), t[4] / 3600, t[5] / 3600)
-        for (a, k), t in ((key, totals[key]) for key in keys)
+        KindEstimate(a, k, int(n), int(f), h / 3600, int(nl), hl / 3600, int(nm), hm / 3600, he / 3600)
+        for (a, k), (n, f, h, nl, hl, nm, hm, he) in ((key, totals[key]) for key in keys)
     ]
 
 
@@ -219,24 +222,37 @@ def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
     """
     :param estimates: ``estimate_study``'s rows
     :param n_workers: the cores that run jobs at once, for the wall-clock line
-    :return: the estimates as a text table, with totals and the wall-clock time on ``n_workers`` cores; where jobs
-        already ran, how many and their measured core-hours against the estimate of the same jobs
+    :return: the estimates as a text table, with totals and the wall-clock time on ``n_workers`` cores of what is
+        left to run; where jobs are done, how many are left and their core-hours; where jobs already ran, how many
+        and their measured core-hours against the estimate of the same jobs
     """
+    started = any(row.n_left != row.n_jobs for row in estimates)
     measured = any(row.n_measured for row in estimates)
     header = f"{'algorithm':10} {'kind':10} {'jobs':>5} {'frames':>10} {'core-hours':>10}"
+    header += f" {'left':>5} {'left-hours':>10}" if started else ""
     lines = [header + (f" {'ran':>5} {'measured':>9} {'estimated':>9} {'ratio':>6}" if measured else "")]
     for row in estimates:
         line = f"{row.algorithm:10} {row.kind:10} {row.n_jobs:5d} {row.frames:10.2e} {row.core_hours:10.2f}"
+        if started:
+            line += f" {row.n_left:5d} {row.left_hours:10.2f}"
         if measured and row.n_measured:
             ratio = row.measured_hours / row.estimated_measured_hours if row.estimated_measured_hours else math.nan
             line += f" {row.n_measured:5d} {row.measured_hours:9.3g} {row.estimated_measured_hours:9.3g} {ratio:6.2f}"
         lines.append(line)
     total = sum(row.core_hours for row in estimates)
-    lines.append(f"{'total':10} {'':10} {sum(r.n_jobs for r in estimates):5d} {'':10} {total:10.2f}")
+    left = sum(row.left_hours for row in estimates)
+    line = f"{'total':10} {'':10} {sum(r.n_jobs for r in estimates):5d} {'':10} {total:10.2f}"
+    lines.append(line + (f" {sum(r.n_left for r in estimates):5d} {left:10.2f}" if started else ""))
     lines.append(
-        f"About {total / n_workers:.1f} h on {n_workers} cores if the jobs spread evenly (adaptations wait for their "
-        "meta-training: the critical path is the longest meta-training plus its longest adaptation)."
+        f"About {left / n_workers:.1f} h on {n_workers} cores{' for what is left' if started else ''} if the jobs "
+        "spread evenly (adaptations wait for their meta-training: the critical path is the longest meta-training plus "
+        "its longest adaptation)."
     )
+    if started:
+        lines.append(
+            "left: jobs of the study folder with no result yet, and their estimated core-hours (a job resuming from "
+            "its snapshot counted whole)."
+        )
     if measured:
         lines.append(
             "ran: jobs of the study folder that recorded their CPU time (over every attempt of a resumed one); "
