@@ -133,3 +133,23 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 90.0, "cores": 1})
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
     assert rows["rl2", "meta_train"].n_measured == 1
+
+
+def test_gradient_adaptation_curves_are_priced_without_the_meta_test():
+    # Gradient adaptation and the expert evaluate the policy as it is; meta-training and CMT evaluate with the
+    # algorithm's meta-test procedure (MAML: an inner step on every task first), which the calibration times apart.
+    hyperparams = {"policy": "MlpPolicy", "n_envs": 4, "meta_batch_size": 2, "fast_batch_size": 2}
+    speed = calibrate("maml", {**hyperparams, "policy_kwargs": "dict(net_arch=[8])"}, NAV, "left", 4, min_seconds=0)
+    assert 0 < speed.seconds_per_gradient_evaluation < speed.seconds_per_evaluation
+    spec = StudySpec.from_dict(small_spec(seeds=[0], algorithms={"maml": {"modes": ["gradient", "cmt"]}}))
+    jobs = {(job.algorithm, job.kind, job.mode): job for job in spec.jobs()}
+    given = Speed(1000.0, 2.0, 0.0, seconds_per_gradient_evaluation=0.5)
+    for key, evaluation in [
+        (("maml", "expert", None), 0.5),
+        (("maml", "adapt", "gradient"), 0.5),
+        (("maml", "meta_train", None), 2.0),
+        (("maml", "adapt", "cmt"), 2.0),
+    ]:
+        job = jobs[key]
+        evaluations = job.settings["n_evaluations"] + 1  # the one at frame 0 too
+        assert job_seconds(job, given) == pytest.approx(job.budget / 1000 + evaluations * evaluation), key

@@ -19,18 +19,32 @@ from sb3_meta.consistency.jobs import JOB_KINDS, Job, ResultStore
 from sb3_meta.consistency.spec import StudySpec
 from sb3_meta.consistency.zoo import make_env, make_model
 from sb3_meta.envs import META_ENVS
+from sb3_meta.registry import GRADIENT_MODES
 
 
 @dataclass(frozen=True)
 class Speed:
     """
-    Measured speeds of one algorithm on one env id: training frames per CPU second, CPU seconds per evaluation, and
-    the CPU seconds every job spends before it trains or evaluates (making its envs and model).
+    Measured speeds of one algorithm on one env id: training frames per CPU second, CPU seconds per evaluation with
+    the algorithm's meta-test procedure (meta-training's and CMT's curves, in-context adaptation), the CPU seconds
+    every job spends before it trains or evaluates (making its envs and model), and the CPU seconds per evaluation of
+    the policy as it is, without that procedure (gradient adaptation's and the expert's curves; ``None``: as with
+    it). MAML's meta-test runs an inner step on every task first, so that an evaluation of its meta-training costs
+    many of its gradient adaptation's.
     """
 
     frames_per_second: float
     seconds_per_evaluation: float
     seconds_per_setup: float = 0.0
+    seconds_per_gradient_evaluation: float | None = None
+
+    def evaluation_seconds(self, job: Job) -> float:
+        """:return: the CPU seconds of one evaluation along the job's curve"""
+        # The expert is a fresh model's gradient adaptation (``BASELINE_MODES``).
+        gradient = job.kind == "expert" or (job.kind == "adapt" and job.mode in GRADIENT_MODES)
+        if gradient and self.seconds_per_gradient_evaluation is not None:
+            return self.seconds_per_gradient_evaluation
+        return self.seconds_per_evaluation
 
 
 @dataclass(frozen=True)
@@ -84,10 +98,10 @@ def calibrate(
     min_seconds: float | None = None,
 ) -> Speed:
     """
-    Time updates of an algorithm on an env (``min_seconds`` of them, two at least) past its warm-up, one evaluation,
-    and the making of a job's envs and model (one torch thread). The warm-up (``warmup_frames`` and one update, which
-    pays the first call's costs) runs untimed: timed, VariBAD's precollect rollouts, which skip every update, would
-    price it at about twice its speed.
+    Time updates of an algorithm on an env (``min_seconds`` of them, two at least) past its warm-up, one evaluation
+    with its meta-test procedure and one without, and the making of a job's envs and model (one torch thread). The
+    warm-up (``warmup_frames`` and one update, which pays the first call's costs) runs untimed: timed, VariBAD's
+    precollect rollouts, which skip every update, would price it at about twice its speed.
     The envs and model are timed on a second making: the first pays the imports.
 
     :param algorithm: the algorithm's name
@@ -123,14 +137,16 @@ def calibrate(
             model.learn(update, reset_num_timesteps=False)
             n_updates += 1
         train_seconds = time.process_time() - start
-        start = time.process_time()
-        model.evaluate_return(eval_env, n_eval_trials, meta_test=True, seed=0)
-        eval_seconds = time.process_time() - start
+        eval_seconds = []
+        for meta_test in (True, False):
+            start = time.process_time()
+            model.evaluate_return(eval_env, n_eval_trials, meta_test=meta_test, seed=0)
+            eval_seconds.append(time.process_time() - start)
         env.close()
         eval_env.close()
     finally:
         torch.set_num_threads(threads)
-    return Speed((model.num_timesteps - warm) / train_seconds, eval_seconds, setup_seconds)
+    return Speed((model.num_timesteps - warm) / train_seconds, eval_seconds[0], setup_seconds, eval_seconds[1])
 
 
 def _env_of(job: Job) -> tuple[str, str]:
@@ -144,7 +160,7 @@ def job_seconds(job: Job, speed: Speed) -> float:
     if job.kind == "adapt" and job.mode == "in_context":
         return speed.seconds_per_setup + speed.seconds_per_evaluation  # one evaluation, no training
     evaluations = job.settings["n_evaluations"] + 1
-    training = job.budget / speed.frames_per_second + evaluations * speed.seconds_per_evaluation
+    training = job.budget / speed.frames_per_second + evaluations * speed.evaluation_seconds(job)
     return speed.seconds_per_setup + training
 
 
