@@ -317,6 +317,8 @@ def run_one(
         entry = hyperparams if n_envs is None else {**hyperparams, "n_envs": n_envs}
         return make_env(entry, run.env_id, run.split, seed)
 
+    # The sources as this run imports them: they may change on disk while it trains.
+    commit = source_commit()
     model = make_model(run.algorithm, hyperparams, env(run.seed), run.seed)
     # Evaluation envs of their own seeds: the curve's and the final evaluation's tasks are not training's, and each
     # evaluation of one env runs on the same tasks (common random numbers).
@@ -340,7 +342,7 @@ def run_one(
         "seconds": seconds,
         "eval_trials": n_eval_trials,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch 1 thread",
-        "commit": source_commit(),
+        "commit": commit,
     }
 
 
