@@ -1,6 +1,7 @@
 """Test-wide settings and fixtures: one torch thread per process (more made reference implementations several times
 slower here)."""
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -26,3 +27,21 @@ def undrawn_figures(monkeypatch):
         return paths
 
     monkeypatch.setattr(figures, "save", save)
+
+
+@pytest.fixture
+def local_ray(monkeypatch):
+    """
+    A local Ray cluster of 2 CPUs for the test. Its workers import this repository (the job functions of
+    ``tests.helpers`` and the test modules): they inherit ``PYTHONPATH`` from this process, which starts them about
+    4 s sooner than a ``runtime_env`` that sets it.
+    """
+    import ray
+
+    repo = str(Path(__file__).resolve().parents[1])
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [repo, os.environ.get("PYTHONPATH")])))
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()

@@ -355,9 +355,7 @@ def kills_its_worker_once(job, store: ResultStore, progress_bar: bool) -> dict:
 
 
 @pytest.mark.slow
-def test_a_job_whose_ray_worker_dies_resumes_on_another(tmp_path):
-    import ray
-
+def test_a_job_whose_ray_worker_dies_resumes_on_another(tmp_path, local_ray):
     spec = StudySpec.from_dict(
         small_spec(
             train={"env": NAV, "splits": ["right"]},
@@ -370,11 +368,7 @@ def test_a_job_whose_ray_worker_dies_resumes_on_another(tmp_path):
         )
     )
     run_study(spec, tmp_path / "plain", n_workers=1, progress_bar=False, snapshot_every=None)
-    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
-    try:
-        store = run_study(spec, tmp_path / "ray", backend="ray", job_fn=kills_its_worker_once, progress_bar=False)
-    finally:
-        ray.shutdown()
+    store = run_study(spec, tmp_path / "ray", backend="ray", job_fn=kills_its_worker_once, progress_bar=False)
     (meta_train,) = [job for job in spec.jobs() if job.kind == "meta_train"]
     assert (tmp_path / "ray" / f"{meta_train.name}.killed").exists(), "the worker was not killed"
     assert next(run for job, run in store.runs() if job == meta_train).get("resumed"), "the retry did not resume"

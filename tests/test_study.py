@@ -328,17 +328,11 @@ def dies_once(job: Job, store: ResultStore, progress_bar: bool) -> dict:
     return fake_job(job, store, progress_bar)
 
 
-def test_ray_backend_same_results(tmp_path):
-    import ray
-
+def test_ray_backend_same_results(tmp_path, local_ray):
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
     # The reference results in this process: a fake job's result does not depend on where it runs.
     run_study(spec, tmp_path / "local", backend="serial", job_fn=fake_job, progress_bar=False)
-    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
-    try:
-        run_study(spec, tmp_path / "ray", backend="ray", job_fn=dies_once, progress_bar=False)
-    finally:
-        ray.shutdown()
+    run_study(spec, tmp_path / "ray", backend="ray", job_fn=dies_once, progress_bar=False)
     local, on_ray = _results(tmp_path / "local"), _results(tmp_path / "ray")
     assert (tmp_path / "ray" / "died").exists(), "no worker died"
     # The job whose worker died was retried: the same result files as the local run.
