@@ -153,3 +153,16 @@ def test_gradient_adaptation_curves_are_priced_without_the_meta_test():
         job = jobs[key]
         evaluations = job.settings["n_evaluations"] + 1  # the one at frame 0 too
         assert job_seconds(job, given) == pytest.approx(job.budget / 1000 + evaluations * evaluation), key
+
+
+def test_an_in_context_job_is_timed_whole():
+    # Its estimate is the study's job function run on one of the study's in-context jobs, with the calibrated model as
+    # its checkpoint: loading it, the evaluation on the job's task and the navigation paths, not one evaluation alone.
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    job = next(job for job in spec.jobs() if job.algorithm == "rl2" and job.mode == "in_context")
+    hyperparams = {"policy": "MlpRL2Policy", "n_envs": 2, "n_steps": 100, "batch_size": 100}
+    hyperparams |= {"env_kwargs": {"episodes_per_trial": 2}, "policy_kwargs": "dict(hidden_size=16)"}
+    speed = calibrate("rl2", hyperparams, NAV, "left", 2, min_seconds=0, in_context_job=job)
+    assert speed.seconds_per_in_context_job is not None and speed.seconds_per_in_context_job > 0
+    assert job_seconds(job, speed) == speed.seconds_per_in_context_job
+    assert job_seconds(job, Speed(1000.0, 2.0, 0.5)) == 2.5  # without it: the set-up and one evaluation

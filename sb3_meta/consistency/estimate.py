@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Sequence
@@ -15,7 +16,7 @@ from typing import Any
 
 import torch
 
-from sb3_meta.consistency.jobs import JOB_KINDS, Job, ResultStore
+from sb3_meta.consistency.jobs import JOB_KINDS, Job, ResultStore, run_job
 from sb3_meta.consistency.spec import StudySpec
 from sb3_meta.consistency.zoo import make_env, make_model
 from sb3_meta.envs import META_ENVS
@@ -30,13 +31,15 @@ class Speed:
     every job spends before it trains or evaluates (making its envs and model), and the CPU seconds per evaluation of
     the policy as it is, without that procedure (gradient adaptation's and the expert's curves; ``None``: as with
     it). MAML's meta-test runs an inner step on every task first, so that an evaluation of its meta-training costs
-    many of its gradient adaptation's.
+    many of its gradient adaptation's. And the CPU seconds of an in-context job, timed whole (``None``: its set-up and
+    one evaluation).
     """
 
     frames_per_second: float
     seconds_per_evaluation: float
     seconds_per_setup: float = 0.0
     seconds_per_gradient_evaluation: float | None = None
+    seconds_per_in_context_job: float | None = None
 
     def evaluation_seconds(self, job: Job) -> float:
         """:return: the CPU seconds of one evaluation along the job's curve"""
@@ -88,6 +91,24 @@ def warmup_frames(model: Any) -> int:
     return int(getattr(model, "vae_precollect_frames", 0))
 
 
+def _in_context_seconds(model: Any, job: Job) -> float:
+    """
+    :return: the CPU seconds of an in-context job run by the study's job function with ``model`` as its checkpoint
+        (its second run): making its env, loading the checkpoint, evaluating it on the job's task (MAML: its inner step
+        on that one task) and what the job keeps besides (the agent's paths on navigation)
+    """
+    with tempfile.TemporaryDirectory() as root:
+        store = ResultStore(root)
+        assert job.parent is not None, f"in-context job {job.name} has no checkpoint"
+        checkpoint = store.checkpoint(job.parent)
+        checkpoint.parent.mkdir(parents=True)
+        model.save(checkpoint)
+        run_job(job, store, snapshot_every=None)  # untimed: the first run pays the first calls' costs
+        start = time.process_time()
+        run_job(job, store, snapshot_every=None)
+        return time.process_time() - start
+
+
 def calibrate(
     algorithm: str,
     hyperparams: dict[str, Any],
@@ -96,6 +117,7 @@ def calibrate(
     n_eval_trials: int,
     pad_to: str | None = None,
     min_seconds: float | None = None,
+    in_context_job: Job | None = None,
 ) -> Speed:
     """
     Time updates of an algorithm on an env (``min_seconds`` of them, two at least) past its warm-up, one evaluation
@@ -113,6 +135,8 @@ def calibrate(
     :param min_seconds: time updates until they have taken at least this much CPU time (two at least; ``None``:
         ``CALIBRATION_SECONDS``): a shared machine's load changes from second to second, and two short updates see
         only its load of the moment
+    :param in_context_job: an in-context job of the study on this env, timed whole with the calibrated model as its
+        checkpoint (``None``: none)
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -142,11 +166,13 @@ def calibrate(
             start = time.process_time()
             model.evaluate_return(eval_env, n_eval_trials, meta_test=meta_test, seed=0)
             eval_seconds.append(time.process_time() - start)
+        in_context = None if in_context_job is None else _in_context_seconds(model, in_context_job)
         env.close()
         eval_env.close()
     finally:
         torch.set_num_threads(threads)
-    return Speed((model.num_timesteps - warm) / train_seconds, eval_seconds[0], setup_seconds, eval_seconds[1])
+    speed = (model.num_timesteps - warm) / train_seconds
+    return Speed(speed, eval_seconds[0], setup_seconds, eval_seconds[1], in_context)
 
 
 def _env_of(job: Job) -> tuple[str, str]:
@@ -158,6 +184,8 @@ def _env_of(job: Job) -> tuple[str, str]:
 def job_seconds(job: Job, speed: Speed) -> float:
     """:return: the estimated seconds of one job at ``speed``: its set-up, its frames and its evaluations"""
     if job.kind == "adapt" and job.mode == "in_context":
+        if speed.seconds_per_in_context_job is not None:
+            return speed.seconds_per_in_context_job
         return speed.seconds_per_setup + speed.seconds_per_evaluation  # one evaluation, no training
     evaluations = job.settings["n_evaluations"] + 1
     training = job.budget / speed.frames_per_second + evaluations * speed.evaluation_seconds(job)
@@ -169,17 +197,32 @@ def calibrate_study(spec: StudySpec, progress: bool = False) -> dict[tuple[str, 
     :param spec: the study
     :param progress: print each calibration as it runs
     :return: the speeds of each algorithm on each env id of the study (``calibrate``, on the first split of the env
-        that the study trains or tests the algorithm on)
+        that the study trains or tests the algorithm on, with its first in-context job on that env timed whole)
     """
+    jobs = spec.jobs()
     speeds: dict[tuple[str, str], Speed] = {}
-    for job in spec.jobs():
+    for job in jobs:
         env_id, split = _env_of(job)
         if (job.algorithm, env_id) not in speeds:
             if progress:
                 print(f"Calibrating {job.algorithm} on {env_id}...", flush=True)
             hyperparams = dict(job.settings["hyperparams"])
+            in_context = next(
+                (
+                    other
+                    for other in jobs
+                    if other.algorithm == job.algorithm and other.mode == "in_context" and _env_of(other)[0] == env_id
+                ),
+                None,
+            )
             speeds[job.algorithm, env_id] = calibrate(
-                job.algorithm, hyperparams, env_id, split, job.settings["n_eval_trials"], job.settings["pad_to"]
+                job.algorithm,
+                hyperparams,
+                env_id,
+                split,
+                job.settings["n_eval_trials"],
+                job.settings["pad_to"],
+                in_context_job=in_context,
             )
     return speeds
 
