@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from sb3_meta.adaptation.baselines import BASELINE_MODES
 from sb3_meta.consistency.jobs import JOB_KINDS, Job, ResultStore, run_job
 from sb3_meta.consistency.spec import StudySpec
 from sb3_meta.consistency.zoo import make_env, make_model
@@ -43,9 +44,9 @@ class Speed:
 
     def evaluation_seconds(self, job: Job) -> float:
         """:return: the CPU seconds of one evaluation along the job's curve"""
-        # The expert is a fresh model's gradient adaptation (``BASELINE_MODES``).
-        gradient = job.kind == "expert" or (job.kind == "adapt" and job.mode in GRADIENT_MODES)
-        if gradient and self.seconds_per_gradient_evaluation is not None:
+        # A baseline trains in its adaptation mode (the expert: gradient adaptation of a fresh model).
+        mode = BASELINE_MODES.get(job.kind, job.mode)
+        if mode in GRADIENT_MODES and self.seconds_per_gradient_evaluation is not None:
             return self.seconds_per_gradient_evaluation
         return self.seconds_per_evaluation
 
