@@ -346,17 +346,29 @@ def run_one(
     }
 
 
+#: What a run's numbers depend on: a change elsewhere (results, docs) does not make its sources "dirty".
+SOURCE_PATHS = ("sb3_meta", "benchmarks", "pyproject.toml")
+
+
 def source_commit() -> str:
-    """:return: the commit of the sources this benchmark runs from (``git describe``), or ``"unknown"``"""
+    """
+    :return: the commit of the sources this benchmark runs from (``git describe``), with ``-dirty`` when the package,
+        the benchmarks or the project file differ from it; ``"unknown"`` outside a git checkout
+    """
     import subprocess
 
+    root = Path(__file__).resolve().parents[2]
     try:
-        described = subprocess.run(
-            ["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent, capture_output=True, text=True
+        described = subprocess.run(["git", "describe", "--always"], cwd=root, capture_output=True, text=True)
+        changed = subprocess.run(
+            ["git", "status", "--porcelain", "--", *SOURCE_PATHS], cwd=root, capture_output=True, text=True
         )
     except OSError:
         return "unknown"
-    return described.stdout.strip() or "unknown"
+    commit = described.stdout.strip()
+    if not commit:
+        return "unknown"
+    return commit + ("-dirty" if changed.stdout.strip() else "")
 
 
 def _run_and_save(args: tuple[Run, Path, int, int, bool, tuple[int, int, str]]) -> dict[str, Any]:
