@@ -15,7 +15,7 @@ from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad.buffers import EncoderStateRolloutBuffer
 from sb3_meta.varibad.fused_step import FusedStep
 from sb3_meta.varibad.vae import VariBADVAE
-from sb3_meta.varibad.varibad import VariBAD
+from sb3_meta.varibad.varibad import VariBAD, _OpenTrial
 from tests.helpers import VARIBAD_SMALL as SMALL
 
 
@@ -207,6 +207,21 @@ def test_running_trials_are_encoded_again_after_a_vae_update():
             hidden = updated(actions, obs, rewards, updated.initial_hidden(1))[2]
         np.testing.assert_allclose(first_states[index], hidden[0, 0].numpy(), atol=1e-5)
         assert not np.allclose(first_states[index], stale[index].numpy(), atol=1e-3)
+
+
+def test_a_trial_at_its_first_observation_is_encoded_again_from_nothing():
+    # Envs whose trials end at different times (an ant that falls) can leave one env at the first observation of a
+    # new trial when the encoder is updated, while another env is mid-trial: the first reads no step yet (its state is
+    # masked at the step), and the other's state does not depend on it.
+    model = VariBAD("MlpVariBADPolicy", short_trials(n_envs=2), seed=0, **{**SMALL, "n_steps": 230})
+    model.learn(460)
+    model._reencode_open_trials()
+    both_running = model._last_states[0][0].clone()
+    model._open_trials[0] = _OpenTrial(model._open_trials[0].observations[:1], [])
+    model._reencode_open_trials()
+    states = model._last_states[0][0]
+    assert th.count_nonzero(states[0]) == 0
+    th.testing.assert_close(states[1], both_running[1])
 
 
 def test_precollection_runs_before_the_first_update_only():

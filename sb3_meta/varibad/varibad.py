@@ -225,7 +225,8 @@ class VariBAD(MetaAlgorithmMixin, TrialRecurrentPPO):
         lengths = np.array([len(trial) for trial in trials])
         obs = np.zeros((self.n_envs, lengths.max(), self.policy.layout.size), dtype=np.float32)
         for index, trial in enumerate(trials):
-            obs[index, : len(trial)] = trial
+            if trial:  # a trial at its first observation (envs whose trials end at different times) reads nothing yet
+                obs[index, : len(trial)] = trial
         episode_starts = th.zeros(obs.shape[:2], device=self.device)
         episode_starts[:, 0] = 1.0
         with th.no_grad():
