@@ -5,7 +5,8 @@
 # from that study's folder (results/meta_train, results/expert, checkpoints) into this one's to reuse them.
 name: navigation-table1-reset
 description: >-
-  RL²-GA+reset and MAML-GA+reset on the navigation study's checkpoints meta-trained on bottom, adapted to every quarter, paper budgets.
+  RL²-GA+reset and MAML-GA+reset on the navigation study's checkpoints meta-trained on bottom, adapted to every
+  quarter, paper budgets.
 train: {env: sb3_meta/PointNav-v0, splits: [bottom]}
 test: {env: sb3_meta/PointNav-v0, splits: [right, up, left, bottom]}
 algorithms:
