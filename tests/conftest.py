@@ -1,6 +1,7 @@
 """Test-wide settings and fixtures: one torch thread per process (more made reference implementations several times
 slower here)."""
 
+import multiprocessing
 import os
 from pathlib import Path
 from typing import Any
@@ -9,6 +10,9 @@ import pytest
 import torch
 
 torch.set_num_threads(1)
+# SB3's SubprocVecEnv forks its workers from a forkserver: with SB3 and the envs imported there once, a worker starts
+# in a fraction of a second rather than importing torch anew (about 1.5 s each).
+multiprocessing.set_forkserver_preload(["stable_baselines3.common.vec_env.subproc_vec_env", "sb3_meta.envs"])
 
 
 @pytest.fixture

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import os
+import time
 from typing import Any
 
 import numpy as np
@@ -139,6 +141,49 @@ def fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
     level = int(job.key[:4], 16) / 0xFFFF
     frames = [job.budget * i / 4 for i in range(5)]
     return {"curve": {"frames": frames, "returns": [-10.0 + 8.0 * level * min(1.0, i / 2) for i in range(5)]}}
+
+
+# The variants of ``fake_job`` below run in worker processes, which import this module to unpickle them: here they
+# cost a worker a second less to start than in a test module that imports the report and SciPy.
+
+
+def slow_fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, 0.3 s slower: a study of them runs long enough to be killed mid-run."""
+    time.sleep(0.3)
+    return fake_job(job, store, progress_bar)
+
+
+def failing_meta_train(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, but the meta-training on ``left`` raises."""
+    if job.kind == "meta_train" and job.train.split == "left":
+        raise RuntimeError("diverged")
+    return fake_job(job, store, progress_bar)
+
+
+def curve_meta_train(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, with a learning curve for the meta-trainings too."""
+    result = fake_job(job, store, progress_bar)
+    if job.kind == "meta_train":
+        level = int(job.key[:4], 16) / 0xFFFF
+        frames = [job.budget * i / 4 for i in range(5)]
+        result["curve"] = {"frames": frames, "returns": [-20.0 + 15.0 * level * min(1.0, i / 2) for i in range(5)]}
+    return result
+
+
+def sleeps_on_left(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, but the meta-training on ``left`` hangs."""
+    if job.kind == "meta_train" and job.train.split == "left":
+        time.sleep(600)
+    return fake_job(job, store, progress_bar)
+
+
+def dies_once(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, but the worker process of the first meta-training dies the first time it runs it."""
+    marker = store.root / "died"
+    if job.kind == "meta_train" and not marker.exists():
+        marker.write_text(job.name)
+        os._exit(1)
+    return fake_job(job, store, progress_bar)
 
 
 def read_csv(path: Any) -> list[dict[str, str]]:

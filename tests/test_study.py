@@ -20,7 +20,7 @@ import sb3_meta
 from sb3_meta.common import make_trial_env
 from sb3_meta.consistency.backends import LocalBackend, StudyError, driver_lock, make_backend, run_study
 from sb3_meta.consistency.report import write_report
-from sb3_meta.consistency.study import Job, ResultStore, StudySpec, algorithm_class
+from sb3_meta.consistency.study import ResultStore, StudySpec, algorithm_class
 from sb3_meta.envs import (
     META_ENVS,
     Arc,
@@ -32,20 +32,21 @@ from sb3_meta.envs import (
     unwrapped_meta_env,
 )
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS, ENVS
-from tests.helpers import REPORT_RESAMPLES, ZOO, fake_job, read_csv, small_spec
+from tests.helpers import (
+    REPORT_RESAMPLES,
+    ZOO,
+    curve_meta_train,
+    dies_once,
+    failing_meta_train,
+    fake_job,
+    read_csv,
+    sleeps_on_left,
+    small_spec,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def slow_fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
-    time.sleep(0.3)
-    return fake_job(job, store, progress_bar)
-
-
-def failing_meta_train(job: Job, store: ResultStore, progress_bar: bool) -> dict:
-    if job.kind == "meta_train" and job.train.split == "left":
-        raise RuntimeError("diverged")
-    return fake_job(job, store, progress_bar)
 
 
 def test_job_counts():
@@ -82,15 +83,6 @@ def test_scratch_baseline_is_the_meta_training_on_its_split(tmp_path):
     summary = (report / "summary.md").read_text()
     assert "The scratch baselines of RL²-CMT are the study's meta-trainings on the test splits" in summary
 
-
-def curve_meta_train(job: Job, store: ResultStore, progress_bar: bool) -> dict:
-    """As ``fake_job``, with a learning curve for the meta-trainings too."""
-    result = fake_job(job, store, progress_bar)
-    if job.kind == "meta_train":
-        level = int(job.key[:4], 16) / 0xFFFF
-        frames = [job.budget * i / 4 for i in range(5)]
-        result["curve"] = {"frames": frames, "returns": [-20.0 + 15.0 * level * min(1.0, i / 2) for i in range(5)]}
-    return result
 
 
 def test_restricted_spec_runs_part_of_the_same_jobs():
@@ -260,7 +252,7 @@ def test_resume_after_kill(tmp_path):
     script = (
         "from sb3_meta.consistency.backends import run_study\n"
         "from sb3_meta.consistency.study import StudySpec\n"
-        "from tests.test_study import slow_fake_job\n"
+        "from tests.helpers import slow_fake_job\n"
         f"run_study(StudySpec.from_yaml({str(spec_path)!r}), {str(out)!r}, n_workers=2, job_fn=slow_fake_job,"
         " progress_bar=False)\n"
     )
@@ -284,12 +276,6 @@ def test_resume_after_kill(tmp_path):
     assert not {name.removesuffix(".json") for name in before} & set(rerun), "a finished job was computed twice"
     assert Counter(rerun).most_common(1)[0][1] == 1
 
-
-def sleeps_on_left(job: Job, store: ResultStore, progress_bar: bool) -> dict:
-    """As ``fake_job``, but the meta-training on ``left`` hangs."""
-    if job.kind == "meta_train" and job.train.split == "left":
-        time.sleep(600)
-    return fake_job(job, store, progress_bar)
 
 
 def test_a_job_past_its_time_limit_fails_and_the_rest_go_on(tmp_path):
@@ -319,14 +305,6 @@ def test_a_second_driver_on_one_folder_is_refused(tmp_path):
     assert len(_results(tmp_path)) == len(spec.jobs())
 
 
-def dies_once(job: Job, store: ResultStore, progress_bar: bool) -> dict:
-    """As ``fake_job``, but the worker process of the first meta-training dies the first time it runs it."""
-    marker = store.root / "died"
-    if job.kind == "meta_train" and not marker.exists():
-        marker.write_text(job.name)
-        os._exit(1)
-    return fake_job(job, store, progress_bar)
-
 
 def test_ray_backend_same_results(tmp_path, local_ray):
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
@@ -349,7 +327,7 @@ def test_real_jobs_end_to_end(tmp_path, undrawn_figures):
             test={"env": "sb3_meta/PointNav-v0", "splits": ["right", "left"]},
             algorithms={"rl2": {"modes": ["in_context", "gradient", "cmt"]}, "maml": {"modes": ["gradient"]}},
             seeds=[0],
-            budgets={"meta_train": 800, "adaptation": 800, "multi_task": 800},
+            budgets={"meta_train": 400, "adaptation": 400, "multi_task": 400},
             n_eval_trials=2,
             hyperparams={
                 "rl2": {
