@@ -47,8 +47,6 @@ from tests.helpers import (
 REPO = Path(__file__).resolve().parents[1]
 
 
-
-
 def test_job_counts():
     spec = StudySpec.from_dict(small_spec())
     kinds = Counter(job.kind for job in spec.jobs())
@@ -82,7 +80,6 @@ def test_scratch_baseline_is_the_meta_training_on_its_split(tmp_path):
     assert set(rows) == {"right", "up"} and all(row["score"] != "nan" for row in rows.values())
     summary = (report / "summary.md").read_text()
     assert "The scratch baselines of RL²-CMT are the study's meta-trainings on the test splits" in summary
-
 
 
 def test_restricted_spec_runs_part_of_the_same_jobs():
@@ -277,7 +274,6 @@ def test_resume_after_kill(tmp_path):
     assert Counter(rerun).most_common(1)[0][1] == 1
 
 
-
 def test_a_job_past_its_time_limit_fails_and_the_rest_go_on(tmp_path):
     spec = StudySpec.from_dict(small_spec(seeds=[0], algorithms={"rl2": {"modes": ["gradient"]}}))
     start = time.monotonic()
@@ -303,7 +299,6 @@ def test_a_second_driver_on_one_folder_is_refused(tmp_path):
     # Released, the lock file left behind blocks nothing (nor does a killed driver's: test_resume_after_kill).
     run_study(spec, tmp_path, n_workers=1, job_fn=fake_job, progress_bar=False)
     assert len(_results(tmp_path)) == len(spec.jobs())
-
 
 
 def test_ray_backend_same_results(tmp_path, local_ray):
