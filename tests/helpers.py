@@ -138,9 +138,14 @@ def fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
         store.checkpoint(job.name).write_text(job.name)
         return {"checkpoint": job.name}
     assert job.kind != "adapt" or store.checkpoint(job.parent).exists(), "adaptation started before its checkpoint"
+    return {"curve": fake_curve(job, start=-10.0, gain=8.0)}
+
+
+def fake_curve(job: Job, start: float, gain: float) -> dict:
+    """:return: a 5-point curve from ``start`` that rises by a job-dependent fraction of ``gain`` and levels off"""
     level = int(job.key[:4], 16) / 0xFFFF
     frames = [job.budget * i / 4 for i in range(5)]
-    return {"curve": {"frames": frames, "returns": [-10.0 + 8.0 * level * min(1.0, i / 2) for i in range(5)]}}
+    return {"frames": frames, "returns": [start + gain * level * min(1.0, i / 2) for i in range(5)]}
 
 
 # The variants of ``fake_job`` below run in worker processes, which import this module to unpickle them: here they
@@ -164,9 +169,7 @@ def curve_meta_train(job: Job, store: ResultStore, progress_bar: bool) -> dict:
     """As ``fake_job``, with a learning curve for the meta-trainings too."""
     result = fake_job(job, store, progress_bar)
     if job.kind == "meta_train":
-        level = int(job.key[:4], 16) / 0xFFFF
-        frames = [job.budget * i / 4 for i in range(5)]
-        result["curve"] = {"frames": frames, "returns": [-20.0 + 15.0 * level * min(1.0, i / 2) for i in range(5)]}
+        result["curve"] = fake_curve(job, start=-20.0, gain=15.0)
     return result
 
 
