@@ -102,9 +102,18 @@ ENVS: dict[str, EnvEntry] = {
     ),
     "sb3_meta/HalfCheetahVel-v0": EnvEntry("velocity", 2, "sb3_meta.envs.vec_env:half_cheetah_vel"),
     "sb3_meta/HalfCheetahDir-v0": EnvEntry("direction", 2, "sb3_meta.envs.vec_env:half_cheetah_dir"),
-    "sb3_meta/AntDir-v0": EnvEntry("direction", 2, "sb3_meta.envs.vec_env:ant_dir"),
+    "sb3_meta/AntDir-v1": EnvEntry("direction", 2, "sb3_meta.envs.vec_env:ant_dir"),
     "sb3_meta/MetaWorldML1-v0": EnvEntry("manipulation", 10, "sb3_meta.envs.vec_env:metaworld_ml1"),
     "sb3_meta/MetaWorldML10-v0": EnvEntry("manipulation", 10, "sb3_meta.envs.vec_env:metaworld_ml10"),
+}
+
+
+#: Meta-env ids no longer built, and why: a checkpoint or spec that names one is refused with the reason.
+RETIRED_ENVS: dict[str, str] = {
+    "sb3_meta/AntDir-v0": (
+        "it observed 105 numbers (Ant-v5's 78 contact forces included); sb3_meta/AntDir-v1 observes the reference's 27 "
+        "(qpos[2:] and qvel), so models of the old layout cannot run on it: retrain them on sb3_meta/AntDir-v1"
+    ),
 }
 
 
@@ -132,6 +141,8 @@ def algorithm_entry(name: str) -> AlgorithmEntry:
 
 def env_entry(env_id: str) -> EnvEntry:
     """:return: the entry of a registered meta-env id; ``ValueError`` naming the accepted ones"""
+    if env_id in RETIRED_ENVS:
+        raise ValueError(f"Meta-env id {env_id!r} is retired: {RETIRED_ENVS[env_id]}")
     if env_id not in ENVS:
         raise ValueError(f"Unknown meta-env id {env_id!r}; accepted: {', '.join(ENVS)}")
     return ENVS[env_id]

@@ -4,8 +4,8 @@ name: cheetah-ant-dir
 description: Meta-train on HalfCheetah or Ant running in both directions, adapt to the other body.
 train:
   - {env: sb3_meta/HalfCheetahDir-v0, splits: [both]}
-  - {env: sb3_meta/AntDir-v0, splits: [both]}
-pad_to: sb3_meta/AntDir-v0
+  - {env: sb3_meta/AntDir-v1, splits: [both]}
+pad_to: sb3_meta/AntDir-v1
 algorithms: [maml, rl2, varibad]
 seeds: [0, 1, 2]
 budgets: {meta_train: 2e7, adaptation: 1e7, multi_task: 2e7}

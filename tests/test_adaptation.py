@@ -130,15 +130,15 @@ def test_cheetah_dir_to_ant_dir_adapts_through_padding(algorithm):
     n_envs = 4 if algorithm == "maml" else 2
 
     def padded(env_id, **kwargs):
-        return make_meta_vec_env(env_id, n_envs=n_envs, seed=0, pad_to="sb3_meta/AntDir-v0", **trials, **kwargs)
+        return make_meta_vec_env(env_id, n_envs=n_envs, seed=0, pad_to="sb3_meta/AntDir-v1", **trials, **kwargs)
 
     cls, policy, kwargs = SMALL[algorithm]
     kwargs = {**kwargs, "n_steps": 200, "batch_size": 200} if algorithm != "maml" else kwargs
     model = cls(policy, padded("sb3_meta/HalfCheetahDir-v0", split="both"), seed=0, **kwargs)
     model.learn(400 if algorithm != "maml" else 1)
-    ant = padded("sb3_meta/AntDir-v0", task=[1.0])
+    ant = padded("sb3_meta/AntDir-v1", task=[1.0])
     result = model.adapt_ood(ant, "gradient", 800, eval_freq=400, n_eval_trials=1)
-    assert result.env_id == "sb3_meta/AntDir-v0" and len(result.curve) >= 2
+    assert result.env_id == "sb3_meta/AntDir-v1" and len(result.curve) >= 2
 
 
 def test_best_model_callback_keeps_the_best_checkpoint(tmp_path):

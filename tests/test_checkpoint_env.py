@@ -55,11 +55,11 @@ def test_adaptation_env_pins_a_given_task_and_keeps_the_trials(tmp_path):
 
 def test_another_body_through_the_recorded_padding(tmp_path):
     cls, path = _trained(
-        "rl2", tmp_path, env_id="sb3_meta/HalfCheetahDir-v0", split="both", pad_to="sb3_meta/AntDir-v0"
+        "rl2", tmp_path, env_id="sb3_meta/HalfCheetahDir-v0", split="both", pad_to="sb3_meta/AntDir-v1"
     )
     loaded = cls.load(path)
     assert loaded.meta_env["pad_to"] is not None
-    env = adaptation_env(loaded, "gradient", env_id="sb3_meta/AntDir-v0", split="forward")
+    env = adaptation_env(loaded, "gradient", env_id="sb3_meta/AntDir-v1", split="forward")
     assert env.observation_space == loaded.observation_space and np.array_equal(pinned_task(env), [1.0])
 
 
@@ -76,3 +76,12 @@ def test_errors(tmp_path):
     loaded.meta_training_env = None  # as a checkpoint of an older version
     with pytest.raises(ValueError, match="does not record the env"):
         loaded.adapt_ood(mode="in_context", total_timesteps=400, split="right")
+
+
+def test_a_checkpoint_of_a_retired_env_is_refused(tmp_path):
+    # Models of sb3_meta/AntDir-v0 observed 105 numbers where AntDir-v1 observes the reference's 27.
+    cls, path = _trained("rl2", tmp_path, split="left")
+    loaded = cls.load(path)
+    loaded.meta_training_env = {**loaded.meta_env, "env_id": "sb3_meta/AntDir-v0", "split": "both"}
+    with pytest.raises(ValueError, match="'sb3_meta/AntDir-v0' is retired: it observed 105 numbers"):
+        loaded.adapt_ood(mode="gradient", total_timesteps=400, split="forward")

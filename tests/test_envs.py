@@ -37,7 +37,7 @@ from sb3_meta.envs.rendering import FRAME_SIZE, Canvas
 from tests.helpers import assert_same, without_wall_time
 
 NAVIGATION_IDS = ["sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0"]
-MUJOCO_IDS = ["sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_meta/AntDir-v0"]
+MUJOCO_IDS = ["sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_meta/AntDir-v1"]
 
 
 # --- task spaces and splits -------------------------------------------------------------------------------------
@@ -49,7 +49,7 @@ MUJOCO_IDS = ["sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_m
         (NAVIGATION_SPLITS, "sb3_meta/PointNav-v0"),
         (VELOCITY_SPLITS, "sb3_meta/HalfCheetahVel-v0"),
         (DIRECTION_SPLITS, "sb3_meta/HalfCheetahDir-v0"),
-        (DIRECTION_SPLITS, "sb3_meta/AntDir-v0"),
+        (DIRECTION_SPLITS, "sb3_meta/AntDir-v1"),
     ],
 )
 def test_every_sampled_task_lies_in_its_split(splits, env_id):
@@ -135,7 +135,7 @@ def test_bad_inputs_raise():
     with pytest.raises(TypeError, match=r"takes no env kwargs \['goal'\]"):
         make_meta_vec_env("sb3_meta/PointNav-v0", goal=1)
     with pytest.raises(ValueError, match="padded sizes must be at least"):
-        make_meta_vec_env("sb3_meta/AntDir-v0", pad_to="sb3_meta/HalfCheetahDir-v0")
+        make_meta_vec_env("sb3_meta/AntDir-v1", pad_to="sb3_meta/HalfCheetahDir-v0")
     with pytest.raises(ValueError, match="pad_to must be an env id or"):
         make_meta_vec_env("sb3_meta/HalfCheetahDir-v0", pad_to=(1, 2, 3))
     env = gym.make("sb3_meta/HalfCheetahVel-v0")
@@ -198,7 +198,7 @@ def test_cheetah_direction_reward_by_hand(direction):
 
 @pytest.mark.parametrize("direction", [-1.0, 1.0])
 def test_ant_direction_reward_by_hand(direction):
-    env, action, reward, terminated, _, velocity = _mujoco_step("sb3_meta/AntDir-v0", [direction])
+    env, action, reward, terminated, _, velocity = _mujoco_step("sb3_meta/AntDir-v1", [direction])
     contact = 5e-4 * np.sum(np.square(np.clip(env.unwrapped.data.cfrc_ext, -1.0, 1.0)))
     assert reward == pytest.approx(direction * velocity + 1.0 - 0.5 * np.sum(np.square(action)) - contact)
     assert not terminated
@@ -216,7 +216,7 @@ def test_ant_direction_reward_by_hand(direction):
         ("sb3_meta/SparsePointNav-v0", 2, 2, 100),
         ("sb3_meta/HalfCheetahVel-v0", 17, 6, 200),
         ("sb3_meta/HalfCheetahDir-v0", 17, 6, 200),
-        ("sb3_meta/AntDir-v0", 105, 8, 200),
+        ("sb3_meta/AntDir-v1", 27, 8, 200),
     ],
 )
 def test_spaces_and_episode_lengths(env_id, obs_dim, action_dim, length):
@@ -333,7 +333,7 @@ def test_monitor_counts_trials_and_evaluate_policy_returns_trial_returns():
 
 
 def test_trial_wrapper_keeps_task_across_inner_episodes_of_mujoco_envs():
-    env = make_meta_env("sb3_meta/AntDir-v0", split="both", episodes_per_trial=2)
+    env = make_meta_env("sb3_meta/AntDir-v1", split="both", episodes_per_trial=2)
     env.reset(seed=0)
     task = env.unwrapped.get_task()
     ends = 0
@@ -351,21 +351,21 @@ def test_trial_wrapper_keeps_task_across_inner_episodes_of_mujoco_envs():
 
 def test_padding_cheetah_to_ant():
     env = make_meta_vec_env(
-        "sb3_meta/HalfCheetahDir-v0", n_envs=2, seed=0, pad_to="sb3_meta/AntDir-v0", episodes_per_trial=2
+        "sb3_meta/HalfCheetahDir-v0", n_envs=2, seed=0, pad_to="sb3_meta/AntDir-v1", episodes_per_trial=2
     )
     assert env.action_space.shape == (8,)
     layout = TrialObsLayout.from_spaces(env.observation_space, env.action_space)
-    assert layout == TrialObsLayout(105, 8)
+    assert layout == TrialObsLayout(27, 8)
     mask = get_action_mask(env)
     assert_same(mask, np.array([True] * 6 + [False] * 2))
     obs = env.reset()
-    assert np.all(obs[:, 17:105] == 0.0)
+    assert np.all(obs[:, 17:27] == 0.0)
     actions = np.full((2, 8), 0.5, dtype=np.float32)
     obs, *_ = env.step(actions)
-    assert np.all(obs[:, 17:105] == 0.0)
+    assert np.all(obs[:, 17:27] == 0.0)
     # The previous action in the trial observation carries only the meaningful dimensions.
     assert_same(obs[:, layout.action], np.where(mask, 0.5, 0.0).astype(np.float32)[None].repeat(2, 0))
-    assert get_action_mask(make_meta_vec_env("sb3_meta/AntDir-v0")) is None
+    assert get_action_mask(make_meta_vec_env("sb3_meta/AntDir-v1")) is None
 
 
 def test_padding_passes_only_meaningful_actions_to_the_simulator():
@@ -387,8 +387,8 @@ def test_padding_passes_only_meaningful_actions_to_the_simulator():
 HAND_BUILT_CASES = [
     ("sb3_meta/PointNav-v0", {"split": "left"}, None),
     ("sb3_meta/SparsePointNav-v0", {"task": [0.0, 1.0]}, (5, 3)),
-    ("sb3_meta/HalfCheetahDir-v0", {"split": "both"}, (105, 8)),
-    ("sb3_meta/AntDir-v0", {}, None),
+    ("sb3_meta/HalfCheetahDir-v0", {"split": "both"}, (27, 8)),
+    ("sb3_meta/AntDir-v1", {}, None),
 ]
 
 
@@ -480,10 +480,10 @@ def test_sb3_make_vec_env_gets_trials_from_env_kwargs():
         "episodes_per_trial": 2,
     }
     assert pinned_task(env) is None and get_action_mask(env) is None
-    pinned = make_vec_env("sb3_meta/HalfCheetahDir-v0", env_kwargs={"task": [-1.0], "pad_to": "sb3_meta/AntDir-v0"})
+    pinned = make_vec_env("sb3_meta/HalfCheetahDir-v0", env_kwargs={"task": [-1.0], "pad_to": "sb3_meta/AntDir-v1"})
     assert_same(pinned_task(pinned), np.array([-1.0]))
     assert_same(get_action_mask(pinned), np.arange(8) < 6)
-    assert describe_meta_vec_env(pinned)["pad_to"] == (105, 8)
+    assert describe_meta_vec_env(pinned)["pad_to"] == (27, 8)
 
 
 # --- native vectorisation == per-env gymnasium envs --------------------------------------------------------------
@@ -548,7 +548,7 @@ def test_subproc_vec_env():
         ("sb3_meta/PointNav-v0", {"split": "left", "episodes_per_trial": 2}),
         ("sb3_meta/SparsePointNav-v0", {"task": [0.0, 1.0]}),
         ("sb3_meta/HalfCheetahVel-v0", {"split": "[1,2]", "vec_env_cls": DummyVecEnv}),
-        ("sb3_meta/HalfCheetahDir-v0", {"pad_to": "sb3_meta/AntDir-v0", "episodes_per_trial": 2, "task": [-1.0]}),
+        ("sb3_meta/HalfCheetahDir-v0", {"pad_to": "sb3_meta/AntDir-v1", "episodes_per_trial": 2, "task": [-1.0]}),
     ],
 )
 def test_describe_meta_vec_env_rebuilds_the_same_tasks(env_id, kwargs):
@@ -562,7 +562,7 @@ def test_describe_meta_vec_env_rebuilds_the_same_tasks(env_id, kwargs):
     assert_same(get_action_mask(twin), get_action_mask(env))
 
 
-@pytest.mark.parametrize("env_id", ["sb3_meta/HalfCheetahVel-v0", "sb3_meta/AntDir-v0"])
+@pytest.mark.parametrize("env_id", ["sb3_meta/HalfCheetahVel-v0", "sb3_meta/AntDir-v1"])
 def test_building_a_mujoco_env_prints_nothing(env_id, capfd):
     import warnings
 
@@ -635,7 +635,7 @@ def test_rendering_options():
 def test_action_mask_of_subprocess_envs():
     plain = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=2, vec_env_cls=SubprocVecEnv)
     padded = make_meta_vec_env(
-        "sb3_meta/HalfCheetahDir-v0", n_envs=2, vec_env_cls=SubprocVecEnv, pad_to="sb3_meta/AntDir-v0"
+        "sb3_meta/HalfCheetahDir-v0", n_envs=2, vec_env_cls=SubprocVecEnv, pad_to="sb3_meta/AntDir-v1"
     )
     try:
         assert get_action_mask(plain) is None  # and the workers are still alive:
@@ -644,3 +644,22 @@ def test_action_mask_of_subprocess_envs():
     finally:
         plain.close()
         padded.close()
+
+
+def test_ant_observes_the_references_27_numbers():
+    # qpos[2:] (13) and qvel (14), as the VariBAD reference's ant: Ant-v5's contact forces stay out of the observation.
+    env = gym.make("sb3_meta/AntDir-v1")
+    obs, _ = env.reset(seed=0)
+    data = env.unwrapped.data
+    assert_same(obs, np.concatenate([data.qpos[2:], data.qvel]).astype(obs.dtype))
+    obs, _, *_, info = env.step(env.action_space.sample())
+    assert obs.shape == (27,) and info["reward_contact"] <= 0.0  # the contact cost is still paid
+
+
+def test_the_retired_ant_id_names_its_successor():
+    with pytest.raises(
+        ValueError, match=r"'sb3_meta/AntDir-v0' is retired: .*sb3_meta/AntDir-v1 observes the reference"
+    ):
+        make_meta_vec_env("sb3_meta/AntDir-v0")
+    with pytest.raises(gym.error.DeprecatedEnv, match="sb3_meta/AntDir-v1"):
+        gym.make("sb3_meta/AntDir-v0")

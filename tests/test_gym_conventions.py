@@ -91,9 +91,9 @@ def test_spec_round_trip(env_id, options):
 
 
 def test_wrappers_record_constructor_args():
-    env = gym.make("sb3_meta/HalfCheetahDir-v0", episodes_per_trial=3, pad_to="sb3_meta/AntDir-v0")
+    env = gym.make("sb3_meta/HalfCheetahDir-v0", episodes_per_trial=3, pad_to="sb3_meta/AntDir-v1")
     padding, trial = env.spec.additional_wrappers
-    assert (padding.name, padding.kwargs) == ("PadObservationAction", {"obs_size": 105, "action_size": 8})
+    assert (padding.name, padding.kwargs) == ("PadObservationAction", {"obs_size": 27, "action_size": 8})
     assert (trial.name, trial.kwargs) == ("TrialWrapper", {"episodes_per_trial": 3})
     # A trial env wrapped by hand is rebuilt from its spec, with the inner time limit under the trial wrapper.
     by_hand = TrialWrapper(PadObservationAction(gym.make("sb3_meta/PointNav-v0", split="up"), 3, 2), 2)

@@ -581,7 +581,7 @@ def test_env_id_builds_the_vectorised_env():
 
 
 def test_mujoco_padded_env_runs():
-    env = make_meta_vec_env("sb3_meta/HalfCheetahVel-v0", n_envs=2, seed=0, pad_to="sb3_meta/AntDir-v0")
+    env = make_meta_vec_env("sb3_meta/HalfCheetahVel-v0", n_envs=2, seed=0, pad_to="sb3_meta/AntDir-v1")
     model = MAML("MlpPolicy", env, meta_batch_size=1, fast_batch_size=2, seed=0, first_order=True)
     assert model._action_mask(env).sum() == 6
     model.learn(1)

@@ -33,7 +33,7 @@ def test_every_study_of_the_repository_is_its_papers_domain(study, domain):
 
 def test_other_grids_are_no_paper_domain():
     assert paper_domain(["sb3_meta/PointNav-v0"], ["sb3_meta/SparsePointNav-v0"]) is None
-    assert paper_domain(["sb3_meta/AntDir-v0"], ["sb3_meta/AntDir-v0"]) is None
+    assert paper_domain(["sb3_meta/AntDir-v1"], ["sb3_meta/AntDir-v1"]) is None
 
 
 def test_scores_are_the_papers_tables():

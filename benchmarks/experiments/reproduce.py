@@ -26,7 +26,7 @@ torch thread per process; ``--workers`` runs that many in parallel processes.
     python benchmarks/experiments/reproduce.py --workers 2 --plots docs/results/reproduction
     python benchmarks/experiments/reproduce.py --runs maml:PointNav-v0:all --hyperparams meta_batch_size=20 n_envs=400
     python benchmarks/experiments/reproduce.py --runs rl2:HalfCheetahVel-v0:[1,2] --expert-frames 1e6
-    python benchmarks/experiments/reproduce.py --runs rl2:AntDir-v0:both --references-only  # the experts alone, cached
+    python benchmarks/experiments/reproduce.py --runs rl2:AntDir-v1:both --references-only  # the experts alone, cached
     python benchmarks/experiments/reproduce.py --table runs/reproduce --plots docs/results/reproduction  # finished only
 """
 
@@ -65,8 +65,8 @@ DEFAULT_RUNS = [
     ("rl2", "sb3_meta/HalfCheetahVel-v0", "[1,2]", 10_000_000),
     ("varibad", "sb3_meta/HalfCheetahVel-v0", "[1,2]", 10_000_000),
     ("maml", "sb3_meta/HalfCheetahVel-v0", "[1,2]", 10_000_000),
-    ("rl2", "sb3_meta/AntDir-v0", "both", 3_000_000),
-    ("maml", "sb3_meta/AntDir-v0", "both", 3_000_000),
+    ("rl2", "sb3_meta/AntDir-v1", "both", 3_000_000),
+    ("maml", "sb3_meta/AntDir-v1", "both", 3_000_000),
 ]
 NAVIGATION = ("sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0")
 

@@ -64,7 +64,7 @@ def main() -> None:
             lambda: make_meta_vec_env(nav, n_envs=16, seed=0, episodes_per_trial=3, vec_env_cls=DummyVecEnv),
         ),
     ]
-    for name, env_id in [("HalfCheetahVel", "sb3_meta/HalfCheetahVel-v0"), ("AntDir", "sb3_meta/AntDir-v0")]:
+    for name, env_id in [("HalfCheetahVel", "sb3_meta/HalfCheetahVel-v0"), ("AntDir", "sb3_meta/AntDir-v1")]:
         for cls in (DummyVecEnv, SubprocVecEnv):
             make = lambda env_id=env_id, cls=cls: make_meta_vec_env(env_id, n_envs=2, seed=0, vec_env_cls=cls)  # noqa: E731
             rows.append((name, cls.__name__, 2, make))

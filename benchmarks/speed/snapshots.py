@@ -30,7 +30,7 @@ from sb3_meta.varibad import VariBAD
 sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
 from benchmark_utils import best_seconds, markdown_table
 
-ENVS = ("PointNav-v0", "HalfCheetahVel-v0", "HalfCheetahDir-v0", "AntDir-v0")
+ENVS = ("PointNav-v0", "HalfCheetahVel-v0", "HalfCheetahDir-v0", "AntDir-v1")
 ALGORITHMS = ("rl2", "varibad", "maml")
 
 

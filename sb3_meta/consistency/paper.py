@@ -101,7 +101,7 @@ def paper_domain(train_env_ids: Sequence[str], test_env_ids: Sequence[str]) -> s
         return "cheetah-vel"
     if train == {"HalfCheetahVel-v0"} and test == {"HalfCheetahDir-v0"}:
         return "cheetah-vel-to-dir"
-    bodies = {"HalfCheetahDir-v0", "AntDir-v0"}
+    bodies = {"HalfCheetahDir-v0", "AntDir-v1"}
     if train <= bodies and test <= bodies and train | test == bodies:
         return "cheetah-ant-dir"
     return None

@@ -111,6 +111,9 @@ class AntDirEnv(_MujocoMetaEnv, AntEnv):
     - 5e-4 * sum(clip(cfrc_ext, -1, 1)^2)``; terminates when the torso height leaves ``[0.2, 1.0]``. The task is
     ``[d]`` (not an angle: the reference code's ``(cos d, sin d)`` is a quirk not repeated).
 
+    It observes what the VariBAD reference code's ant observes, ``qpos[2:]`` and ``qvel`` (27 numbers): Ant-v5's
+    contact forces (78 more) are left out of the observation, and still enter the reward's contact cost.
+
     :param split: ``"forward"``, ``"backward"``, ``"both"``, or a ``TaskSpace``
     :param task: pin the env to this direction
     :param kwargs: passed to gymnasium's ``AntEnv`` (v5)
@@ -122,6 +125,7 @@ class AntDirEnv(_MujocoMetaEnv, AntEnv):
         self, split: str | TaskSpace = "both", task: Sequence[float] | np.ndarray | None = None, **kwargs: Any
     ) -> None:
         self._init_task(split, task)
+        kwargs.setdefault("include_cfrc_ext_in_observation", False)
         AntEnv.__init__(self, **kwargs)
 
     def _get_rew(self, x_velocity: float, action: np.ndarray) -> tuple[float, dict[str, float]]:

@@ -22,7 +22,7 @@ from sb3_meta.envs.navigation import MAX_EPISODE_STEPS as NAVIGATION_STEPS
 from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import TaskSpace
 from sb3_meta.envs.wrappers import PadObservationAction, TrialWrapper, flat_box
-from sb3_meta.registry import ENVS
+from sb3_meta.registry import ENVS, RETIRED_ENVS
 
 
 class InnerTimeLimit(TimeLimit):
@@ -115,6 +115,8 @@ _NATIVE_NAVIGATION = {"sb3_meta/PointNav-v0": False, "sb3_meta/SparsePointNav-v0
 
 def check_env_id(env_id: str) -> str:
     """:return: ``env_id`` if it names a meta-env of the suite; else raise ``ValueError`` naming the accepted ids"""
+    if env_id in RETIRED_ENVS:
+        raise ValueError(f"Meta-env id {env_id!r} is retired: {RETIRED_ENVS[env_id]}")
     if env_id not in META_ENVS:
         raise ValueError(f"Unknown meta-env id {env_id!r}; accepted: {', '.join(META_ENVS)}")
     return env_id

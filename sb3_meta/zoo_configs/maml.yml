@@ -83,7 +83,7 @@ sb3_meta/HalfCheetahDir-v0:
   baseline_reg_coeff: !!float 1e-5
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, action_scale=10.0)"
 
-sb3_meta/AntDir-v0:
+sb3_meta/AntDir-v1:
   n_timesteps: !!float 2e7
   policy: MlpPolicy
   n_envs: 100
