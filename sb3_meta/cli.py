@@ -25,7 +25,7 @@ from sb3_meta.common.files import write_json_atomic
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
 from sb3_meta.consistency.backends import BACKENDS, run_study
 from sb3_meta.consistency.estimate import estimate_study, estimate_table
-from sb3_meta.consistency.jobs import Condition
+from sb3_meta.consistency.jobs import JOB_KINDS, Condition
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.spec import SETTINGS, StudySpec
 from sb3_meta.consistency.values import MEASURES
@@ -158,8 +158,8 @@ def study(args: argparse.Namespace) -> Path | None:
     ``--dry-run``, print its jobs and the core-hours they need at this machine's speeds instead.
     """
     spec = StudySpec.from_yaml(args.spec)
-    if args.seeds is not None or args.setting is not None:
-        spec = spec.restricted(args.seeds, args.setting)
+    if args.seeds is not None or args.setting is not None or args.kinds is not None:
+        spec = spec.restricted(args.seeds, args.setting, args.kinds)
     out = Path(args.output or Path("runs") / spec.name)
     if args.dry_run:
         estimates = estimate_study(spec, progress=True, root=out if out.exists() else None)
@@ -273,6 +273,13 @@ def make_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--setting", choices=tuple(SETTINGS), default=None, help="run one of the paper's settings only (default: both)"
+    )
+    command.add_argument(
+        "--kinds",
+        nargs="+",
+        choices=JOB_KINDS,
+        default=None,
+        help="run the jobs of these kinds only, e.g. expert for the single-task baselines (default: all)",
     )
     command.add_argument(
         "--job-time-limit",

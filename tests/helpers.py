@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import time
+import zipfile
 from typing import Any
 
 import numpy as np
@@ -135,7 +137,8 @@ def fake_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
         log.write(job.name + "\n")
     if job.kind == "meta_train":
         store.checkpoint(job.name).parent.mkdir(parents=True, exist_ok=True)
-        store.checkpoint(job.name).write_text(job.name)
+        with zipfile.ZipFile(store.checkpoint(job.name), "w") as checkpoint:  # a zip that reads, as SB3's
+            checkpoint.writestr("data", json.dumps({"job": job.name}))
         return {"checkpoint": job.name}
     assert job.kind != "adapt" or store.checkpoint(job.parent).exists(), "adaptation started before its checkpoint"
     return {"curve": fake_curve(job, start=-10.0, gain=8.0)}

@@ -62,6 +62,7 @@ TINY_RUNS = {
     ],
     "speed/snapshots.py": ["--envs", "PointNav-v0", "--repeats", "1"],
     "speed/estimate.py": ["--frames", "2000", "--algorithms", "rl2", "--evaluations", "1", "--eval-trials", "2"],
+    "experiments/initialisation.py": ["--algorithms", "rl2", "--seeds", "0", "--eval-trials", "2"],
     "experiments/maml_step_size.py": ["--frames", "6000", "--step-sizes", "0.1", "0.05", "--points", "2"],
     "experiments/exploration.py": [
         "--out",

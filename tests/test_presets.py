@@ -11,12 +11,13 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+import torch
 
 from sb3_meta import MAML, RL2, VariBAD
-from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams, parse_policy_kwargs
 
 NAV, SPARSE = "sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0"
-CHEETAH_VEL, CHEETAH_DIR, ANT_DIR = "sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_meta/AntDir-v0"
+CHEETAH_VEL, CHEETAH_DIR, ANT_DIR = "sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_meta/AntDir-v1"
 
 #: Shared by RL² and VariBAD in every reference config.
 PPO = {
@@ -163,6 +164,7 @@ def test_varibad_presets_are_the_reference(env_id):
     assert encoder.reward_embedding[0].out_features == 16
     assert model.policy.obs_embedding_dim == model.policy.latent_embedding_dim == 64
     assert model.policy.normalize_obs and model.policy.normalize_latent
+    assert model.policy.init == "normc"  # policy_initialisation
 
 
 @pytest.mark.parametrize("env_id", list(RL2_REFERENCE))
@@ -179,6 +181,7 @@ def test_rl2_presets_are_the_reference(env_id):
         "rnn_type": policy.rnn_type,
     }
     assert architecture == RL2_ARCHITECTURE and not values["tanh_action_mean"]
+    assert policy.init == "normc"  # policy_initialisation
 
 
 @pytest.mark.parametrize("env_id", list(MAML_ACTION_SCALE))
@@ -258,3 +261,21 @@ def test_metaworld_presets_are_their_sources(algorithm, env_id):
         assert "pi=[128, 128]" in entry["policy_kwargs"]
     if algorithm == "maml":
         assert "net_arch=[100, 100], activation_fn=nn.Tanh" in entry["policy_kwargs"]
+
+
+def test_policy_kwargs_are_read_as_data(tmp_path):
+    marker = tmp_path / "ran"
+    parsed = parse_policy_kwargs("dict(net_arch=dict(pi=[64], vf=[64]), activation_fn=nn.ReLU, log_std_init=-1.0)")
+    assert parsed == {"net_arch": {"pi": [64], "vf": [64]}, "activation_fn": torch.nn.ReLU, "log_std_init": -1.0}
+    assert parse_policy_kwargs("{'optimizer_class': th.optim.Adam, 'sizes': (1, 2)}") == {
+        "optimizer_class": torch.optim.Adam,
+        "sizes": (1, 2),
+    }
+    for code in (f"dict(pwn=th.os.system('touch {marker}'))", "dict(a=__import__('os'))", "dict(a=nn.init.zeros_)"):
+        with pytest.raises(ValueError, match="is not allowed; accepted: literals, dict"):
+            parse_policy_kwargs(code)
+    assert not marker.exists()
+    with pytest.raises(ValueError, match="must give a dict, got list"):
+        parse_policy_kwargs("[1, 2]")
+    with pytest.raises(ValueError, match="not a valid expression"):
+        parse_policy_kwargs("dict(a=")

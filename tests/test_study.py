@@ -99,6 +99,24 @@ def test_restricted_spec_runs_part_of_the_same_jobs():
         spec.restricted(setting="single")
 
 
+def test_a_run_of_some_kinds(tmp_path):
+    spec = StudySpec.from_dict(small_spec())
+    experts = spec.restricted(kinds=["expert"])
+    assert {job.kind for job in experts.jobs()} == {"expert"}
+    assert {job.key for job in experts.jobs()} == {job.key for job in spec.jobs() if job.kind == "expert"}
+    store = run_study(experts, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    assert all(store.has(job) for job in experts.jobs())
+    # Adaptations without their meta-training fail with the reason, at once; the meta-trainings then make them run.
+    adaptations = spec.restricted(kinds=["adapt"])
+    with pytest.raises(StudyError, match="has no result and is not part of this run"):
+        run_study(adaptations, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    run_study(spec.restricted(kinds=["meta_train"]), tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    store = run_study(adaptations, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    assert all(store.has(job) for job in spec.jobs() if job.kind != "scratch")  # no run had the scratch kind
+    with pytest.raises(ValueError, match="Unknown job kinds \\['experts'\\]; accepted: meta_train, expert"):
+        spec.restricted(kinds=["experts"])
+
+
 def test_paper_studies_load():
     counts = {}
     for path in sorted((REPO / "studies").glob("*.yml")):
@@ -165,7 +183,7 @@ def test_spec_errors(changes, message):
 
 
 def test_missing_zoo_entry(tmp_path):
-    (tmp_path / "rl2.yml").write_text(yaml.safe_dump({"sb3_meta/AntDir-v0": {"policy": "MlpRL2Policy"}}))
+    (tmp_path / "rl2.yml").write_text(yaml.safe_dump({"sb3_meta/AntDir-v1": {"policy": "MlpRL2Policy"}}))
     with pytest.raises(ValueError, match="No hyper-parameters for 'sb3_meta/PointNav-v0'"):
         StudySpec.from_dict(small_spec(algorithms=["rl2"], zoo_config=str(tmp_path)))
 

@@ -41,8 +41,9 @@ class ExplorationReset(BaseCallback):
         ``ent_coef``; the updates of rollouts that start later use the model's own coefficient again. Required with
         ``ent_coef``, meaningless without it
     :param action_net: re-initialise the policy's action layer (``policy.action_net``) as the policy initialises it:
-        with ``ortho_init`` (the default) its ``init_weights`` at gain 0.01 (SB3's orthogonal initialisation; MAML's
-        policy: Xavier weights and zero biases), else torch's default; the optimiser's moments of it are cleared
+        RL²'s and VariBAD's by their ``init`` scheme (``reset_action_net``); otherwise with ``ortho_init`` (the
+        default) its ``init_weights`` at gain 0.01 (SB3's orthogonal initialisation; MAML's policy: Xavier weights and
+        zero biases), else torch's default; the optimiser's moments of it are cleared
     :param verbose: 1 prints the reset and the restore
     """
 
@@ -135,7 +136,9 @@ class ExplorationReset(BaseCallback):
         policy = self.model.policy
         layer = policy.action_net
         with th.no_grad():
-            if policy.ortho_init:
+            if hasattr(policy, "reset_action_net"):
+                policy.reset_action_net()  # RL²'s and VariBAD's: by the policy's own initialisation scheme
+            elif policy.ortho_init:
                 # As ActorCriticPolicy._build: the policy's init_weights (MAML's overrides it), gain 0.01 here.
                 policy.init_weights(layer, gain=0.01)
             else:

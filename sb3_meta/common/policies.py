@@ -12,6 +12,7 @@ from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_meta.common.recurrent import RecurrentState
@@ -19,6 +20,55 @@ from sb3_meta.envs.wrappers import TrialObsLayout
 
 #: ``log(2 pi) / 2``, the constant of a Gaussian's log-density per dimension.
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+#: Weight initialisations of ``RecurrentTrialPolicy``: SB3's (``ortho_init``) and the VariBAD reference code's.
+INITIALISATIONS = ("orthogonal", "normc")
+#: ``nn.init.calculate_gain``'s name of each activation class the reference's normc initialisation knows.
+_GAIN_NAMES = {
+    nn.Tanh: "tanh",
+    nn.ReLU: "relu",
+    nn.LeakyReLU: "leaky_relu",
+    nn.Sigmoid: "sigmoid",
+    nn.Identity: "linear",
+}
+
+
+def init_normc_(weight: th.Tensor, gain: float = 1.0) -> th.Tensor:
+    """
+    OpenAI baselines' ``normc`` initialisation, which the VariBAD reference code uses: every row (a unit's incoming
+    weights) drawn from a standard normal, then scaled to norm ``gain``.
+
+    :param weight: ``(out_features, in_features)``, filled in place
+    :param gain: the norm of every row
+    :return: ``weight``
+    """
+    with th.no_grad():
+        weight.normal_(0.0, 1.0)
+        weight.mul_(gain / weight.square().sum(dim=1, keepdim=True).sqrt())
+    return weight
+
+
+def init_normc_linear(layer: nn.Linear, gain: float = 1.0) -> None:
+    """``init_normc_`` on a linear layer's weight, zero bias (the reference's ``init(m, init_normc_, zeros, gain)``)."""
+    init_normc_(layer.weight, gain)
+    if layer.bias is not None:
+        nn.init.zeros_(layer.bias)
+
+
+def init_recurrent_reference(rnn: nn.Module) -> None:
+    """Orthogonal weights and zero biases: how the VariBAD reference code initialises its encoder's GRU."""
+    for name, param in rnn.named_parameters():
+        if "bias" in name:
+            nn.init.zeros_(param)
+        else:
+            nn.init.orthogonal_(param)
+
+
+def _gain_name(activation_fn: type[nn.Module]) -> str:
+    for activation, name in _GAIN_NAMES.items():
+        if issubclass(activation_fn, activation):
+            return name
+    accepted = ", ".join(activation.__name__ for activation in _GAIN_NAMES)
+    raise ValueError(f"init='normc' knows no gain for {activation_fn.__name__}; accepted activations: {accepted}")
 
 
 class TrialEmbedding(BaseFeaturesExtractor):
@@ -49,10 +99,27 @@ class TrialEmbedding(BaseFeaturesExtractor):
         # and gradients as three layers, in one matrix product and no slicing (it runs at every collection step).
         sizes = [(obs_embedding_dim, self.layout.obs_dim), (action_embedding_dim, self.layout.action_dim)]
         sizes.append((reward_embedding_dim, 1))
+        #: ``(out_features, in_features)`` of the observation, action and reward embeddings.
+        self.block_sizes = sizes
         self.embedding = nn.Linear(sum(size[1] for size in sizes), sum(size[0] for size in sizes))
         self.register_buffer("weight_mask", th.block_diag(*(th.ones(size) for size in sizes)), persistent=False)
 
     weight_mask: th.Tensor
+
+    def reset_parameters(self) -> None:
+        """
+        PyTorch's default initialisation of each of the three embeddings on its own (bounds ``1 / sqrt(fan_in)`` of
+        that embedding), as three separate layers have it: the VariBAD reference code's initialisation.
+        """
+        out_start, in_start = 0, 0
+        with th.no_grad():
+            self.embedding.weight.zero_()
+            for out_size, in_size in self.block_sizes:
+                bound = 1.0 / math.sqrt(in_size)
+                rows = slice(out_start, out_start + out_size)
+                self.embedding.weight[rows, in_start : in_start + in_size].uniform_(-bound, bound)
+                self.embedding.bias[rows].uniform_(-bound, bound)
+                out_start, in_start = out_start + out_size, in_start + in_size
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         done = self.layout.done
@@ -73,6 +140,11 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
     :param tanh_action_mean: squash the Gaussian's mean (not its samples) into ``(-1, 1)`` by ``tanh``, the VariBAD
         reference code's ``norm_actions_pre_sampling`` (its cheetah-direction setting); for action spaces of
         ``[-1, 1]``
+    :param init: ``"orthogonal"``: SB3's initialisation (``ortho_init``: orthogonal weights, gain 0.01 on the action
+        layer, so that the untrained policy's mean action is near zero); ``"normc"``: the VariBAD reference code's
+        ``policy_initialisation='normc'``, with which every one of its configs runs (``init_reference``: its
+        untrained policy's mean action has a norm near 1). ``"normc"`` replaces ``ortho_init``, which must then be
+        left out.
     """
 
     #: Float mask of the meaningful action dimensions of a padded env (see ``set_action_mask``), or ``None``.
@@ -84,11 +156,19 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         tanh_action_mean: bool = False,
+        init: str = "orthogonal",
         **kwargs: Any,
     ) -> None:
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
             optimizer_kwargs = {"eps": 1e-8}
+        if init not in INITIALISATIONS:
+            raise ValueError(f"Unknown init {init!r}; accepted: {', '.join(INITIALISATIONS)}")
+        if init == "normc":
+            if kwargs.get("ortho_init", False):
+                raise ValueError("init='normc' replaces SB3's orthogonal initialisation: leave ortho_init out")
+            kwargs["ortho_init"] = False
         self.tanh_action_mean = tanh_action_mean
+        self.init = init
         super().__init__(*args, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, **kwargs)
         if tanh_action_mean and not isinstance(self.action_dist, DiagGaussianDistribution):
             raise ValueError(f"tanh_action_mean needs Gaussian actions, got {type(self.action_dist).__name__}")
@@ -106,7 +186,44 @@ class RecurrentTrialPolicy(ActorCriticPolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data["tanh_action_mean"] = self.tanh_action_mean
+        data["init"] = self.init
+        if self.init == "normc":
+            del data["ortho_init"]
         return data
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        if self.init == "normc":
+            self.init_reference()
+
+    def init_reference(self) -> None:
+        """
+        Initialise the weights as the VariBAD reference code does with ``policy_initialisation='normc'``
+        (``models/policy.py``): the actor's and critic's hidden layers ``normc`` with their activation's gain and zero
+        biases, the Gaussian's mean layer ``normc`` with gain 1 (a categorical head orthogonal with gain 0.01), the
+        value layer PyTorch's default. Subclasses add their recurrent parts (``_init_reference_recurrent``).
+        """
+        gain = nn.init.calculate_gain(_gain_name(self.activation_fn))
+        for module in self.mlp_extractor.modules():
+            if isinstance(module, nn.Linear):
+                init_normc_linear(module, gain)
+        self.reset_action_net()
+        self.value_net.reset_parameters()
+        self._init_reference_recurrent()
+
+    def _init_reference_recurrent(self) -> None:
+        """The reference's initialisation of the parts before the actor and critic MLPs (see ``init_reference``)."""
+
+    def reset_action_net(self) -> None:
+        """Initialise the action layer afresh by this policy's scheme (``init``), as at construction."""
+        layer = self.action_net
+        assert isinstance(layer, nn.Linear), "Gaussian and categorical heads are linear layers"
+        if self.init == "normc" and isinstance(self.action_dist, DiagGaussianDistribution):
+            init_normc_linear(layer, 1.0)
+        elif self.init == "normc" or self.ortho_init:
+            self.init_weights(layer, gain=0.01)
+        else:
+            layer.reset_parameters()
 
     def gradient_clip_groups(self) -> list[list[nn.Parameter]]:
         """

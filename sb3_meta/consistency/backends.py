@@ -278,6 +278,14 @@ def _run(
             store.remove_work(job)  # a driver killed between storing a result and removing the job's work left it
     pending = [job for job in jobs if job.name not in done]
     failed: dict[str, str] = {}
+    planned = {job.name for job in jobs}
+    # A run restricted to some kinds (``StudySpec.restricted``) may leave out the meta-trainings its adaptations need.
+    for parent in {job.parent for job in pending if job.parent is not None} - planned:
+        if store.meta_training_done(parent):
+            done.add(parent)
+    for job in [job for job in pending if job.parent is not None and job.parent not in planned | done]:
+        failed[job.name] = f"its meta-training {job.parent} has no result and is not part of this run"
+        pending.remove(job)
     runner = make_backend(backend, n_workers, address) if isinstance(backend, str) else backend
     bar = tqdm(total=len(jobs), initial=len(done), desc=f"study {spec.name}", unit="job", disable=not progress_bar)
     try:

@@ -12,6 +12,7 @@ import shutil
 import signal
 import time
 import warnings
+import zipfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -200,8 +201,30 @@ class ResultStore:
         return self.root / "checkpoints" / f"{name}.zip"
 
     def has(self, job: Job) -> bool:
-        """Whether the job has a readable result; a corrupted one is reported and counts as none, so it reruns."""
+        """
+        Whether the job has a readable result; a corrupted one is reported and counts as none, so it reruns. A
+        meta-training counts as done only while its checkpoint reads too (``meta_training_done``).
+        """
+        if job.kind == "meta_train":
+            return self.meta_training_done(job.name)
         return self._read(self.path(job)) is not None
+
+    def meta_training_done(self, name: str) -> bool:
+        """
+        Whether the ``meta_train`` job of this name has a readable result and a checkpoint whose zip reads (every
+        member's checksum verified); a missing or corrupted checkpoint is reported, and the meta-training runs again.
+        """
+        if self._read(self.root / "results" / "meta_train" / f"{name}.json") is None:
+            return False
+        path = self.checkpoint(name)
+        try:
+            with zipfile.ZipFile(path) as checkpoint:
+                if checkpoint.testzip() is None:
+                    return True
+        except (OSError, zipfile.BadZipFile):
+            pass
+        warnings.warn(f"The checkpoint {path} of {name} is missing or unreadable; it will be meta-trained again")
+        return False
 
     def load(self, job: Job) -> dict[str, Any]:
         record = self._read(self.path(job))

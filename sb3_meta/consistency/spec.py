@@ -19,7 +19,7 @@ import numpy as np
 
 from sb3_meta.common.files import read_yaml
 from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
-from sb3_meta.consistency.jobs import Condition, Job
+from sb3_meta.consistency.jobs import JOB_KINDS, Condition, Job
 from sb3_meta.envs import check_env_id
 from sb3_meta.registry import MULTI_TASK_MODES, PAPER_MODES, SINGLE_TASK_MODES, algorithm_entry
 
@@ -148,6 +148,7 @@ class StudySpec:
     :param task_seed: seed of the draw of the test tasks (the same tasks for every algorithm and seed)
     :param pad_to: pad observations and actions to those of this env id (cheetah <-> ant transfer)
     :param description: free text shown in the report
+    :param kinds: run only the jobs of these kinds (``JOB_KINDS``; ``None``: all), as ``restricted`` sets it
     """
 
     name: str
@@ -161,6 +162,7 @@ class StudySpec:
     task_seed: int = 0
     pad_to: str | None = None
     description: str = ""
+    kinds: tuple[str, ...] | None = None
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> StudySpec:
@@ -223,15 +225,23 @@ class StudySpec:
         """Whether the grid spans several envs (labels then name the env)."""
         return len({c.env_id for c in self.train + self.test}) > 1
 
-    def restricted(self, seeds: Sequence[int] | None = None, setting: str | None = None) -> StudySpec:
+    def restricted(
+        self, seeds: Sequence[int] | None = None, setting: str | None = None, kinds: Sequence[str] | None = None
+    ) -> StudySpec:
         """
-        Part of this study: its jobs of some seeds, or of one setting, are the whole study's jobs (same keys), so
-        running the rest later into the same folder computes only what is missing.
+        Part of this study: its jobs of some seeds, of one setting, or of some kinds are the whole study's jobs (same
+        keys), so running the rest later into the same folder computes only what is missing.
 
         :param seeds: keep these seeds of the study (``None``: all)
         :param setting: ``"single-task"`` (in-context and gradient adaptation, the experts) or ``"multi-task"``
             (continued meta-training, the scratch baselines); ``None``: both
+        :param kinds: keep the jobs of these kinds (``JOB_KINDS``, e.g. ``["expert"]`` for the baselines alone;
+            ``None``: all); an ``adapt`` job kept without its ``meta_train`` runs only where that one's result exists
         """
+        if kinds is not None:
+            unknown = sorted(set(kinds) - set(JOB_KINDS))
+            if unknown or not kinds:
+                raise ValueError(f"Unknown job kinds {unknown or list(kinds)}; accepted: {', '.join(JOB_KINDS)}")
         if seeds is not None:
             unknown = sorted(set(seeds) - set(self.seeds))
             if unknown or not seeds:
@@ -246,7 +256,12 @@ class StudySpec:
         algorithms = tuple(algorithm for algorithm in algorithms if algorithm.modes)
         if not algorithms:
             raise ValueError(f"Study {self.name!r} has no {setting} modes")
-        return replace(self, seeds=tuple(self.seeds if seeds is None else seeds), algorithms=algorithms)
+        return replace(
+            self,
+            seeds=tuple(self.seeds if seeds is None else seeds),
+            algorithms=algorithms,
+            kinds=self.kinds if kinds is None else tuple(kinds),
+        )
 
     def algorithm(self, name: str) -> AlgorithmSpec:
         for algorithm in self.algorithms:
@@ -289,7 +304,7 @@ class StudySpec:
         for algorithm in self.algorithms:
             for seed in self.seeds:
                 jobs.extend(self._algorithm_jobs(algorithm, seed))
-        return jobs
+        return jobs if self.kinds is None else [job for job in jobs if job.kind in self.kinds]
 
     def _settings(self, algorithm: AlgorithmSpec, env_id: str) -> dict[str, Any]:
         return {

@@ -11,7 +11,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtr
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_meta.common.policies import RecurrentTrialPolicy, TrialEmbedding
+from sb3_meta.common.policies import RecurrentTrialPolicy, TrialEmbedding, init_recurrent_reference
 from sb3_meta.common.recurrent import RecurrentState, initial_state, make_rnn, process_sequences
 
 
@@ -87,6 +87,16 @@ class RL2Policy(RecurrentTrialPolicy):
         self.mlp_extractor = MlpExtractor(
             latent_size, net_arch=self.net_arch, activation_fn=self.activation_fn, device=self.device
         )
+
+    def _init_reference_recurrent(self) -> None:
+        # The reference's RL² is its VariBAD encoder trained by the RL loss: embeddings and latent heads PyTorch's
+        # default, the GRU orthogonal with zero biases (models/encoder.py).
+        if isinstance(self.features_extractor, TrialEmbedding):
+            self.features_extractor.reset_parameters()
+        init_recurrent_reference(self.rnn)
+        for module in self.latent_layer.modules():
+            if isinstance(module, nn.Linear):
+                module.reset_parameters()
 
     def gradient_clip_groups(self) -> list[list[nn.Parameter]]:
         # The reference code clips its encoder (embedding, GRU, latent heads) and its policy each on its own.

@@ -131,6 +131,12 @@ class VariBADPolicy(RecurrentTrialPolicy):
         self.optimizer = self.optimizer_class(self.rl_parameters(), lr=lr_schedule(1), **kwargs)  # type: ignore[call-arg]
         self._fused_step: FusedStep | None = None
 
+    def _init_reference_recurrent(self) -> None:
+        # The reference's policy embeds state and latent with PyTorch's default initialisation; the VAE is built as
+        # the reference's already (PyTorch's default, the encoder's GRU orthogonal with zero biases).
+        for embedding in (self.obs_embedding, self.latent_embedding):
+            embedding[0].reset_parameters()
+
     def rl_parameters(self) -> Iterator[nn.Parameter]:
         """:return: the parameters the RL loss trains"""
         vae_parameters = {id(param) for param in self.vae.parameters()}

@@ -4,7 +4,8 @@
 # are the paper's meta-training budgets (its Table 3). n_envs and env_kwargs build the envs (episodes_per_trial, split,
 # pad_to are gym.make options of the meta-envs); the rest go to RL2(...). batch_size is the minibatch size in steps:
 # n_envs * n_steps / the reference's number of minibatches. The policy keeps RL2Policy's defaults, the reference's:
-# GRU 128, latent layer 2 x 128 with ReLU, MLP 128. The value loss is the reference's (Huber, clipped by the PPO clip
+# GRU 128, latent layer 2 x 128 with ReLU, MLP 128; it is initialised as the reference's (its policy_initialisation
+# 'normc' in every config: init='normc'). The value loss is the reference's (Huber, clipped by the PPO clip
 # range, halved); advantages are normalised over the rollout; GAE is cut at every inner episode's time limit
 # (TrialRecurrentPPO's defaults).
 sb3_meta/PointNav-v0:
@@ -22,6 +23,7 @@ sb3_meta/PointNav-v0:
   clip_range_vf: 0.1
   ent_coef: !!float 1e-3
   max_grad_norm: 0.5
+  policy_kwargs: "dict(init='normc')"
 
 sb3_meta/SparsePointNav-v0:
   n_timesteps: !!float 2e7
@@ -38,6 +40,7 @@ sb3_meta/SparsePointNav-v0:
   clip_range_vf: 0.1
   ent_coef: !!float 1e-3
   max_grad_norm: 0.5
+  policy_kwargs: "dict(init='normc')"
 
 sb3_meta/HalfCheetahVel-v0:
   n_timesteps: !!float 1e7
@@ -54,6 +57,7 @@ sb3_meta/HalfCheetahVel-v0:
   clip_range_vf: 0.1
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
+  policy_kwargs: "dict(init='normc')"
 
 sb3_meta/HalfCheetahDir-v0:
   n_timesteps: !!float 1e7
@@ -70,8 +74,9 @@ sb3_meta/HalfCheetahDir-v0:
   clip_range_vf: 0.1
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
+  policy_kwargs: "dict(init='normc')"
 
-sb3_meta/AntDir-v0:
+sb3_meta/AntDir-v1:
   n_timesteps: !!float 2e7
   policy: MlpRL2Policy
   n_envs: 16
@@ -86,6 +91,7 @@ sb3_meta/AntDir-v0:
   clip_range_vf: 0.05
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
+  policy_kwargs: "dict(init='normc')"
 
 # Meta-World (pip install 'sb3-meta[metaworld]'): Meta-World's own RL² baselines, metaworld-algorithms
 # (github.com/rainx0r/metaworld-algorithms, examples/meta_learning/rl2_ml1.py and rl2_ml10.py at commit 37ccb24): 10

@@ -5,7 +5,8 @@
 # env_kwargs build the envs (episodes_per_trial, split, pad_to are gym.make options of the meta-envs); the rest go to
 # VariBAD(...). batch_size is the minibatch size in steps: n_envs * n_steps / the reference's number of minibatches.
 # The value loss is the reference's (Huber, clipped by the PPO clip range, halved); advantages are normalised over
-# the rollout; GAE is cut at every inner episode's time limit (bootstrap_time_limits, on by default).
+# the rollout; GAE is cut at every inner episode's time limit (bootstrap_time_limits, on by default). The policy is
+# initialised as the reference's (its policy_initialisation 'normc' in every config: init='normc').
 
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 5e6
@@ -27,7 +28,7 @@ sb3_meta/PointNav-v0:
   vae_updates: 3
   vae_precollect_frames: 5000
   kl_weight: 1.0
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128, 128], vf=[128, 128, 128]))"
+  policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128, 128], vf=[128, 128, 128]))"
 
 sb3_meta/SparsePointNav-v0:
   n_timesteps: !!float 2e7
@@ -49,7 +50,7 @@ sb3_meta/SparsePointNav-v0:
   vae_updates: 3
   vae_precollect_frames: 5000
   kl_weight: 1.0
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128, 128], vf=[128, 128, 128]))"
+  policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128, 128], vf=[128, 128, 128]))"
 
 sb3_meta/HalfCheetahVel-v0:
   n_timesteps: !!float 1e7
@@ -75,7 +76,7 @@ sb3_meta/HalfCheetahVel-v0:
   n_steps: 400
   batch_size: 800
   n_epochs: 2
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
+  policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
 
 sb3_meta/HalfCheetahDir-v0:
   n_timesteps: !!float 1e7
@@ -102,9 +103,9 @@ sb3_meta/HalfCheetahDir-v0:
   batch_size: 3200
   n_epochs: 16
   # The reference's norm_actions_pre_sampling: tanh on the action mean.
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True), tanh_action_mean=True)"
+  policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True), tanh_action_mean=True)"
 
-sb3_meta/AntDir-v0:
+sb3_meta/AntDir-v1:
   n_timesteps: !!float 2e7
   policy: MlpVariBADPolicy
   n_envs: 16
@@ -128,7 +129,7 @@ sb3_meta/AntDir-v0:
   n_steps: 200
   batch_size: 3200
   n_epochs: 2
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
+  policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
 
 # Meta-World (pip install 'sb3-meta[metaworld]'): the official VariBAD code has no Meta-World config. The settings are
 # those of the one published VariBAD run on Meta-World we know of, GLiBRL's (github.com/RDLLab/GLiBRL, a fork of
