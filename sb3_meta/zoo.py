@@ -17,7 +17,6 @@ import rl_zoo3
 import rl_zoo3.exp_manager
 import rl_zoo3.train
 import yaml
-from rl_zoo3 import get_saved_hyperparams
 from rl_zoo3.enjoy import enjoy
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
@@ -173,6 +172,42 @@ class TrainedRun(NamedTuple):
     hyperparams: dict[str, Any]
 
 
+class ZooLoader(yaml.SafeLoader):
+    """
+    yaml's safe loader, plus the one Python object rl-zoo writes in ``args.yml`` and ``config.yml``: an
+    ``OrderedDict``, read as a dict. Any other Python tag is refused, where rl-zoo's own unsafe loader would run it.
+    """
+
+
+def _ordered_dict(loader: ZooLoader, node: yaml.SequenceNode) -> dict[Any, Any]:
+    # yaml writes an OrderedDict as the arguments of its constructor: one list of [key, value] pairs.
+    (pairs,) = loader.construct_sequence(node, deep=True) or [[]]
+    return {key: value for key, value in pairs}
+
+
+ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
+
+
+def read_zoo_yaml(path: str | os.PathLike) -> dict[str, Any]:
+    """
+    Read one of the files rl-zoo saves beside a run (``args.yml``, ``config.yml``) as data (``ZooLoader``).
+
+    :param path: the file
+    :return: its mapping
+    """
+    with open(path) as file:
+        try:
+            data = yaml.load(file, Loader=ZooLoader)  # a safe loader: it builds no Python object but a dict
+        except yaml.constructor.ConstructorError as error:
+            raise ValueError(
+                f"{path} holds {error.problem.split(' ')[-1] if error.problem else 'a Python object'}, which "
+                "sb3-meta does not build: rl-zoo's files are read as data (mappings, lists, numbers, strings)"
+            ) from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not a mapping of rl-zoo's options (got {type(data).__name__})")
+    return data
+
+
 def trained_run(model_path: str | os.PathLike) -> TrainedRun:
     """
     Read the run of a model in rl-zoo's logs layout, ``LOGS/ALGO/ENV_N/{MODEL.zip, ENV/config.yml, ENV/args.yml}``,
@@ -188,11 +223,9 @@ def trained_run(model_path: str | os.PathLike) -> TrainedRun:
             f"{model_path} is not in an rl-zoo logs folder LOGS/ALGO/ENV_N/ with one ENV/args.yml (found "
             f"{len(args_files)} in {run_folder}); give --algo and --env"
         )
-    with open(args_files[0]) as file:
-        # rl-zoo dumps args.yml and config.yml as OrderedDicts, Python objects that only yaml's unsafe loader reads
-        # (rl_zoo3.enjoy reads them so too).
-        train_args = yaml.load(file, Loader=yaml.UnsafeLoader)
-    hyperparams, _ = get_saved_hyperparams(str(args_files[0].parent))
+    train_args = read_zoo_yaml(args_files[0])
+    config = args_files[0].parent / "config.yml"
+    hyperparams = read_zoo_yaml(config) if config.is_file() else {}
     if train_args.get("env_kwargs") is not None:
         hyperparams["env_kwargs"] = train_args["env_kwargs"]
     return TrainedRun(train_args["algo"], train_args["env"], dict(hyperparams))

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import base64
+import json
+import os
+import pickle
+import zipfile
+
 import numpy as np
 import pytest
 
 from sb3_meta.adaptation import adaptation_env
+from sb3_meta.common.checkpoints import checkpoint_algorithm
 from sb3_meta.envs import make_meta_vec_env, pinned_task
 from tests.helpers import SMALL
 
@@ -85,3 +92,29 @@ def test_a_checkpoint_of_a_retired_env_is_refused(tmp_path):
     loaded.meta_training_env = {**loaded.meta_env, "env_id": "sb3_meta/AntDir-v0", "split": "both"}
     with pytest.raises(ValueError, match="'sb3_meta/AntDir-v0' is retired: it observed 105 numbers"):
         loaded.adapt_ood(mode="gradient", total_timesteps=400, split="forward")
+
+
+def test_the_algorithm_of_a_checkpoint_is_read_without_unpickling(tmp_path):
+    # SB3 stores what JSON cannot hold as base64 cloudpickle in the "data" member: reading the algorithm's name must
+    # not unpickle it (a pickle runs code as it loads).
+    marker = tmp_path / "ran"
+
+    class Payload:
+        def __reduce__(self):
+            return os.system, (f"touch {marker}",)
+
+    data = {
+        "meta_algorithm": "RL2",
+        "policy_class": {":type:": "x", ":serialized:": base64.b64encode(pickle.dumps(Payload())).decode()},
+    }
+    path = tmp_path / "checkpoint.zip"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("data", json.dumps(data))
+    assert checkpoint_algorithm(path) == "RL2" and not marker.exists()
+    with open(path, "rb") as file:
+        file.seek(3)
+        assert checkpoint_algorithm(file) == "RL2" and file.tell() == 3  # a file object is left where it was
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("other", "{}")
+    with pytest.raises(ValueError, match="no 'data' member"):
+        checkpoint_algorithm(path)

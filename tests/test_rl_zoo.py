@@ -6,6 +6,7 @@ import argparse
 import inspect
 import subprocess
 import sys
+from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import optuna
 import pandas as pd
 import pytest
 import rl_zoo3
+import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
@@ -182,3 +184,18 @@ def test_record_video_of_a_navigation_agent(tmp_path):
     options = ["-f", str(logs), "-n", "50", "-o", str(videos), "--env-kwargs", "episodes_per_trial:3"]
     assert main(["record-video", "--algo", "rl2", "--env", NAV, *options]) == 0
     assert [path.suffix for path in videos.glob("*")] == [".mp4"]
+
+
+def test_rl_zoo_files_are_read_as_data(tmp_path):
+    # rl-zoo writes its options as OrderedDicts (yaml's python/object/apply tag): read as dicts, nested too.
+    options = {"algo": "rl2", "env_kwargs": OrderedDict(episodes_per_trial=3), "hyperparams": None, "seed": [1, 2]}
+    path = tmp_path / "args.yml"
+    path.write_text(yaml.dump(OrderedDict(options)))
+    assert "python/object/apply:collections.OrderedDict" in path.read_text()
+    assert zoo.read_zoo_yaml(path) == {**options, "env_kwargs": {"episodes_per_trial": 3}}
+    # Any other Python object is refused before it is built: nothing in the file runs.
+    marker = tmp_path / "ran"
+    path.write_text(f"algo: !!python/object/apply:os.system ['touch {marker}']\n")
+    with pytest.raises(ValueError, match=r"python/object/apply:os.system.*read as data"):
+        zoo.read_zoo_yaml(path)
+    assert not marker.exists()

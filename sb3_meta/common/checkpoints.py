@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import io
+import json
 import pathlib
+import zipfile
 from typing import Any
 
-from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.files import check_zip
@@ -43,14 +44,37 @@ def meta_env_record(env: VecEnv) -> dict[str, Any] | None:
 
 
 def checkpoint_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
-    """:return: the sb3-meta algorithm that saved a checkpoint, or ``None`` for a checkpoint of another package"""
-    if not isinstance(path, io.BufferedIOBase):
-        # SB3 appends ".zip" to a path without it: so does this check.
-        path = pathlib.Path(path)
-        path = path if path.exists() or path.suffix == ".zip" else path.parent / f"{path.name}.zip"
-        check_zip(path)
-    data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
-    return None if data is None else data.get(ALGORITHM_KEY)
+    """
+    The algorithm's name, read from the checkpoint's JSON ``data`` member alone: nothing in the file is unpickled
+    (SB3's ``load`` unpickles the objects it holds, which only a trusted checkpoint may do).
+
+    :param path: a checkpoint (a file object is read from its start and left where it was)
+    :return: the sb3-meta algorithm that saved it, or ``None`` for a checkpoint of another package
+    """
+    if isinstance(path, io.BufferedIOBase):
+        position = path.tell()
+        try:
+            path.seek(0)
+            return _algorithm_of_zip(path, "the checkpoint file object")
+        finally:
+            path.seek(position)
+    # SB3 appends ".zip" to a path without it: so does this check.
+    path = pathlib.Path(path)
+    path = path if path.exists() or path.suffix == ".zip" else path.parent / f"{path.name}.zip"
+    check_zip(path)
+    return _algorithm_of_zip(path, str(path))
+
+
+def _algorithm_of_zip(file: pathlib.Path | io.BufferedIOBase, name: str) -> str | None:
+    try:
+        with zipfile.ZipFile(file) as archive:
+            if "data" not in archive.namelist():
+                raise ValueError(f"{name} is not an SB3 checkpoint: its zip has no 'data' member")
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{name} is not a readable SB3 checkpoint: {error}") from None
+    algorithm = data.get(ALGORITHM_KEY) if isinstance(data, dict) else None
+    return algorithm if isinstance(algorithm, str) else None
 
 
 def check_checkpoint_algorithm(path: str | pathlib.Path | io.BufferedIOBase, expected: str) -> None:
