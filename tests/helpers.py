@@ -192,6 +192,15 @@ def dies_once(job: Job, store: ResultStore, progress_bar: bool) -> dict:
     return fake_job(job, store, progress_bar)
 
 
+def held_job(job: Job, store: ResultStore, progress_bar: bool) -> dict:
+    """As ``fake_job``, but each job records its worker's pid in ``ROOT/pids/`` and waits while ``ROOT/hold`` exists."""
+    (store.root / "pids").mkdir(exist_ok=True)
+    (store.root / "pids" / job.name).write_text(str(os.getpid()))
+    while (store.root / "hold").exists():
+        time.sleep(0.05)
+    return fake_job(job, store, progress_bar)
+
+
 def read_csv(path: Any) -> list[dict[str, str]]:
     """:return: the rows of a CSV file as dicts"""
     with open(path) as file:

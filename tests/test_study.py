@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,7 +20,9 @@ import yaml
 
 import sb3_meta
 from sb3_meta.common import make_trial_env
+from sb3_meta.common.files import locked_folder
 from sb3_meta.consistency.backends import LocalBackend, StudyError, driver_lock, make_backend, run_study
+from sb3_meta.consistency.jobs import StudyJobRunning, execute_job, run_job
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import ResultStore, StudySpec, algorithm_class
 from sb3_meta.envs import (
@@ -424,3 +428,78 @@ def test_the_quick_study_is_the_single_task_finding_on_neighbouring_quarters():
     assert (entry["elbo_terms"], entry["decode_steps"]) == (50, 50)
     kinds = Counter(job.kind for job in spec.jobs())
     assert kinds == {"meta_train": 6, "expert": 6, "adapt": 4 * (1 + 2 + 2)}
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process runs (a zombie, dead but not yet reaped by its new parent, does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.parametrize("signum", [signal.SIGKILL, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
+def test_workers_end_with_their_driver(tmp_path, signum):
+    spec_path = tmp_path / "spec.yml"
+    spec_path.write_text(yaml.safe_dump(small_spec(seeds=[0])))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "hold").touch()
+    script = (
+        "from sb3_meta.consistency.backends import run_study\n"
+        "from sb3_meta.consistency.spec import StudySpec\n"
+        "from tests.helpers import held_job\n"
+        f"run_study(StudySpec.from_yaml({str(spec_path)!r}), {str(out)!r}, n_workers=2, job_fn=held_job,"
+        " progress_bar=False)\n"
+    )
+    driver = subprocess.Popen([sys.executable, "-c", script], cwd=REPO)
+    deadline = time.monotonic() + 300
+    while len(list(out.glob("pids/*"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers = [int(path.read_text()) for path in out.glob("pids/*")]
+    assert len(workers) == 2 and all(map(_alive, workers)), "no two jobs running"
+    # The driver alone is killed (its workers are not signalled): they must not outlive it.
+    driver.send_signal(signum)
+    assert driver.wait() == -signum
+    deadline = time.monotonic() + 10
+    while any(map(_alive, workers)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(map(_alive, workers)), "a worker outlived its driver"
+    # Rerun: every job once, the same results as an uninterrupted study.
+    (out / "hold").unlink()
+    shutil.rmtree(out / "pids")
+    spec = StudySpec.from_yaml(spec_path)
+    run_study(spec, out, backend="serial", job_fn=fake_job, progress_bar=False)
+    run_study(spec, tmp_path / "plain", backend="serial", job_fn=fake_job, progress_bar=False)
+    assert _results(out) == _results(tmp_path / "plain")
+
+
+def test_a_running_job_is_run_by_one_process_only(tmp_path):
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    job = spec.jobs()[0]
+    store = ResultStore(tmp_path)
+    with locked_folder(store.work_folder(job)):  # as a worker running the job holds it
+        with pytest.raises(StudyJobRunning, match=rf"{job.name} is running in another process"):
+            execute_job(job, tmp_path, fake_job)
+        assert not store.has(job)
+    assert execute_job(job, tmp_path, fake_job) == job.name and store.has(job)
+
+
+def test_deleting_the_lock_file_lets_no_second_driver_in(tmp_path):
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    with driver_lock(tmp_path):
+        (tmp_path / ".study.lock").unlink()
+        with pytest.raises(StudyError, match="Another driver is running the study"):
+            run_study(spec, tmp_path, n_workers=1, job_fn=fake_job, progress_bar=False)
+
+
+def test_a_snapshot_that_does_not_read_is_no_resume(tmp_path):
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    (job,) = [job for job in spec.jobs() if job.kind == "expert"][:1]
+    store = ResultStore(tmp_path)
+    store.snapshot(job).path.parent.mkdir(parents=True)
+    store.snapshot(job).path.write_bytes(b"not a snapshot")
+    with pytest.warns(UserWarning, match="unreadable snapshot"):
+        execute_job(job, tmp_path, functools.partial(run_job, snapshot_every=0))
+    run = next(run for stored, run in store.runs() if stored == job)
+    assert "resumed" not in run and "earlier_cpu_seconds" not in run

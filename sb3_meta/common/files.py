@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import pathlib
 import tempfile
 import zipfile
+from collections.abc import Iterator
 from typing import Any
 
 import yaml
@@ -78,3 +81,26 @@ def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
     except BaseException:
         pathlib.Path(temporary).unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def locked_folder(path: str | os.PathLike) -> Iterator[None]:
+    """
+    Hold the kernel's exclusive lock (``flock``) on a folder, created if missing, while the ``with`` block runs. The
+    lock is on the folder itself, not on a file in it that could be deleted under its holder, and it dies with its
+    process: a killed holder leaves nothing that blocks the next one.
+
+    :param path: the folder
+    :raises BlockingIOError: at once, when another process holds it
+    """
+    path = pathlib.Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        try:
+            yield
+        finally:
+            fcntl.flock(descriptor, fcntl.LOCK_UN)
+    finally:
+        os.close(descriptor)

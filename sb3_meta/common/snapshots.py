@@ -144,6 +144,13 @@ class TrainingSnapshot:
         # CPU time of the training: this attempt's since the snapshot was made, plus the earlier attempts' up to the
         # snapshot it resumes from.
         self._cpu_start, self._earlier_cpu_seconds = time.process_time(), 0.0
+        #: whether ``restore`` (``learn``) resumed the training from the snapshot
+        self.resumed = False
+
+    @property
+    def earlier_cpu_seconds(self) -> float:
+        """The CPU time of the earlier attempts up to the snapshot the training resumed from (0 if it did not)."""
+        return self._earlier_cpu_seconds
 
     def exists(self) -> bool:
         """Whether a snapshot has been written."""
@@ -222,6 +229,7 @@ class TrainingSnapshot:
             vars(obj).update(kept)
         _set_random_state(random_state)
         self._earlier_cpu_seconds = float(cpu_seconds)
+        self.resumed = True
         return True
 
     def recorded_cpu_seconds(self) -> float | None:

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import functools
 import multiprocessing
 import os
 import socket
+import threading
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
@@ -18,7 +19,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from sb3_meta.common.files import write_json_atomic
+from sb3_meta.common.files import locked_folder, write_json_atomic
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
 from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, TimeLimit, execute_job, run_job
 from sb3_meta.consistency.spec import StudySpec
@@ -61,6 +62,16 @@ class Backend(ABC):
 
 def _init_worker() -> None:
     torch.set_num_threads(1)
+    # A worker ends with its driver: killed (SIGKILL, or SIGTERM's default), the driver cannot stop its pool, and an
+    # orphan would train on, then take queued jobs without the study's lock.
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True, name="driver-watchdog").start()
+
+
+def _exit_with_parent(parent: int, period: float = 0.5) -> None:
+    """Exit this process at once when its parent ``parent`` is gone (it is then adopted by another process)."""
+    while os.getppid() == parent:
+        time.sleep(period)
+    os._exit(1)
 
 
 class LocalBackend(Backend):
@@ -235,29 +246,26 @@ def run_study(
 @contextlib.contextmanager
 def driver_lock(root: Path) -> Iterator[None]:
     """
-    Hold ``ROOT/.study.lock`` while a driver runs the study in ``root``: a second driver on the folder fails at once
-    with ``StudyError`` naming the first one's process. The lock is the kernel's (``flock``): it dies with its
-    driver, so a killed driver leaves nothing that blocks the next run.
+    Hold the study folder ``root`` while a driver runs the study in it: a second driver on the folder fails at once
+    with ``StudyError`` naming the first one's process (which ``ROOT/.study.lock`` records). The lock is the kernel's
+    (``flock``) on the folder itself, so deleting ``.study.lock`` lets no second driver in, and it dies with its
+    driver: a killed driver leaves nothing that blocks the next run.
     """
-    root.mkdir(parents=True, exist_ok=True)
-    with open(root / ".study.lock", "a+") as file:
+    holder = root / ".study.lock"
+    with contextlib.ExitStack() as lock:
         try:
-            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            lock.enter_context(locked_folder(root))
         except BlockingIOError:
-            file.seek(0)
-            holder = file.read().strip() or "unknown"
+            try:
+                name = holder.read_text().strip() or "unknown"
+            except OSError:
+                name = "unknown"
             raise StudyError(
-                f"Another driver is running the study in {root} ({holder}); wait for it to finish or stop it, then "
+                f"Another driver is running the study in {root} ({name}); wait for it to finish or stop it, then "
                 "rerun (the study resumes)"
             ) from None
-        file.seek(0)
-        file.truncate()
-        file.write(f"pid {os.getpid()} on {socket.gethostname()}")
-        file.flush()
-        try:
-            yield
-        finally:
-            fcntl.flock(file, fcntl.LOCK_UN)
+        holder.write_text(f"pid {os.getpid()} on {socket.gethostname()}")
+        yield
 
 
 def _run(

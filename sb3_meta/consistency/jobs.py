@@ -26,7 +26,7 @@ from sb3_meta.adaptation import BestModelCallback, adapt_ood, train_baseline
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.common.callbacks import CheckFinite
 from sb3_meta.common.evaluation import record_paths
-from sb3_meta.common.files import read_json, write_json_atomic
+from sb3_meta.common.files import locked_folder, read_json, write_json_atomic
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS, TrainingSnapshot
 from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
@@ -175,6 +175,7 @@ class ResultStore:
 
     def __init__(self, root: str | os.PathLike) -> None:
         self.root = Path(root)
+        self._snapshots: dict[str, TrainingSnapshot] = {}
 
     def path(self, job: Job) -> Path:
         return self.root / "results" / job.kind / f"{job.name}.json"
@@ -194,7 +195,17 @@ class ResultStore:
 
     def snapshot(self, job: Job, every_seconds: float = DEFAULT_SNAPSHOT_SECONDS) -> TrainingSnapshot:
         """:return: the job's resumable training snapshot, written every ``every_seconds``"""
-        return TrainingSnapshot(self.work_folder(job) / "snapshot.pkl", every_seconds)
+        snapshot = TrainingSnapshot(self.work_folder(job) / "snapshot.pkl", every_seconds)
+        self._snapshots[job.name] = snapshot
+        return snapshot
+
+    def resumed_snapshot(self, job: Job) -> TrainingSnapshot | None:
+        """
+        :return: the snapshot from which the job's training in this process resumed (the last one ``snapshot`` gave
+            for it), or ``None`` if it started from scratch (no snapshot, or one it could not read)
+        """
+        snapshot = self._snapshots.get(job.name)
+        return snapshot if snapshot is not None and snapshot.resumed else None
 
     def checkpoint(self, name: str) -> Path:
         """:return: where the checkpoint of the ``meta_train`` job of this name lives"""
@@ -421,6 +432,30 @@ def _with_paths(job: Job, model: Any, result: dict[str, Any]) -> dict[str, Any]:
     return result
 
 
+class StudyJobRunning(RuntimeError):
+    """A job was not run because another process holds its work folder: it is running there."""
+
+
+def _execute(job: Job, store: ResultStore, job_fn: JobFunction, progress_bar: bool) -> None:
+    """Run a job that has no result, and store its result with the record of its run."""
+    start, cpu_start = time.perf_counter(), time.process_time()
+    result = job_fn(job, store, progress_bar)
+    snapshot = store.resumed_snapshot(job)
+    # CPU seconds beside wall-clock ones: on a shared machine they measure the job's core-time far better. A job
+    # resumed from its snapshot also counts the CPU time of the earlier attempts up to it (their work past it was
+    # lost, and done again in this attempt).
+    earlier = 0.0 if snapshot is None else snapshot.earlier_cpu_seconds
+    run = {
+        "seconds": time.perf_counter() - start,
+        "cpu_seconds": time.process_time() - cpu_start + earlier,
+        "cores": torch.get_num_threads(),
+    }
+    if snapshot is not None:
+        run["resumed"] = True  # its seconds are those of the last attempt only
+        run["earlier_cpu_seconds"] = earlier  # in cpu_seconds, which counts every attempt
+    store.save(job, result, run)
+
+
 def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job, progress_bar: bool = False) -> str:
     """
     Run one job in a study worker and store its result; a job whose result exists is not run again (a retried task
@@ -436,24 +471,19 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
     # reference implementations several times slower on a machine of two cores.
     torch.set_num_threads(1)
     store = ResultStore(root)
-    if not store.has(job):
-        start, cpu_start = time.perf_counter(), time.process_time()
-        snapshot = store.snapshot(job)
-        resumed = snapshot.exists()
-        # The CPU time of the earlier attempts, up to the snapshot this one resumes from (their work past it is lost,
-        # and done again in this attempt).
-        earlier = snapshot.recorded_cpu_seconds() if resumed else None
-        result = job_fn(job, store, progress_bar)
-        # CPU seconds beside wall-clock ones: on a shared machine they measure the job's core-time far better.
-        run = {
-            "seconds": time.perf_counter() - start,
-            "cpu_seconds": time.process_time() - cpu_start + (earlier or 0.0),
-            "cores": torch.get_num_threads(),
-        }
-        if resumed:
-            run["resumed"] = True  # its seconds are those of the last attempt only
-            if earlier is not None:
-                run["earlier_cpu_seconds"] = earlier  # in cpu_seconds, which counts every attempt
-        store.save(job, result, run)
+    if store.has(job):
+        store.remove_work(job)
+        return job.name
+    with contextlib.ExitStack() as lock:
+        try:
+            lock.enter_context(locked_folder(store.work_folder(job)))
+        except BlockingIOError:
+            raise StudyJobRunning(
+                f"{job.name} is running in another process (its work folder {store.work_folder(job)} is locked); it "
+                "is left to that process"
+            ) from None
+        # Checked again under the job's lock: another process may have finished it in between.
+        if not store.has(job):
+            _execute(job, store, job_fn, progress_bar)
     store.remove_work(job)
     return job.name
