@@ -23,7 +23,7 @@ from sb3_meta.adaptation import adapt_ood
 from sb3_meta.common.checkpoints import checkpoint_algorithm
 from sb3_meta.common.files import write_json_atomic
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
-from sb3_meta.consistency.backends import BACKENDS, run_study
+from sb3_meta.consistency.backends import BACKENDS, StudyError, run_study
 from sb3_meta.consistency.estimate import estimate_study, estimate_table
 from sb3_meta.consistency.jobs import JOB_KINDS, Condition
 from sb3_meta.consistency.report import write_report
@@ -375,6 +375,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except UsageError as error:
             print(error, file=sys.stderr)
             return 2
+        except StudyError as error:
+            # Jobs failed after the others ran: their list is the message (a rerun retries them).
+            if verbose:
+                traceback.print_exc()
+            print(f"sb3-meta: error: {error}", file=sys.stderr)
+            return 1
         except INPUT_ERRORS as error:
             if verbose:
                 traceback.print_exc()

@@ -7,8 +7,10 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -21,7 +23,14 @@ import yaml
 import sb3_meta
 from sb3_meta.common import make_trial_env
 from sb3_meta.common.files import locked_folder
-from sb3_meta.consistency.backends import LocalBackend, StudyError, driver_lock, make_backend, run_study
+from sb3_meta.consistency.backends import (
+    LocalBackend,
+    StudyError,
+    check_ray_address,
+    driver_lock,
+    make_backend,
+    run_study,
+)
 from sb3_meta.consistency.jobs import StudyJobRunning, execute_job, run_job
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import ResultStore, StudySpec, algorithm_class
@@ -503,3 +512,29 @@ def test_a_snapshot_that_does_not_read_is_no_resume(tmp_path):
         execute_job(job, tmp_path, functools.partial(run_job, snapshot_every=0))
     run = next(run for stored, run in store.runs() if stored == job)
     assert "resumed" not in run and "earlier_cpu_seconds" not in run
+
+
+def test_a_ray_address_where_no_cluster_answers_fails_at_once():
+    with socket.socket() as probe:  # a port that nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    start = time.monotonic()
+    with pytest.raises(ConnectionError, match=rf"No Ray cluster at 127.0.0.1:{port}: nothing answers"):
+        check_ray_address(f"127.0.0.1:{port}")
+    with pytest.raises(ConnectionError, match=rf"No Ray cluster at ray://127.0.0.1:{port}"):
+        check_ray_address(f"ray://127.0.0.1:{port}")
+    assert time.monotonic() - start < 15
+    with pytest.raises(ValueError, match="Ray address 'headnode' is not HOST:PORT"):
+        check_ray_address("headnode")
+    check_ray_address("auto")  # left to Ray, which finds the cluster this machine runs
+
+
+def test_a_job_leaves_nothing_in_the_temporary_folder(tmp_path, monkeypatch):
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3's logger makes its SB3-* folders
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    (job,) = [job for job in spec.jobs() if job.kind == "expert"][:1]
+    execute_job(job, tmp_path / "study", run_job)
+    assert ResultStore(tmp_path / "study").has(job)
+    assert list(scratch.glob("SB3-*")) == []  # (torch's own caches may be there: they are shared, not the job's)

@@ -163,6 +163,7 @@ class RayBackend(Backend):
         self._ray = ray
         self._owns_cluster = not ray.is_initialized()
         if self._owns_cluster:
+            check_ray_address(address)
             options: dict[str, Any] = {"address": address, "include_dashboard": False, "log_to_driver": True}
             if address is None and n_workers is not None:
                 options["num_cpus"] = n_workers
@@ -183,6 +184,30 @@ class RayBackend(Backend):
     def close(self) -> None:
         if self._owns_cluster:
             self._ray.shutdown()
+
+
+def check_ray_address(address: str | None, timeout: float = 5.0) -> None:
+    """
+    Fail at once when nothing listens at a Ray cluster's ``HOST:PORT`` (``ray://HOST:PORT`` for Ray Client): Ray
+    itself retries such an address for minutes, with messages that do not say so. ``None`` and ``"auto"`` (the
+    cluster this machine runs, which Ray finds or reports missing) are left to Ray.
+
+    :param address: the address given to ``ray.init``
+    :param timeout: seconds to wait for the connection
+    :raises ConnectionError: naming the address when no cluster answers there
+    """
+    if address is None or address in ("auto", "local"):
+        return
+    host, separator, port = address.removeprefix("ray://").rpartition(":")
+    if not separator or not host or not port.isdigit():
+        raise ValueError(f"Ray address {address!r} is not HOST:PORT (e.g. 10.0.0.1:6379), ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as error:
+        raise ConnectionError(
+            f"No Ray cluster at {address}: nothing answers on {host}:{port} ({error.strerror or error}). Start one "
+            "there (ray start --head) or give the address that `ray status` reports"
+        ) from None
 
 
 def make_backend(name: str = "local", n_workers: int | None = None, address: str | None = None) -> Backend:

@@ -13,7 +13,7 @@ import signal
 import time
 import warnings
 import zipfile
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -436,10 +436,27 @@ class StudyJobRunning(RuntimeError):
     """A job was not run because another process holds its work folder: it is running there."""
 
 
+@contextlib.contextmanager
+def _environment(**variables: str) -> Iterator[None]:
+    """Set environment variables while the ``with`` block runs (the serial backend runs jobs in the driver)."""
+    saved = {name: os.environ.get(name) for name in variables}
+    os.environ.update(variables)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 def _execute(job: Job, store: ResultStore, job_fn: JobFunction, progress_bar: bool) -> None:
     """Run a job that has no result, and store its result with the record of its run."""
     start, cpu_start = time.perf_counter(), time.process_time()
-    result = job_fn(job, store, progress_bar)
+    # SB3's logger makes a folder for its files even when it writes none: in the job's work folder, not in /tmp.
+    with _environment(SB3_LOGDIR=str(store.work_folder(job))):
+        result = job_fn(job, store, progress_bar)
     snapshot = store.resumed_snapshot(job)
     # CPU seconds beside wall-clock ones: on a shared machine they measure the job's core-time far better. A job
     # resumed from its snapshot also counts the CPU time of the earlier attempts up to it (their work past it was
