@@ -6,7 +6,9 @@ The ``sb3-meta`` command: rl-zoo's ``train``, ``enjoy`` and ``record-video`` wit
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import math
 import os
 import sys
 import traceback
@@ -56,10 +58,54 @@ def _raise_usage_error(parser: argparse.ArgumentParser, message: str) -> NoRetur
 
 def _number(text: str) -> int:
     # Budgets are written as 2e6 as often as 2000000.
-    value = float(text)
-    if value <= 0 or value != int(value):
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value <= 0 or value != int(value):
         raise argparse.ArgumentTypeError(f"expected a positive whole number of frames, got {text!r}")
     return int(value)
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _seconds(text: str, zero: bool = False) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0 or (value == 0 and not zero):
+        accepted = "a number of seconds, 0 or more" if zero else "a positive number of seconds"
+        raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}")
+    return value
+
+
+def _check_output_file(output: str | None) -> None:
+    """Refuse an output path where no file can be written, before any work is done."""
+    if output is not None and Path(output).is_dir():
+        raise ValueError(f"-o {output} is a folder; give the result file's path, e.g. {Path(output) / 'result.json'}")
+
+
+def _check_task(task: Any, env_id: str, split: str) -> None:
+    """Refuse a ``--task`` that is not a task of the test split (a typo would otherwise adapt to another task)."""
+    space = Condition(env_id, split).task_space()
+    try:
+        inside = space.contains(np.asarray(task, dtype=np.float64))
+    except (TypeError, ValueError):
+        inside = False
+    if not inside:
+        raise ValueError(
+            f"--task {task!r} is not a task of split {split!r} of {env_id} ({space!r}); give one of its tasks, "
+            "or the split it belongs to"
+        )
 
 
 def _algorithm_of(path: Path) -> str:
@@ -98,6 +144,7 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
     path = Path(args.model)
     if not path.is_file():
         raise FileNotFoundError(f"No model file {path}")
+    _check_output_file(args.output)
     model = algorithm_class(args.algo or _algorithm_of(path)).load(path)
     task = yaml.safe_load(args.task) if args.task else None
     options = {
@@ -108,6 +155,8 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
         "switch_to": args.switch_to,
     }
     if model.meta_env is not None and args.n_envs is None and args.pad_to is None:
+        if task is not None:
+            _check_task(task, args.env or model.meta_env["env_id"], args.split)
         result = adapt_ood(model, None, args.mode, args.budget, split=args.split, task=task, env_id=args.env, **options)
     else:
         if args.env is None and model.meta_env is None:
@@ -117,6 +166,8 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
         else:
             env_id = args.env or model.meta_env["env_id"]
             hyperparams = {"n_envs": model.n_envs, "env_kwargs": dict(model.meta_env or {})}
+        if task is not None:
+            _check_task(task, env_id, args.split)
         env = _logs_env(args, env_id, hyperparams, task)
         result = adapt_ood(model, env, args.mode, args.budget, **options)
     if result.task is not None and task is None:
@@ -235,9 +286,9 @@ def make_parser() -> argparse.ArgumentParser:
     )
     command.add_argument("--algo", choices=algorithms, default=None, help="default: read from the checkpoint")
     command.add_argument("--env", default=None, help="the test env id (default: the meta-training env)")
-    command.add_argument("--n-envs", type=int, default=None, help="default: the model's config")
+    command.add_argument("--n-envs", type=_count, default=None, help="default: the model's config")
     command.add_argument("--eval-freq", type=_number, default=None, help="frames between evaluations")
-    command.add_argument("--eval-trials", type=int, default=10)
+    command.add_argument("--eval-trials", type=_count, default=10, help="trials per evaluation (default 10)")
     command.add_argument("--pad-to", default=None, help="default: the pad_to env kwarg of the training run")
     command.add_argument("--seed", type=int, default=0)
     command.add_argument("-o", "--output", default=None, help="write the AdaptationResult JSON here")
@@ -251,9 +302,9 @@ def make_parser() -> argparse.ArgumentParser:
     )
     command.add_argument("model", help="a model zip, e.g. logs/rl2/sb3_meta-PointNav-v0_1/best_model.zip")
     command.add_argument("--algo", choices=algorithms, default=None, help="default: read from the checkpoint")
-    command.add_argument("--n-tasks", type=int, default=20, help="held-in tasks of the meta-training split")
-    command.add_argument("--max-trials", type=int, default=5, help="interaction trials of the in-context phase")
-    command.add_argument("--min-trials", type=int, default=1, help="the first trial after which auto may switch")
+    command.add_argument("--n-tasks", type=_count, default=20, help="held-in tasks of the meta-training split")
+    command.add_argument("--max-trials", type=_count, default=5, help="interaction trials of the in-context phase")
+    command.add_argument("--min-trials", type=_count, default=1, help="the first trial after which auto may switch")
     command.add_argument("--false-alarm-rate", type=float, default=0.05, help="at least 1 / (n_tasks + 1)")
     command.add_argument("--seed", type=int, default=0)
     command.add_argument("-o", "--output", default=None, help="save the calibrated model here (default: in place)")
@@ -266,7 +317,7 @@ def make_parser() -> argparse.ArgumentParser:
     command.add_argument("-o", "--output", default=None, help="output folder (default runs/NAME)")
     command.add_argument("--backend", choices=BACKENDS, default="local")
     command.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
-    command.add_argument("--workers", type=int, default=None, help="jobs at once (default: one per core)")
+    command.add_argument("--workers", type=_count, default=None, help="jobs at once (default: one per core)")
     command.add_argument("--no-progress", action="store_true", help="no progress bars")
     command.add_argument(
         "--seeds", type=int, nargs="+", default=None, help="run these seeds of the study only (default: all)"
@@ -283,14 +334,14 @@ def make_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--job-time-limit",
-        type=float,
+        type=_seconds,
         default=None,
         metavar="SECONDS",
         help="a job running longer fails (reported with the others; a rerun retries it); default: no limit",
     )
     command.add_argument(
         "--snapshot-every",
-        type=float,
+        type=functools.partial(_seconds, zero=True),
         default=DEFAULT_SNAPSHOT_SECONDS,
         metavar="SECONDS",
         help="seconds between the training snapshots from which a killed job resumes (0: none, it starts over); "
@@ -325,7 +376,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--resamples",
-        type=int,
+        type=_count,
         default=N_RESAMPLES,
         metavar="N",
         help=f"bootstrap resamples of the confidence intervals (default {N_RESAMPLES}; fewer: quicker, rougher)",

@@ -158,6 +158,27 @@ INPUT_ERRORS = {
     ),
     "missing logs": (["enjoy", "--algo", "rl2", "--env", NAV, "-f", "logs"], "logs/rl2 folder was not found"),
     "missing spec": (["study", "nowhere.yml"], "nowhere.yml"),
+    "infinite budget": (
+        ["adapt", "model.zip", "--split", "right", "--mode", "gradient", "--budget", "inf"],
+        "argument --budget: expected a positive whole number of frames, got 'inf'",
+    ),
+    "no evaluation trials": (
+        ["adapt", "model.zip", "--split", "right", "--mode", "gradient", "--budget", "10", "--eval-trials", "0"],
+        "argument --eval-trials: expected a positive integer, got '0'",
+    ),
+    "no envs": (
+        ["adapt", "model.zip", "--split", "right", "--mode", "gradient", "--budget", "10", "--n-envs", "0"],
+        "argument --n-envs: expected a positive integer, got '0'",
+    ),
+    "negative snapshot period": (
+        ["study", "spec.yml", "--snapshot-every", "-5"],
+        "argument --snapshot-every: expected a number of seconds, 0 or more, got '-5'",
+    ),
+    "no workers": (["study", "spec.yml", "--workers", "0"], "argument --workers: expected a positive integer, got '0'"),
+    "no time limit": (
+        ["study", "spec.yml", "--job-time-limit", "0"],
+        "argument --job-time-limit: expected a positive number of seconds, got '0'",
+    ),
 }
 
 
@@ -175,3 +196,18 @@ def test_verbose_prints_the_traceback(tmp_path, capsys):
     assert main(["--verbose", "train", "--algo", "rl2", "--env", NAV, "-conf", str(tmp_path / "nowhere.yml")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("Traceback") and err.strip().splitlines()[-1].startswith("sb3-meta: error: [Errno 2]")
+
+
+def test_adaptation_inputs_are_checked_before_any_work(tmp_path, capsys):
+    from tests.test_adaptation import small_model
+
+    path = tmp_path / "model.zip"
+    small_model("rl2").save(path)  # meta-trained on "left"
+    command = ["adapt", str(path), "--split", "right", "--mode", "gradient", "--budget", "1e9"]
+    # A budget of 1e9 frames: an error found after the adaptation would take hours, not a moment.
+    assert main([*command, "-o", str(tmp_path)]) == 2
+    assert f"-o {tmp_path} is a folder; give the result file's path" in capsys.readouterr().err
+    for task in ("[5.0, 5.0]", "[-1.0, 0.0]", "[1.0]", "fast"):  # off the circle, on the left quarter, malformed
+        assert main([*command, "--task", task]) == 2, task
+        err = capsys.readouterr().err
+        assert "is not a task of split 'right' of sb3_meta/PointNav-v0 (Arc(" in err and err.count("\n") == 1, err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+import inspect
 import pickle
 
 import gymnasium as gym
@@ -14,7 +15,15 @@ from metaworld.evaluation import metalearning_evaluation
 
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import adapt_ood
-from sb3_meta.adaptation.metaworld import InContextAgent, metaworld_agent, metaworld_eval_envs
+from sb3_meta.adaptation.metaworld import (
+    ADAPTATION_EPISODES,
+    EVALUATION_EPISODES,
+    NUM_EVALS,
+    InContextAgent,
+    evaluate_metaworld,
+    metaworld_agent,
+    metaworld_eval_envs,
+)
 from sb3_meta.envs import GoalSet, describe_meta_vec_env, make_meta_vec_env, unwrapped_meta_env
 from sb3_meta.envs import metaworld as metaworld_envs
 from sb3_meta.maml.policies import FunctionalActor
@@ -227,3 +236,96 @@ def test_models_run_in_metaworlds_evaluator(algorithm):
         agent, envs, num_evals=1, adaptation_episodes=1, evaluation_episodes=1
     )
     assert 0.0 <= success <= 1.0 and mean_return > 0 and set(per_task) == {"reach-v3"}
+
+
+def test_the_evaluators_default_counts_are_metaworlds():
+    defaults = inspect.signature(metalearning_evaluation).parameters
+    assert (ADAPTATION_EPISODES, EVALUATION_EPISODES, NUM_EVALS) == (10, 3, 10)
+    assert [defaults[name].default for name in ("adaptation_episodes", "evaluation_episodes", "num_evals")] == [
+        10,
+        3,
+        10,
+    ]
+
+
+class StubEnvs:
+    """
+    Envs in the interface of Meta-World's evaluator, every one of the same task name, whose success is set: env ``i``
+    succeeds from step ``succeed_at[i]`` of an episode on (0: never), and its episode ends there while the evaluator
+    terminates on success; every episode ends at step ``length`` otherwise. The reward is 1 per step.
+    """
+
+    def __init__(self, succeed_at: list[int], length: int = 10) -> None:
+        self.num_envs, self.succeed_at, self.length = len(succeed_at), np.array(succeed_at), length
+        self.terminate_on_success = False
+
+    def call(self, name: str, *args) -> None:
+        if name == "toggle_terminate_on_success":
+            self.terminate_on_success = bool(args[0])
+
+    def get_attr(self, name: str) -> list:
+        value = metaworld.ALL_V3_ENVIRONMENTS["reach-v3"].__name__ if name == "task_name" else self.terminate_on_success
+        return [value] * self.num_envs
+
+    def reset(self):
+        self.steps = np.zeros(self.num_envs, dtype=int)
+        return np.zeros((self.num_envs, 1)), {}
+
+    def step(self, actions):
+        self.steps += 1
+        success = (self.succeed_at > 0) & (self.steps >= self.succeed_at)
+        terminated = success & self.terminate_on_success
+        truncated = ~terminated & (self.steps >= self.length)
+        info = {"final_info": {"episode": {"r": self.steps.astype(float)}, "success": success.astype(float)}}
+        self.steps[terminated | truncated] = 0
+        return np.zeros((self.num_envs, 1)), np.ones(self.num_envs), terminated, truncated, info
+
+
+class StubAgent:
+    """Meta-World's agent interface, acting with zeros."""
+
+    def init(self) -> None: ...
+
+    def adapt_action(self, observations):
+        return np.zeros((len(observations), 1)), {}
+
+    def step(self, timestep) -> None: ...
+
+    def adapt(self) -> None: ...
+
+    def reset(self, mask) -> None: ...
+
+    def eval_action(self, observations):
+        return np.zeros((len(observations), 1))
+
+
+def test_the_evaluators_success_count_favours_the_first_episodes_to_end():
+    # One env of four succeeds (at its second step, so its episodes end first); the other three never do.
+    envs = StubEnvs([2, 0, 0, 0])
+    official, _, per_task = metalearning_evaluation(StubAgent(), envs, num_evals=2)
+    result = evaluate_metaworld(StubAgent(), envs, num_evals=2)
+    # Meta-World counts the first 3 episodes to end under the task's name: the successful env's three.
+    assert official == result.success == 1.0 and per_task == result.success_per_task == {"reach-v3": 1.0}
+    assert result.mean_return == 2.0
+    # Per env, every env's own three evaluation episodes: one env in four succeeds.
+    assert result.corrected_success == 0.25 and result.success_per_env == [1.0, 0.0, 0.0, 0.0]
+    assert result.corrected_return == (2 + 10 + 10 + 10) / 4
+    # Where every env succeeds alike, the two counts agree.
+    both = evaluate_metaworld(StubAgent(), StubEnvs([3, 3, 3, 3]), num_evals=1)
+    assert both.success == both.corrected_success == 1.0
+
+
+def test_models_are_scored_both_ways_on_metaworld():
+    env = make_meta_vec_env(ML1, n_envs=2, seed=0, episodes_per_trial=2)
+    model = RL2.from_preset(ML1, env=env, seed=0, policy_kwargs=SMALL_RL2)
+    envs = metaworld_eval_envs(model, "reach-v3", meta_batch_size=2, max_episode_steps=30)
+    result = evaluate_metaworld(metaworld_agent(model, 2), envs, num_evals=1, adaptation_episodes=1)
+    assert 0.0 <= result.corrected_success <= 1.0 and len(result.success_per_env) == 2
+    assert set(result.to_dict()) == {
+        "success",
+        "mean_return",
+        "success_per_task",
+        "corrected_success",
+        "corrected_return",
+        "success_per_env",
+    }

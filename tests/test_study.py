@@ -46,6 +46,7 @@ from sb3_meta.envs import (
 )
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS, ENVS
 from tests.helpers import (
+    NAV,
     REPORT_RESAMPLES,
     ZOO,
     curve_meta_train,
@@ -188,6 +189,14 @@ def test_test_tasks_fixed_and_distinct():
         ({"n_evaluations": 0}, "n_evaluations must be a positive integer, got 0"),
         ({"colour": "red"}, "Unknown study spec keys \\['colour'\\]"),
         ({"name": "a b"}, "Study name 'a b'"),
+        ({"budgets": {"meta_train": True, "adaptation": 1, "multi_task": 1}}, "must be a number, got True"),
+        ({"seeds": [True]}, "seeds must be a count or a non-empty list of non-negative integers, got \\[True\\]"),
+        ({"algorithms": {"rl2": {"modes": ["gradient", "gradient"]}}}, "modes of 'rl2' must be distinct"),
+        ({"hyperparams": {"rl22": {NAV: {"n_steps": 8}}}}, "hyperparams for 'rl22', which the study does not run"),
+        ({"hyperparams": {"rl2": {"sb3_meta/PointNav-v1": {}}}}, "hyperparams.rl2 for 'sb3_meta/PointNav-v1', which"),
+        ({"hyperparams": {"rl2": {NAV: {"n_envs": 0}}}}, "'rl2' on sb3_meta/PointNav-v0: n_envs must be a positive"),
+        ({"hyperparams": {"rl2": {NAV: {"n_step": 8}}}}, "Unknown RL2 hyper-parameter\\(s\\) n_step; accepted"),
+        ({"hyperparams": {"rl2": {NAV: {"policy_kwargs": "dict(x=os.getcwd())"}}}}, "policy_kwargs"),
     ],
 )
 def test_spec_errors(changes, message):

@@ -20,16 +20,19 @@ import numpy as np
 from sb3_meta.common.files import read_yaml
 from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
 from sb3_meta.consistency.jobs import JOB_KINDS, Condition, Job
+from sb3_meta.consistency.zoo import check_hyperparams
 from sb3_meta.envs import check_env_id
 from sb3_meta.registry import MULTI_TASK_MODES, PAPER_MODES, SINGLE_TASK_MODES, algorithm_entry
 
 
 def _parse_number(value: Any, what: str) -> float:
-    # YAML reads "5e6" as a string, and users write budgets that way.
+    # YAML reads "5e6" as a string, and users write budgets that way; a boolean is no number (true is not 1 frame).
     try:
-        number = float(value)
+        number = math.nan if isinstance(value, bool) else float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a number, got {value!r}") from None
+        number = math.nan
+    if math.isnan(number):
+        raise ValueError(f"{what} must be a number, got {value!r}")
     return number
 
 
@@ -200,7 +203,8 @@ class StudySpec:
         seeds = data["seeds"]
         if isinstance(seeds, int) and not isinstance(seeds, bool):
             seeds = list(range(seeds))
-        if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
+        natural = all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds or [None])
+        if not isinstance(seeds, list) or not seeds or not natural:
             raise ValueError(f"seeds must be a count or a non-empty list of non-negative integers, got {seeds!r}")
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds must be distinct, got {seeds!r}")
@@ -382,7 +386,7 @@ def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir:
         raise ValueError(f"budgets must be a mapping with keys {', '.join(_BUDGET_KEYS)}, got {budgets!r}")
     # The packaged reference presets unless the spec names its own folder of zoo files.
     zoo_dir = base_dir / data["zoo_config"] if "zoo_config" in data else ZOO_CONFIG_DIR
-    overrides = data.get("hyperparams") or {}
+    overrides = _parse_overrides(data.get("hyperparams") or {}, list(algorithms), env_ids)
     parsed = []
     for name, options in algorithms.items():
         entry = algorithm_entry(name)
@@ -396,6 +400,8 @@ def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir:
         for mode in modes:
             if mode not in entry.modes:
                 raise ValueError(f"Unknown mode {mode!r} for {name!r}; accepted: {', '.join(entry.modes)}")
+        if len(set(modes)) != len(modes):
+            raise ValueError(f"modes of {name!r} must be distinct, got {list(modes)!r}")
         resolved = {}
         for key, attribute in _BUDGET_KEYS.items():
             value = (options.get("budgets") or {}).get(key, budgets.get(key))
@@ -409,6 +415,32 @@ def _parse_algorithms(data: Mapping[str, Any], env_ids: Sequence[str], base_dir:
         for env_id in env_ids:
             zoo_entry = load_zoo_hyperparams(zoo_dir / entry.zoo_file, env_id)
             zoo_entry.update(copy.deepcopy((overrides.get(name) or {}).get(env_id, {})))
+            try:
+                check_hyperparams(name, zoo_entry)
+            except ValueError as error:
+                raise ValueError(f"hyper-parameters of {name!r} on {env_id}: {error}") from None
             hyperparams[env_id] = zoo_entry
         parsed.append(AlgorithmSpec(name, tuple(modes), hyperparams=hyperparams, **resolved))
     return tuple(parsed)
+
+
+def _parse_overrides(overrides: Any, algorithms: Sequence[str], env_ids: Sequence[str]) -> Mapping[str, Any]:
+    """The spec's ``hyperparams``, ``{algorithm: {env id: {key: value}}}``, of the study's algorithms and envs only."""
+    if not isinstance(overrides, Mapping):
+        raise ValueError(f"hyperparams must be a mapping {{algorithm: {{env id: {{key: value}}}}}}, got {overrides!r}")
+    for name, per_env in overrides.items():
+        if name not in algorithms:
+            raise ValueError(
+                f"hyperparams for {name!r}, which the study does not run; its algorithms: {', '.join(algorithms)}"
+            )
+        if not isinstance(per_env, Mapping):
+            raise ValueError(f"hyperparams.{name} must be a mapping {{env id: {{key: value}}}}, got {per_env!r}")
+        for env_id, values in per_env.items():
+            if env_id not in env_ids:
+                raise ValueError(
+                    f"hyperparams.{name} for {env_id!r}, which the study does not use; its env ids: "
+                    f"{', '.join(env_ids)}"
+                )
+            if not isinstance(values, Mapping):
+                raise ValueError(f"hyperparams.{name}.{env_id} must be a mapping of hyper-parameters, got {values!r}")
+    return overrides

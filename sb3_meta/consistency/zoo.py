@@ -71,6 +71,33 @@ def accepted_hyperparams(cls: type) -> set[str]:
     return accepted - {"self", "policy", "env", "_init_setup_model"}
 
 
+def check_hyperparams(algorithm: str, hyperparams: Mapping[str, Any]) -> None:
+    """
+    Check an rl-zoo entry before anything is built from it: every key one the algorithm's constructor or the envs
+    take, a ``policy``, ``n_envs`` a positive integer, ``env_kwargs`` a mapping and ``policy_kwargs`` readable.
+
+    :param algorithm: a registered algorithm (``sb3_meta.registry.ALGORITHMS``)
+    :param hyperparams: the rl-zoo entry
+    :raises ValueError: naming the bad key or value and what is accepted
+    """
+    cls = algorithm_class(algorithm)
+    unknown = sorted(set(hyperparams) - accepted_hyperparams(cls) - set(ENV_KEYS) - set(ZOO_KEYS))
+    if unknown:
+        accepted = ", ".join(sorted(accepted_hyperparams(cls) | set(ENV_KEYS) | set(ZOO_KEYS)))
+        raise ValueError(f"Unknown {cls.__name__} hyper-parameter(s) {', '.join(unknown)}; accepted: {accepted}")
+    if "policy" not in hyperparams:
+        raise ValueError(
+            f"the entry names no policy (rl-zoo's key policy, as in {algorithm_entry(algorithm).zoo_file})"
+        )
+    n_envs = hyperparams.get("n_envs", 1)
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+    env_kwargs = hyperparams.get("env_kwargs")
+    if env_kwargs is not None and not isinstance(env_kwargs, Mapping):
+        raise ValueError(f"env_kwargs must be a mapping of env options, got {env_kwargs!r}")
+    algorithm_kwargs(dict(hyperparams))  # parses policy_kwargs: a ValueError names what it cannot read
+
+
 def make_model(algorithm: str, hyperparams: Mapping[str, Any], env: VecEnv, seed: int, verbose: int = 0) -> Any:
     """
     A freshly initialised model from an rl-zoo entry: ``policy`` and the algorithm's arguments (env keys left out).
@@ -82,8 +109,5 @@ def make_model(algorithm: str, hyperparams: Mapping[str, Any], env: VecEnv, seed
     :param verbose: SB3 verbosity
     """
     cls = algorithm_class(algorithm)
-    unknown = sorted(set(hyperparams) - accepted_hyperparams(cls) - set(ENV_KEYS) - set(ZOO_KEYS))
-    if unknown:
-        accepted = ", ".join(sorted(accepted_hyperparams(cls) | set(ENV_KEYS) | set(ZOO_KEYS)))
-        raise ValueError(f"Unknown {cls.__name__} hyper-parameter(s) {', '.join(unknown)}; accepted: {accepted}")
+    check_hyperparams(algorithm, hyperparams)
     return cls(hyperparams["policy"], env, seed=seed, verbose=verbose, **algorithm_kwargs(dict(hyperparams)))
