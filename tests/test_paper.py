@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from sb3_meta.consistency.backends import run_study
-from sb3_meta.consistency.paper import PAPER_SCORES, budget_comparison, paper_domain, paper_score
+from sb3_meta.consistency.paper import PAPER_SCORES, budget_comparison, frames_text, paper_domain, paper_score
 from sb3_meta.consistency.report import write_report
 from sb3_meta.consistency.study import StudySpec
 from tests.helpers import REPORT_RESAMPLES, fake_job, read_csv, small_spec
@@ -46,10 +46,7 @@ def test_scores_are_the_papers_tables():
 
 def test_budget_comparison():
     lines = budget_comparison("navigation", {"maml": {"meta_train": 1e6, "adaptation": 2e6, "multi_task": 1e7}}, 1)
-    assert (
-        lines[1]
-        == "- maml: meta_train 1e+06 (10% of 1e+07), adaptation 2e+06 (100% of 2e+06), multi_task 1e+07 (100% of 1e+07)"
-    )
+    assert lines[1] == "- maml: meta_train 1e6 (10% of 1e7), adaptation 2e6 (100% of 2e6), multi_task 1e7 (100% of 1e7)"
     assert lines[2] == "- seeds: 1 (the paper: 3)"
 
 
@@ -67,3 +64,10 @@ def test_the_summary_prints_the_papers_score_beside_each_row(tmp_path):
     assert rows_of["| RL²-GA"].endswith("| 0.52 |") and rows_of["| RL²-CMT"].endswith("| 0.84 |")
     rows = {(row["method"], row["metric"]): row["paper_score"] for row in read_csv(report / "summary.csv")}
     assert rows["MAML", "score"] == "0.8" and rows["MAML", "rate"] == ""
+
+
+@pytest.mark.parametrize(
+    ("frames", "text"), [(1_500_000, "1.5e6"), (300_000, "3e5"), (2e7, "2e7"), (800, "800"), (123_457, "123457")]
+)
+def test_budgets_are_printed_as_a_spec_writes_them(frames, text):
+    assert frames_text(frames) == text

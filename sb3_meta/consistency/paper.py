@@ -118,6 +118,20 @@ def paper_budgets(domain: str, algorithm: str) -> dict[str, int]:
     return budgets.get(algorithm, budgets["default"])
 
 
+def frames_text(frames: float) -> str:
+    """
+    :return: a number of frames as a spec writes it, in the shortest exact scientific form (``1.5e6``, ``3e5``),
+        or whole where that is shorter or none is exact (``800``, ``123457``)
+    """
+    number = int(frames)
+    for digits in range(3):
+        mantissa, exponent = f"{number:.{digits}e}".split("e")
+        text = f"{mantissa.rstrip('0').rstrip('.') if '.' in mantissa else mantissa}e{int(exponent)}"
+        if float(text) == number:
+            return text if len(text) < len(str(number)) else str(number)
+    return str(number)
+
+
 def budget_comparison(domain: str, budgets: Mapping[str, Mapping[str, Any]], n_seeds: int) -> list[str]:
     """
     Lines that compare a study's budgets and seeds with the paper's on its domain.
@@ -132,7 +146,7 @@ def budget_comparison(domain: str, budgets: Mapping[str, Mapping[str, Any]], n_s
         parts = []
         for stage in ("meta_train", "adaptation", "multi_task"):
             ratio = float(own[stage]) / paper[stage]
-            parts.append(f"{stage} {float(own[stage]):.0e} ({ratio:.0%} of {paper[stage]:.0e})")
+            parts.append(f"{stage} {frames_text(own[stage])} ({ratio:.0%} of {frames_text(paper[stage])})")
         lines.append(f"- {algorithm}: " + ", ".join(parts))
     lines.append(f"- seeds: {n_seeds} (the paper: {PAPER_SEEDS})")
     return lines
