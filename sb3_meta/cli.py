@@ -40,7 +40,7 @@ from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE, GRADIENT_M
 #: algorithms (``TypeError`` for an unknown hyper-parameter) and the Python expressions rl-zoo evaluates in
 #: ``--env-kwargs``, ``--hyperparams`` and ``policy_kwargs`` (``NameError``, ``SyntaxError``).
 INPUT_ERRORS = (ValueError, TypeError, OSError, AssertionError, NameError, SyntaxError, yaml.YAMLError, gym.error.Error)
-#: What ``sb3-meta --help`` says of rl-zoo's scripts (``sb3_meta.zoo.SCRIPTS``).
+#: What ``sb3-meta --help`` says of rl-zoo's scripts (``sb3_meta.rl_zoo.SCRIPTS``).
 SCRIPT_HELP = {
     "train": "meta-train with rl-zoo's train script into LOGS/ALGO/ENV_N/ (rl-zoo's arguments: see --help)",
     "enjoy": "run a trained model with rl-zoo's enjoy script (rl-zoo's arguments: see --help)",
@@ -160,7 +160,7 @@ def adapt(args: argparse.Namespace) -> dict[str, Any]:
         result = adapt_ood(model, None, args.mode, args.budget, split=args.split, task=task, env_id=args.env, **options)
     else:
         if args.env is None and model.meta_env is None:
-            from sb3_meta.zoo import trained_run  # rl-zoo's logs reader, loaded when used (see _run)
+            from sb3_meta.rl_zoo import trained_run  # rl-zoo's logs reader, loaded when used (see _run)
 
             _, env_id, hyperparams = trained_run(path)
         else:
@@ -394,7 +394,7 @@ def make_parser() -> argparse.ArgumentParser:
 def _run(args: argparse.Namespace, rest: Sequence[str]) -> None:
     if args.command in SCRIPT_HELP:
         # rl-zoo (its hub and optimisation code too) is loaded for its scripts only: studies and reports need none.
-        from sb3_meta.zoo import run
+        from sb3_meta.rl_zoo import run
 
         run(args.command, rest, prog=f"sb3-meta {args.command}")
     elif rest:

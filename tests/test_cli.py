@@ -14,7 +14,7 @@ from sb3_meta.common.presets import ZOO_CONFIG_DIR
 from sb3_meta.consistency import estimate
 from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.study import StudySpec
-from sb3_meta.zoo import SCRIPTS, with_default_config
+from sb3_meta.rl_zoo import SCRIPTS, with_default_config
 from tests.helpers import NAV, TINY, ZOO, fake_job, small_spec
 
 #: rl-zoo's train arguments of a MAML run on NAV from its zoo file, of one meta-iteration on 4 envs.

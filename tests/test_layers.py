@@ -25,7 +25,7 @@ LAYERS = {
     "sb3_meta.maml": 4,
     "sb3_meta.consistency": 5,
     "sb3_meta.cli": 6,
-    "sb3_meta.zoo": 6,
+    "sb3_meta.rl_zoo": 6,
     "sb3_meta.__main__": 6,
     "sb3_meta": 6,
 }

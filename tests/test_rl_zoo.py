@@ -19,7 +19,7 @@ import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
-from sb3_meta import zoo
+from sb3_meta import rl_zoo
 from sb3_meta.cli import main
 from sb3_meta.common.presets import load_zoo_hyperparams
 from sb3_meta.consistency.zoo import algorithm_class
@@ -88,7 +88,7 @@ def test_zoo_entries_are_what_rl_zoo_reads(algo, env_id, capsys):
 @pytest.mark.parametrize("algo", sorted(ALGORITHMS))
 def test_rl_zoo_trains_and_sb3_meta_enjoys(algo, tmp_path, capsys):
     logs = tmp_path / "logs"
-    zoo.run("train", train_arguments(algo, logs))
+    rl_zoo.run("train", train_arguments(algo, logs))
     run = logs / algo / f"{NAV_NAME}_1"
     for name in (
         "best_model.zip",
@@ -100,7 +100,7 @@ def test_rl_zoo_trains_and_sb3_meta_enjoys(algo, tmp_path, capsys):
         assert (run / name).exists(), name
     # The evaluation envs run the entry's trials too (env_kwargs: {episodes_per_trial: 3}).
     assert np.load(run / "evaluations.npz")["ep_lengths"].tolist() == [[EVAL_LENGTH[algo]]]
-    trained = zoo.trained_run(run / "best_model.zip")
+    trained = rl_zoo.trained_run(run / "best_model.zip")
     assert trained.algorithm == algo and trained.env_id == NAV
     assert trained.hyperparams["n_envs"] == int(TINY[algo][0].split(":")[1])
     model = algorithm_class(algo).load(run / f"{NAV_NAME}.zip")
@@ -118,7 +118,7 @@ def test_sb3_meta_trains_and_rl_zoo_enjoys(tmp_path, capsys):
     assert main(["train", *train_arguments("rl2", logs, "--env-kwargs", "split:'left'", "episodes_per_trial:1")]) == 0
     assert (logs / "rl2" / f"{NAV_NAME}_1" / "best_model.zip").exists()
     # A fresh interpreter: rl_zoo3's enjoy script through the module's entry point, nothing registered beforehand.
-    command = [sys.executable, "-m", "sb3_meta.zoo", "enjoy", "--algo", "rl2", "--env", NAV, "-f", str(logs)]
+    command = [sys.executable, "-m", "sb3_meta.rl_zoo", "enjoy", "--algo", "rl2", "--env", NAV, "-f", str(logs)]
     result = subprocess.run(
         [*command, "--load-best", "--no-render", "-n", "200"], capture_output=True, text=True, check=False
     )
@@ -137,7 +137,7 @@ def test_optimize_two_trials(algo, tmp_path):
         params = ["n_envs:1", *(item for item in TINY[algo] if not item.startswith("n_envs"))]
         extra = [*options, "--env-kwargs", "episodes_per_trial:1"]
         arguments = train_arguments(algo, logs, *extra, params=params, frames=200)
-    zoo.run("train", arguments)
+    rl_zoo.run("train", arguments)
     (report,) = (logs / algo).glob("report_*.csv")
     trials = pd.read_csv(report)
     assert len(trials) == 2 and set(trials["state"]) == {"COMPLETE"}
@@ -154,7 +154,7 @@ def test_samplers_give_constructor_arguments(algo):
     # A trial reloaded from its parameters (--trial-id) gives the same arguments.
     assert converter(trial.params) == sampled
     if algo == "maml":
-        assert sampled["fast_lr"] in zoo.FAST_LR_CHOICES
+        assert sampled["fast_lr"] in rl_zoo.FAST_LR_CHOICES
     else:
         assert sampled["batch_size"] % sampled["n_steps"] == 0 and sampled["batch_size"] <= 16 * sampled["n_steps"]
 
@@ -163,14 +163,14 @@ def test_trained_run_needs_rl_zoo_logs(tmp_path):
     model = tmp_path / "model.zip"
     model.write_bytes(b"")
     with pytest.raises(FileNotFoundError, match="is not in an rl-zoo logs folder"):
-        zoo.trained_run(model)
+        rl_zoo.trained_run(model)
 
 
 @pytest.mark.parametrize("algo", ["rl2", "maml"])
 def test_rl_zoo_trains_on_subprocess_envs(algo, tmp_path):
     # --vec-env subproc: the envs live in worker processes, which attribute lookups must not kill.
     logs = tmp_path / "logs"
-    zoo.run("train", [*train_arguments(algo, logs), "--vec-env", "subproc"])
+    rl_zoo.run("train", [*train_arguments(algo, logs), "--vec-env", "subproc"])
     model = algorithm_class(algo).load(logs / algo / f"{NAV_NAME}_1" / f"{NAV_NAME}.zip")
     assert model.meta_env["env_id"] == NAV and model.num_timesteps > 0
 
@@ -179,7 +179,7 @@ def test_record_video_of_a_navigation_agent(tmp_path):
     # PointNav draws rgb_array frames, so rl-zoo's record_video saves an animation of a trained agent. rl-zoo's
     # record_video reads only the command line's env kwargs (not the entry's), so the trials are given again.
     logs = tmp_path / "logs"
-    zoo.run("train", train_arguments("rl2", logs))
+    rl_zoo.run("train", train_arguments("rl2", logs))
     videos = tmp_path / "videos"
     options = ["-f", str(logs), "-n", "50", "-o", str(videos), "--env-kwargs", "episodes_per_trial:3"]
     assert main(["record-video", "--algo", "rl2", "--env", NAV, *options]) == 0
@@ -192,10 +192,10 @@ def test_rl_zoo_files_are_read_as_data(tmp_path):
     path = tmp_path / "args.yml"
     path.write_text(yaml.dump(OrderedDict(options)))
     assert "python/object/apply:collections.OrderedDict" in path.read_text()
-    assert zoo.read_zoo_yaml(path) == {**options, "env_kwargs": {"episodes_per_trial": 3}}
+    assert rl_zoo.read_zoo_yaml(path) == {**options, "env_kwargs": {"episodes_per_trial": 3}}
     # Any other Python object is refused before it is built: nothing in the file runs.
     marker = tmp_path / "ran"
     path.write_text(f"algo: !!python/object/apply:os.system ['touch {marker}']\n")
     with pytest.raises(ValueError, match=r"python/object/apply:os.system.*read as data"):
-        zoo.read_zoo_yaml(path)
+        rl_zoo.read_zoo_yaml(path)
     assert not marker.exists()

@@ -270,11 +270,11 @@ def run(script: str, argv: Sequence[str], prog: str | None = None) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m sb3_meta.zoo train|enjoy ARGS``: rl-zoo's script with sb3-meta's algorithms."""
+    """``python -m sb3_meta.rl_zoo train|enjoy ARGS``: rl-zoo's script with sb3-meta's algorithms."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in SCRIPTS:
-        sys.exit(f"usage: python -m sb3_meta.zoo {{{','.join(SCRIPTS)}}} ARGS (rl-zoo's arguments, with --help)")
-    run(argv[0], argv[1:], prog=f"python -m sb3_meta.zoo {argv[0]}")
+        sys.exit(f"usage: python -m sb3_meta.rl_zoo {{{','.join(SCRIPTS)}}} ARGS (rl-zoo's arguments, with --help)")
+    run(argv[0], argv[1:], prog=f"python -m sb3_meta.rl_zoo {argv[0]}")
 
 
 register_algorithms()
