@@ -10,7 +10,8 @@ import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
-#: Per script, the arguments of a run that takes seconds (its numbers mean nothing); ``{out}`` is a scratch folder.
+#: Per script, the arguments of a run that takes seconds (its numbers mean nothing); ``{out}`` is a scratch folder,
+#: ``{repo}`` the repository.
 TINY_RUNS = {
     "speed/envs.py": ["--seconds", "0.1"],
     "speed/elbo.py": ["--repeats", "1", "--threads", "1"],
@@ -62,6 +63,7 @@ TINY_RUNS = {
     ],
     "speed/snapshots.py": ["--envs", "PointNav-v0", "--repeats", "1"],
     "speed/estimate.py": ["--frames", "2000", "--algorithms", "rl2", "--evaluations", "1", "--eval-trials", "2"],
+    "experiments/conventions.py": ["{repo}/docs/results/navigation", "--seeds", "0"],
     "experiments/initialisation.py": ["--algorithms", "rl2", "--seeds", "0", "--eval-trials", "2"],
     "experiments/maml_step_size.py": ["--frames", "6000", "--step-sizes", "0.1", "0.05", "--points", "2"],
     "experiments/exploration.py": [
@@ -110,7 +112,7 @@ def test_markdown_table():
 @pytest.mark.slow
 @pytest.mark.parametrize("script", sorted(TINY_RUNS))
 def test_benchmark_runs(script, tmp_path):
-    arguments = [argument.format(out=tmp_path) for argument in TINY_RUNS[script]]
+    arguments = [argument.format(out=tmp_path, repo=BENCHMARKS.parent) for argument in TINY_RUNS[script]]
     done = subprocess.run(
         [sys.executable, str(BENCHMARKS / script), *arguments], capture_output=True, text=True, timeout=1800
     )

@@ -7,7 +7,7 @@ as the expert's curve is at frame 0, so that the ``orthogonal`` column reproduce
 where the study ran with it. Prints one table per algorithm: the return per test split and seed, then the mean,
 minimum and maximum over seeds.
 
-    python benchmarks/experiments/initialisation.py [--spec studies/navigation.yml] [--seeds 0 1 2 3 4] [--eval-trials 20]
+    python benchmarks/experiments/initialisation.py [--spec studies/navigation.yml] [--seeds 0 1 2] [--eval-trials 20]
 """
 
 from __future__ import annotations
