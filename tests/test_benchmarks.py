@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -63,7 +65,13 @@ TINY_RUNS = {
     ],
     "speed/snapshots.py": ["--envs", "PointNav-v0", "--repeats", "1"],
     "speed/estimate.py": ["--frames", "2000", "--algorithms", "rl2", "--evaluations", "1", "--eval-trials", "2"],
-    "experiments/conventions.py": ["{repo}/docs/results/navigation", "--seeds", "0"],
+    "experiments/conventions.py": [
+        "{repo}/docs/results/navigation",
+        "--seeds",
+        "0",
+        "--experts",
+        "{repo}/docs/results/navigation",
+    ],
     "experiments/initialisation.py": ["--algorithms", "rl2", "--seeds", "0", "--eval-trials", "2"],
     "experiments/maml_step_size.py": ["--frames", "6000", "--step-sizes", "0.1", "0.05", "--points", "2"],
     "experiments/exploration.py": [
@@ -118,3 +126,21 @@ def test_benchmark_runs(script, tmp_path):
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "|" in done.stdout or "---" in done.stdout, done.stdout[-2000:]  # it printed its table
+
+
+def test_a_study_rescored_against_its_own_experts_is_its_report():
+    # The conventions benchmark recomputes scores and rates from the results; against the study's own experts it
+    # must give the report's values, pair by pair.
+    sys.path.insert(1, str(BENCHMARKS / "experiments"))
+    try:
+        import conventions
+    finally:
+        sys.path.remove(str(BENCHMARKS / "experiments"))
+    folder = BENCHMARKS.parent / "docs" / "results" / "navigation"
+    with open(folder / "report" / "pairs.csv") as file:
+        rows = [row for row in csv.DictReader(file) if row["method"] != "MAML-frozen"]
+    again = conventions.rescored(folder, rows, conventions.expert_curves(folder))
+    assert len(again) == len(rows) == 5 * 16  # five methods, 4 x 4 pairs
+    for row, new in zip(rows, again, strict=True):
+        for key in ("score", "rate", "init_return", "baseline_return", "never_above_init", "fast_without_gain"):
+            assert row[key] == new[key] or math.isclose(float(row[key]), float(new[key]), rel_tol=1e-9), (key, row)

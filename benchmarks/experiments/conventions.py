@@ -7,8 +7,11 @@ How much the conventions a paper leaves open move a study's Table 1 row, compute
   rate, at most 100 (``t_scratch / (t_adapted + 0.01)``). Both means are printed.
 - In-context return: sb3-meta scores the mean return of a trial's episodes; the scores of its first and of its last
   episode are printed beside it.
+- The anchor: with ``--experts FOLDER``, every pair is scored again against the experts of another study folder on
+  the same test tasks (their ``R_init`` and peak), the adapted returns and curves unchanged, e.g. against experts
+  retrained under another initialisation.
 
-    python benchmarks/experiments/conventions.py docs/results/navigation [--seeds 0]
+    python benchmarks/experiments/conventions.py docs/results/navigation [--seeds 0] [--experts FOLDER]
 """
 
 from __future__ import annotations
@@ -21,6 +24,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from sb3_meta.metrics import (
+    LearningCurve,
+    consistency_rate,
+    consistency_score,
+    fast_without_gain,
+    never_above_init,
+    peak_return,
+)
 
 # The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
 sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
@@ -49,6 +61,53 @@ def _score(value: float, row: dict[str, str]) -> float:
     return (value - init) / (float(row["baseline_return"]) - init)
 
 
+def _curve(result: dict) -> LearningCurve:
+    curve = result["curve"]
+    return LearningCurve(curve["frames"], curve["returns"], curve.get("stderrs"))
+
+
+def expert_curves(folder: Path) -> dict[tuple[str, str, str], LearningCurve]:
+    """:return: the expert curves of a study folder by ``(algorithm, test split, seed)``"""
+    curves = {}
+    for path in sorted((folder / "results" / "expert").glob("*.json")):
+        job = json.loads(path.read_text())
+        curves[(job["job"]["algorithm"], job["job"]["test"]["split"], str(job["job"]["seed"]))] = _curve(job["result"])
+    return curves
+
+
+def rescored(folder: Path, rows: list[dict[str, str]], experts: dict) -> list[dict[str, str]]:
+    """:return: the rows with score, rate, ``init_return`` and ``baseline_return`` from ``experts`` (where they have
+    the pair's expert; other rows are left out)"""
+    out = []
+    for row in rows:
+        expert = experts.get((row["algorithm"], row["test_split"], row["seed"]))
+        if expert is None:
+            continue
+        init = expert.returns[0]
+        mode = row["mode"]
+        name = (
+            f"{row['algorithm']}_{mode}_{_slug(row['train_env'])}_{row['train_split']}_to_"
+            f"{_slug(row['test_env'])}_{row['test_split']}_s{row['seed']}-*.json"
+        )
+        (path,) = sorted((folder / "results" / "adapt").glob(name))
+        result = json.loads(path.read_text())["result"]
+        adapted, budget = _curve(result), float(result["budget"])
+        score = consistency_score(float(row["adapted_return"]), expert, init)
+        rate = math.nan if mode == "in_context" else consistency_rate(adapted, expert, init, budget)
+        out.append(
+            {
+                **row,
+                "score": str(score),
+                "rate": str(rate),
+                "init_return": str(init),
+                "baseline_return": str(peak_return(expert)),
+                "never_above_init": str(never_above_init(adapted, init)),
+                "fast_without_gain": str(fast_without_gain(score, rate)),
+            }
+        )
+    return out
+
+
 def _mean(values: list[float]) -> str:
     values = [value for value in values if not math.isnan(value)]
     return f"{np.mean(values):.2f} ({len(values)})" if values else "n/a"
@@ -58,11 +117,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folder", type=Path, help="a study folder with a report (sb3-meta report FOLDER)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="these seeds only (default: all)")
+    parser.add_argument("--experts", type=Path, default=None, help="score against this study folder's experts")
     args = parser.parse_args()
     with open(args.folder / "report" / "pairs.csv") as file:
         rows = [row for row in csv.DictReader(file) if row["ood"] == "True" and row["meta_learnt_nothing"] != "True"]
     if args.seeds is not None:
         rows = [row for row in rows if int(row["seed"]) in args.seeds]
+    if args.experts is not None:
+        rows = rescored(args.folder, rows, expert_curves(args.experts))
     table = []
     for method in dict.fromkeys(row["method"] for row in rows):
         pairs = [row for row in rows if row["method"] == method]
@@ -87,7 +149,8 @@ def main() -> None:
         "rate, flagged left out",
         "rate, every pair",
     ]
-    print(f"{args.folder}: means over OOD pairs (the number of pairs each mean takes in brackets)\n")
+    against = "" if args.experts is None else f", scored against the experts of {args.experts}"
+    print(f"{args.folder}{against}: means over OOD pairs (the number of pairs each mean takes in brackets)\n")
     print(markdown_table(header, table))
 
 
