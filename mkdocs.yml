@@ -58,9 +58,3 @@ plugins:
             merge_init_into_class: true
             show_signature_annotations: true
             separate_signature: true
-exclude_docs: |
-  results/reproduction/results/
-  results/navigation/
-  results/navigation-reset/
-  results/navigation-table1-reset/
-  results/metaworld-ml1/

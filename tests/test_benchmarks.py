@@ -53,7 +53,7 @@ TINY_RUNS = {
         "1",
     ],
     "experiments/auto_detection.py": [
-        str(BENCHMARKS.parent / "docs" / "results" / "navigation-reset"),
+        str(BENCHMARKS.parent / "results" / "navigation-reset"),
         "--algorithms",
         "rl2",
         "--calibration-tasks",
@@ -66,11 +66,11 @@ TINY_RUNS = {
     "speed/snapshots.py": ["--envs", "PointNav-v0", "--repeats", "1"],
     "speed/estimate.py": ["--frames", "2000", "--algorithms", "rl2", "--evaluations", "1", "--eval-trials", "2"],
     "experiments/conventions.py": [
-        "{repo}/docs/results/navigation",
+        "{repo}/results/navigation",
         "--seeds",
         "0",
         "--experts",
-        "{repo}/docs/results/navigation",
+        "{repo}/results/navigation",
     ],
     "experiments/initialisation.py": ["--algorithms", "rl2", "--seeds", "0", "--eval-trials", "2"],
     "experiments/maml_step_size.py": ["--frames", "6000", "--step-sizes", "0.1", "0.05", "--points", "2"],
@@ -136,7 +136,7 @@ def test_a_study_rescored_against_its_own_experts_is_its_report():
         import conventions
     finally:
         sys.path.remove(str(BENCHMARKS / "experiments"))
-    folder = BENCHMARKS.parent / "docs" / "results" / "navigation"
+    folder = BENCHMARKS.parent / "results" / "navigation"
     with open(folder / "report" / "pairs.csv") as file:
         rows = [row for row in csv.DictReader(file) if row["method"] != "MAML-frozen"]
     again = conventions.rescored(folder, rows, conventions.expert_curves(folder))

@@ -9,7 +9,7 @@ trials that ``mode="auto"`` would start from. The table says whether it switches
 and the in-distribution flag of the pair: a switch on an in-distribution pair is a false alarm, none on an OOD pair a
 miss.
 
-    python benchmarks/experiments/auto_detection.py docs/results/navigation-reset [--algorithms rl2 varibad]
+    python benchmarks/experiments/auto_detection.py results/navigation-reset [--algorithms rl2 varibad]
         [--calibration-tasks 20] [--alpha 0.05] [--max-pairs N]
 """
 

@@ -11,7 +11,7 @@ How much the conventions a paper leaves open move a study's Table 1 row, compute
   the same test tasks (their ``R_init`` and peak), the adapted returns and curves unchanged, e.g. against experts
   retrained under another initialisation.
 
-    python benchmarks/experiments/conventions.py docs/results/navigation [--seeds 0] [--experts FOLDER]
+    python benchmarks/experiments/conventions.py results/navigation [--seeds 0] [--experts FOLDER]
 """
 
 from __future__ import annotations
