@@ -18,9 +18,9 @@ from sb3_meta.adaptation import adapt_ood, expert_baseline
 from sb3_meta.common.conjugate_gradient import conjugate_gradient
 from sb3_meta.envs import make_meta_env, make_meta_vec_env
 from sb3_meta.maml import MAML, LinearFeatureBaseline, MetaObjective, MlpPolicy
+from sb3_meta.maml.buffers import EpisodeBatch
 from sb3_meta.maml.linearization import AutogradLinearization, MlpLinearization, OutputLoss, linearize
 from sb3_meta.maml.losses import KLToCurrentLoss, ReinforceLoss, TaskSamples, inner_update
-from sb3_meta.maml.maml import EpisodeBatch
 from sb3_meta.maml.objective import _flat
 from sb3_meta.maml.policies import (
     FunctionalActor,

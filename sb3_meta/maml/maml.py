@@ -7,7 +7,7 @@ import copy
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from typing import Any, ClassVar, NamedTuple, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -30,27 +30,13 @@ from sb3_meta.common.evaluation import (
     standard_error,
 )
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
-from sb3_meta.maml.baseline import LinearFeatureBaseline
+from sb3_meta.maml.buffers import EpisodeBatch, collect_episodes, task_samples
 from sb3_meta.maml.losses import TaskSamples, inner_update
 from sb3_meta.maml.metaworld import MAMLAgent
 from sb3_meta.maml.objective import MetaObjective
-from sb3_meta.maml.policies import FunctionalActor, MlpPolicy, Params, batched_actor_forward
-from sb3_meta.maml.returns import discounted_returns, gae_advantages
+from sb3_meta.maml.policies import FunctionalActor, MlpPolicy, Params
 
 SelfMAML = TypeVar("SelfMAML", bound="MAML")
-
-
-class EpisodeBatch(NamedTuple):
-    """One episode from every env, grouped by task; steps after an episode's end are masked out."""
-
-    observations: th.Tensor  # (n_tasks, n_steps, n_episodes, obs_dim)
-    actions: th.Tensor  # (n_tasks, n_steps, n_episodes, action_dim), as sampled (before clipping)
-    rewards: th.Tensor  # (n_tasks, n_steps, n_episodes)
-    mask: th.Tensor  # (n_tasks, n_steps, n_episodes), 1.0 on the steps of the episode
-
-    def mean_return(self) -> float:
-        """:return: the undiscounted episode return, averaged over all episodes"""
-        return float((self.rewards * self.mask).sum(1).mean())
 
 
 def _success_rate(successes: list[np.ndarray | None]) -> float | None:
@@ -235,67 +221,22 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
             count in ``num_timesteps`` (``None``: neither)
         :return: the episodes, or ``None`` if the callback stopped training
         """
-        n_envs = env.num_envs
-        n_episodes = n_envs // n_tasks
-        low, high = self.action_space.low, self.action_space.high
-        observations, actions, rewards, masks = [], [], [], []
-        running = np.ones(n_envs, dtype=bool)
-        obs = env.reset()
-        while running.any():
-            with th.no_grad():
-                obs_tensor = th.as_tensor(obs, dtype=th.float32, device=self.device)
-                # mean (n_tasks, n_episodes, action_dim), log_std (n_tasks, action_dim)
-                mean, log_std = batched_actor_forward(actor, params, obs_tensor.view(n_tasks, n_episodes, -1))
-                action = (mean + th.exp(log_std).unsqueeze(1) * th.randn_like(mean)).view(n_envs, -1)
-            clipped = np.clip(action.cpu().numpy(), low, high)
-            obs_next, reward, dones, infos = env.step(clipped)
-            observations.append(obs_tensor)
-            actions.append(action)
-            rewards.append(th.as_tensor(reward, dtype=th.float32))
-            masks.append(th.as_tensor(running, dtype=th.float32))
-            n_live = int(running.sum())
-            running &= ~dones
-            obs = obs_next
-            if callback is not None:
-                # Frames are the episodes' own steps: an env whose episode has ended (an AntDir fall) steps on with
-                # the others, its steps discarded, and they do not count against the budget (pytorch-maml-rl's
-                # sampler stops stepping it).
-                self.num_timesteps += n_live
-                callback.update_locals(locals())
-                if not callback.on_step():
-                    return None
+        if callback is None:
+            return collect_episodes(env, actor, params, n_tasks, self.action_space, self.device)
 
-        def by_task(steps: list[th.Tensor]) -> th.Tensor:
-            # (n_steps, n_envs, ...) -> (n_tasks, n_steps, n_episodes, ...)
-            stacked = th.stack(steps).to(self.device)
-            return stacked.view(len(steps), n_tasks, n_episodes, *stacked.shape[2:]).transpose(0, 1)
+        def on_step(n_live: int, step_locals: dict[str, Any]) -> bool:
+            self.num_timesteps += n_live
+            callback.update_locals(step_locals)
+            return callback.on_step()
 
-        return EpisodeBatch(by_task(observations), by_task(actions), by_task(rewards), by_task(masks))
+        return collect_episodes(env, actor, params, n_tasks, self.action_space, self.device, on_step)
 
     def _task_samples(self, batch: EpisodeBatch) -> list[TaskSamples]:
         """
         Advantages of every task's episodes (baseline refit per task), flattened to the valid steps, with the weights
         that make each episode count equally (``TaskSamples``).
         """
-        returns = discounted_returns(batch.rewards, batch.mask, self.gamma)
-        baseline = LinearFeatureBaseline(self.baseline_reg_coeff).fit(batch.observations, returns, batch.mask)
-        values = baseline.predict(batch.observations, batch.mask).to(batch.rewards.dtype)
-        advantages = gae_advantages(batch.rewards, values, batch.mask, self.gamma, self.gae_lambda)
-        # Every episode has at least its first step, so no length is zero.
-        lengths = batch.mask.sum(1, keepdim=True)  # (n_tasks, 1, n_episodes)
-        weights = batch.mask / (lengths * batch.mask.shape[2])
-        samples = []
-        for task in range(batch.mask.shape[0]):
-            valid = batch.mask[task].bool()
-            task_advantages, task_weights = advantages[task][valid], weights[task][valid]
-            if self.normalize_advantage:
-                # pytorch-maml-rl's weighted_normalize: the weighted mean and the weighted (biased) deviation.
-                centred = task_advantages - (task_weights * task_advantages).sum()
-                task_advantages = centred / ((task_weights * centred * centred).sum().sqrt() + 1e-8)
-            samples.append(
-                TaskSamples(batch.observations[task][valid], batch.actions[task][valid], task_advantages, task_weights)
-            )
-        return samples
+        return task_samples(batch, self.gamma, self.gae_lambda, self.baseline_reg_coeff, self.normalize_advantage)
 
     def _theta(self) -> Params:
         return {name: param.detach() for name, param in self.actor.parameter_dict().items()}
@@ -315,8 +256,8 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     ) -> list[Params]:
         """One inner step for every task, without a graph (for acting and test-time adaptation)."""
         adapted = []
-        for params, task_samples in zip(per_task_params, samples, strict=True):
-            step = inner_update(actor, params, task_samples, self.fast_lr, action_mask)
+        for params, task_batch in zip(per_task_params, samples, strict=True):
+            step = inner_update(actor, params, task_batch, self.fast_lr, action_mask)
             adapted.append({name: value.detach() for name, value in step.items()})
         return adapted
 
