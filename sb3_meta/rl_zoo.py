@@ -21,8 +21,7 @@ from rl_zoo3.enjoy import enjoy
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
 import sb3_meta.envs  # noqa: F401  (registers the env ids)
-from sb3_meta.common.presets import ZOO_CONFIG_DIR
-from sb3_meta.consistency.zoo import algorithm_class
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, algorithm_class
 from sb3_meta.registry import ALGORITHMS
 
 

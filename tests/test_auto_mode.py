@@ -20,8 +20,7 @@ from sb3_meta.adaptation.auto import (
 )
 from sb3_meta.cli import main
 from sb3_meta.common.evaluation import discounted_return_to_go
-from sb3_meta.common.presets import load_zoo_hyperparams
-from sb3_meta.consistency.zoo import make_env, make_model
+from sb3_meta.common.presets import load_zoo_hyperparams, make_env, make_model
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.registry import ADAPT_OOD_MODES, ADAPTATION_MODES, AUTO_MODE
 from tests.helpers import NAV, SMALL, ZOO, nav_env, small_model, tensors

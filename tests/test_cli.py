@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import sys
@@ -9,13 +10,14 @@ import sys
 import pytest
 import yaml
 
+from sb3_meta import cli
 from sb3_meta.cli import SCRIPT_HELP, main
 from sb3_meta.common.presets import ZOO_CONFIG_DIR
 from sb3_meta.consistency import estimate
 from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.study import StudySpec
 from sb3_meta.rl_zoo import SCRIPTS, with_default_config
-from tests.helpers import NAV, TINY, ZOO, fake_job, small_spec
+from tests.helpers import NAV, TINY, ZOO, failing_meta_train, fake_job, small_spec
 
 #: rl-zoo's train arguments of a MAML run on NAV from its zoo file, of one meta-iteration on 4 envs.
 TRAIN_MAML = ["--algo", "maml", "--env", NAV, "-conf", str(ZOO / "maml.yml"), "-params", *TINY["maml"], "-n", "800"]
@@ -211,3 +213,15 @@ def test_adaptation_inputs_are_checked_before_any_work(tmp_path, capsys):
         assert main([*command, "--task", task]) == 2, task
         err = capsys.readouterr().err
         assert "is not a task of split 'right' of sb3_meta/PointNav-v0 (Arc(" in err and err.count("\n") == 1, err
+
+
+def test_a_study_whose_jobs_fail_lists_them_without_a_traceback(tmp_path, capsys, monkeypatch):
+    # The meta-training on "left" fails: the study ends with the list of its failed jobs, exit status 1.
+    monkeypatch.setattr(cli, "run_study", functools.partial(run_study, job_fn=failing_meta_train))
+    spec = tmp_path / "spec.yml"
+    spec.write_text(yaml.safe_dump(small_spec(seeds=[0], algorithms={"rl2": {"modes": ["gradient"]}})))
+    argv = ["study", str(spec), "-o", str(tmp_path / "out"), "--backend", "serial", "--no-progress"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("sb3-meta: error: 3 of 8 jobs failed (rerun the study to retry them):")
+    assert "RuntimeError: diverged" in err and "Traceback" not in err

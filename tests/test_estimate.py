@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from sb3_meta.common.presets import make_model
 from sb3_meta.consistency import estimate
 from sb3_meta.consistency.estimate import (
     Speed,
@@ -14,7 +15,6 @@ from sb3_meta.consistency.estimate import (
     update_frames,
 )
 from sb3_meta.consistency.study import ResultStore, StudySpec, execute_job
-from sb3_meta.consistency.zoo import make_model
 from tests.helpers import fake_job, small_spec
 
 NAV = "sb3_meta/PointNav-v0"

@@ -49,6 +49,25 @@ def test_a_study_reruns_a_job_whose_result_is_corrupted(tmp_path):
     assert store.has(job) and "curve" in store.load(job)
 
 
+@pytest.mark.parametrize("damage", ["missing", "corrupted"])
+def test_a_meta_training_whose_checkpoint_does_not_read_runs_again(tmp_path, damage):
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    store = ResultStore(tmp_path)
+    job = next(job for job in spec.jobs() if job.kind == "meta_train")
+    checkpoint = store.checkpoint(job.name)
+    if damage == "missing":
+        checkpoint.unlink()
+    else:
+        checkpoint.write_bytes(checkpoint.read_bytes()[:-20])  # its central directory cut off
+    (tmp_path / "calls.log").unlink()
+    with pytest.warns(UserWarning, match=f"The checkpoint {checkpoint} of {job.name} is missing or unreadable"):
+        run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    # Only the meta-training runs again (its adaptations kept their results); the study is whole once more.
+    assert (tmp_path / "calls.log").read_text().split() == [job.name]
+    assert store.meta_training_done(job.name)
+
+
 def test_truncated_or_foreign_checkpoint_names_the_file(tmp_path):
     path = tmp_path / "model.zip"
     small_model("rl2").save(path)
@@ -67,7 +86,7 @@ def test_truncated_or_foreign_checkpoint_names_the_file(tmp_path):
 
 
 def test_an_unknown_hyper_parameter_is_named_with_the_accepted_ones():
-    from sb3_meta.consistency.zoo import make_model
+    from sb3_meta.common.presets import make_model
     from sb3_meta.envs import make_meta_vec_env
 
     env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=4)

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from sb3_meta import MAML, RL2, VariBAD
-from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams, parse_policy_kwargs
+from sb3_meta.common.presets import parse_policy_kwargs, preset
 
 NAV, SPARSE = "sb3_meta/PointNav-v0", "sb3_meta/SparsePointNav-v0"
 CHEETAH_VEL, CHEETAH_DIR, ANT_DIR = "sb3_meta/HalfCheetahVel-v0", "sb3_meta/HalfCheetahDir-v0", "sb3_meta/AntDir-v1"
@@ -248,7 +248,7 @@ METAWORLD_REFERENCE: dict[tuple[str, str], dict[str, Any]] = {
 
 @pytest.mark.parametrize(("algorithm", "env_id"), list(METAWORLD_REFERENCE))
 def test_metaworld_presets_are_their_sources(algorithm, env_id):
-    entry = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{algorithm}.yml", env_id)
+    entry = preset(algorithm, env_id)
     expected = METAWORLD_REFERENCE[algorithm, env_id]
     assert {key: entry.get(key) for key in expected} == expected
     if algorithm == "rl2":
@@ -279,3 +279,13 @@ def test_policy_kwargs_are_read_as_data(tmp_path):
         parse_policy_kwargs("[1, 2]")
     with pytest.raises(ValueError, match="not a valid expression"):
         parse_policy_kwargs("dict(a=")
+
+
+def test_from_preset_checks_its_overrides_as_a_study_does():
+    with pytest.raises(ValueError, match="Unknown RL2 hyper-parameter\\(s\\) n_step; accepted: "):
+        RL2.from_preset("sb3_meta/PointNav-v0", n_step=8)
+    with pytest.raises(ValueError, match="n_envs must be a positive integer, got 0"):
+        RL2.from_preset("sb3_meta/PointNav-v0", n_envs=0)
+    # Env keys build the env: two envs of trials of one episode.
+    model = RL2.from_preset("sb3_meta/PointNav-v0", n_envs=2, env_kwargs={"episodes_per_trial": 1}, n_steps=100)
+    assert model.n_envs == 2 and model.meta_env["episodes_per_trial"] == 1

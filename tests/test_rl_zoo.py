@@ -21,8 +21,7 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
 from sb3_meta import rl_zoo
 from sb3_meta.cli import main
-from sb3_meta.common.presets import load_zoo_hyperparams
-from sb3_meta.consistency.zoo import algorithm_class
+from sb3_meta.common.presets import algorithm_class, load_zoo_hyperparams
 from sb3_meta.registry import ALGORITHMS, ENVS
 from tests.helpers import TINY
 

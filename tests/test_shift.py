@@ -10,6 +10,7 @@ import pytest
 import scipy.stats
 
 from sb3_meta.common.evaluation import record_trials
+from sb3_meta.common.presets import make_model
 from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.jobs import Condition, job_env
 from sb3_meta.consistency.pair_shifts import SHIFT_MEASURES
@@ -23,7 +24,6 @@ from sb3_meta.consistency.shift import (
     wasserstein,
 )
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
-from sb3_meta.consistency.zoo import make_model
 from sb3_meta.envs import (
     DIRECTION_SPLITS,
     NAVIGATION_SPLITS,

@@ -25,11 +25,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_meta.adaptation.callbacks import AdaptationCallback
 from sb3_meta.common import CheckFinite
+from sb3_meta.common.presets import algorithm_class
 from sb3_meta.common.snapshots import SnapshotError, TrainingSnapshot
 from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.jobs import ResultStore, execute_job, run_job
 from sb3_meta.consistency.spec import StudySpec
-from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.envs.navigation import PointNavVecEnv
 from tests.helpers import NAV, assert_same, nav_env, small_model, small_spec, tensors

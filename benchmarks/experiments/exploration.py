@@ -54,8 +54,7 @@ from sb3_meta.adaptation import AdaptationResult, BestModelCallback, adapt_ood, 
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.adaptation.exploration import ExplorationReset, NoveltyBonus
 from sb3_meta.common.files import write_json_atomic
-from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
-from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
+from sb3_meta.common.presets import ZOO_CONFIG_DIR, algorithm_class, load_zoo_hyperparams, make_env, make_model
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.metrics import consistency_score
 

@@ -201,8 +201,7 @@ def expert_return(
 
     from sb3_meta.adaptation import train_baseline
     from sb3_meta.common.files import write_json_atomic
-    from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
-    from sb3_meta.consistency.zoo import make_env, make_model
+    from sb3_meta.common.presets import make_env, make_model, preset
     from sb3_meta.envs.tasks import DiscreteChoice
     from sb3_meta.metrics import peak_return
 
@@ -216,7 +215,7 @@ def expert_return(
         if algorithm == "ppo":
             curve = _ppo_expert_curve(env_id, task, frames, 20, seed)
         else:
-            hyperparams = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{algorithm}.yml", env_id)
+            hyperparams = preset(algorithm, env_id)
             env = make_env(hyperparams, env_id, split, seed, task)
             model = make_model(algorithm, hyperparams, env, seed)
             curve = train_baseline("expert", model, env, frames, n_eval_trials=10, seed=seed).curve
@@ -305,11 +304,10 @@ def run_one(
     import torch as th
 
     th.set_num_threads(1)
-    from sb3_meta.common.presets import ZOO_CONFIG_DIR, load_zoo_hyperparams
+    from sb3_meta.common.presets import make_env, make_model, preset
     from sb3_meta.common.snapshots import TrainingSnapshot
-    from sb3_meta.consistency.zoo import make_env, make_model
 
-    hyperparams = load_zoo_hyperparams(ZOO_CONFIG_DIR / f"{run.algorithm}.yml", run.env_id)
+    hyperparams = preset(run.algorithm, run.env_id)
     hyperparams.update({key: yaml.safe_load(value) for key, value in run.hyperparams})
 
     def env(seed: int, n_envs: int | None = None) -> Any:

@@ -21,8 +21,8 @@ from pathlib import Path
 import torch as th
 
 from sb3_meta.adaptation.callbacks import AdaptationCallback
+from sb3_meta.common.presets import algorithm_class
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS, TrainingSnapshot
-from sb3_meta.consistency.zoo import algorithm_class
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.varibad import VariBAD
 

@@ -21,8 +21,7 @@ from sb3_meta.common.checkpoints import (
     meta_env_record,
 )
 from sb3_meta.common.evaluation import Evaluation, evaluate_trials, standard_error
-from sb3_meta.common.presets import ZOO_CONFIG_DIR, algorithm_kwargs, load_zoo_hyperparams
-from sb3_meta.envs import make_meta_vec_env
+from sb3_meta.common.presets import make_env, make_model, preset
 from sb3_meta.registry import ADAPTATION_MODES, ALGORITHMS
 
 
@@ -71,15 +70,22 @@ class MetaAlgorithmMixin:
         :param env: the env to train on (``None``: built from the entry's ``n_envs`` and ``env_kwargs``)
         :param split: the task split of the env built here (``None``: the env's default)
         :param seed: the model's and the env's seed
-        :param kwargs: constructor arguments that replace the entry's (``policy`` too)
+        :param kwargs: hyper-parameters that replace the entry's: constructor arguments (``policy`` too), and
+            ``n_envs`` and ``env_kwargs`` for the env built here; checked as a study checks its entries
         """
-        entry = next(entry for entry in ALGORITHMS.values() if entry.class_path.endswith(f":{cls.__name__}"))
-        hyperparams = load_zoo_hyperparams(ZOO_CONFIG_DIR / entry.zoo_file, env_id)
+        hyperparams = {**preset(cls.registry_name(), env_id), **kwargs}
         if env is None:
-            env_kwargs = hyperparams.get("env_kwargs") or {}
-            env = make_meta_vec_env(env_id, split=split, n_envs=hyperparams.get("n_envs", 1), seed=seed, **env_kwargs)
-        settings = {**algorithm_kwargs(hyperparams), **kwargs}
-        return cls(settings.pop("policy", hyperparams["policy"]), env, seed=seed, **settings)
+            env = make_env(hyperparams, env_id, split, seed)
+        return make_model(cls, hyperparams, env, seed)
+
+    @classmethod
+    def registry_name(cls) -> str:
+        """:return: the name of this algorithm, or of the registered algorithm it derives from, in ``ALGORITHMS``"""
+        for klass in cls.__mro__:
+            for name, entry in ALGORITHMS.items():
+                if entry.class_path.endswith(f":{klass.__name__}"):
+                    return name
+        raise ValueError(f"{cls.__name__} is not a registered algorithm: {', '.join(ALGORITHMS)}")
 
     def reset_training_state(self) -> None:
         """

@@ -27,8 +27,8 @@ from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.common.callbacks import CheckFinite
 from sb3_meta.common.evaluation import record_paths
 from sb3_meta.common.files import locked_folder, read_json, write_json_atomic
+from sb3_meta.common.presets import algorithm_class, make_env, make_model
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS, TrainingSnapshot
-from sb3_meta.consistency.zoo import algorithm_class, make_env, make_model
 from sb3_meta.envs import unwrapped_meta_env
 from sb3_meta.registry import env_entry
 
@@ -329,7 +329,7 @@ class TimeLimit:
 
 def job_env(job: Job, condition: Condition, seed: int, task: Sequence[float] | None = None) -> VecEnv:
     """
-    The vectorised env of a job, from its rl-zoo settings and padding (``sb3_meta.consistency.zoo.make_env``).
+    The vectorised env of a job, from its rl-zoo settings and padding (``sb3_meta.common.presets.make_env``).
 
     :param job: the job (its settings give the env options and the padding)
     :param condition: the env id and split
