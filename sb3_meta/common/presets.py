@@ -182,7 +182,7 @@ def accepted_hyperparams(cls: type) -> set[str]:
         accepted |= {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
         if not any(p.kind == p.VAR_KEYWORD for p in parameters):
             break
-    return accepted - {"self", "policy", "env", "_init_setup_model"}
+    return accepted - {"self", "policy", "env"}
 
 
 def check_hyperparams(algorithm: str | type, hyperparams: Mapping[str, Any]) -> None:
