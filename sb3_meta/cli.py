@@ -26,12 +26,12 @@ from sb3_meta.common.checkpoints import checkpoint_algorithm
 from sb3_meta.common.files import write_json_atomic
 from sb3_meta.common.presets import algorithm_class
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
-from sb3_meta.consistency.backends import BACKENDS, StudyError, run_study
-from sb3_meta.consistency.estimate import estimate_study, estimate_table
-from sb3_meta.consistency.jobs import JOB_KINDS, Condition
-from sb3_meta.consistency.report import write_report
-from sb3_meta.consistency.spec import SETTINGS, StudySpec
-from sb3_meta.consistency.values import MEASURES
+from sb3_meta.consistency.report.values import MEASURES
+from sb3_meta.consistency.report.write import write_report
+from sb3_meta.consistency.study.backends import BACKENDS, StudyError, run_study
+from sb3_meta.consistency.study.estimate import estimate_study, estimate_table
+from sb3_meta.consistency.study.jobs import JOB_KINDS, Condition
+from sb3_meta.consistency.study.spec import SETTINGS, StudySpec
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.metrics.aggregates import N_RESAMPLES
 from sb3_meta.registry import ADAPT_OOD_MODES, ALGORITHMS, AUTO_MODE, GRADIENT_MODES

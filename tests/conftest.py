@@ -21,7 +21,7 @@ def undrawn_figures(monkeypatch):
     A report's figures are built but not drawn, each written as an empty PNG and PDF: for tests of which figures a
     report writes, not of how they look (``test_report_files`` and ``test_figures.py`` draw them).
     """
-    from sb3_meta.consistency import figures
+    from sb3_meta.consistency.report import figures
 
     def save(figure: Any, path: Path) -> list[Path]:
         path.parent.mkdir(parents=True, exist_ok=True)

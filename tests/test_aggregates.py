@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sb3_meta.consistency.jobs import Condition
-from sb3_meta.consistency.values import PairValue, paired_matrices, value_matrix
+from sb3_meta.consistency.report.values import PairValue, paired_matrices, value_matrix
+from sb3_meta.consistency.study.jobs import Condition
 from sb3_meta.metrics import aggregate, complete_pairs, performance_profile, probability_of_improvement
 
 NAV = "sb3_meta/PointNav-v0"

@@ -13,9 +13,8 @@ import yaml
 from sb3_meta import cli
 from sb3_meta.cli import SCRIPT_HELP, main
 from sb3_meta.common.presets import ZOO_CONFIG_DIR
-from sb3_meta.consistency import estimate
-from sb3_meta.consistency.backends import run_study
-from sb3_meta.consistency.study import StudySpec
+from sb3_meta.consistency.study import StudySpec, estimate
+from sb3_meta.consistency.study.backends import run_study
 from sb3_meta.rl_zoo import SCRIPTS, with_default_config
 from tests.helpers import NAV, TINY, ZOO, failing_meta_train, fake_job, small_spec
 

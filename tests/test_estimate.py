@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from sb3_meta.common.presets import make_model
-from sb3_meta.consistency import estimate
-from sb3_meta.consistency.estimate import (
+from sb3_meta.consistency.study import ResultStore, StudySpec, estimate, execute_job
+from sb3_meta.consistency.study.estimate import (
     Speed,
     calibrate,
     estimate_study,
@@ -14,7 +14,6 @@ from sb3_meta.consistency.estimate import (
     job_seconds,
     update_frames,
 )
-from sb3_meta.consistency.study import ResultStore, StudySpec, execute_job
 from tests.helpers import fake_job, small_spec
 
 NAV = "sb3_meta/PointNav-v0"

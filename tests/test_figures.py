@@ -7,7 +7,7 @@ import pytest
 from matplotlib.patches import Rectangle
 
 from sb3_meta.adaptation import AdaptationResult
-from sb3_meta.consistency.figures import (
+from sb3_meta.consistency.report.figures import (
     CurvePanel,
     CurveSet,
     HeatmapPanel,
@@ -120,7 +120,7 @@ def test_adaptation_figure_marks_the_switch_of_auto(tmp_path):
 
 
 def test_trajectories_draw_the_arcs_the_goal_and_each_path(tmp_path):
-    from sb3_meta.consistency.figures import TrajectoryPanel, trajectories_figure
+    from sb3_meta.consistency.report.figures import TrajectoryPanel, trajectories_figure
 
     paths = {"in context": np.zeros((3, 2)), "gradient adaptation": np.array([[0, 0], [0.5, 0.5], [0.7, 0.7]])}
     panel = TrajectoryPanel("right → up", paths, (0.0, 1.0), (-0.78, 0.78), (0.78, 2.36))
@@ -134,7 +134,7 @@ def test_trajectories_draw_the_arcs_the_goal_and_each_path(tmp_path):
 
 
 def test_shift_panels_give_each_method_one_colour(tmp_path):
-    from sb3_meta.consistency.figures import ShiftPanel, ShiftSeries, shift_figure
+    from sb3_meta.consistency.report.figures import ShiftPanel, ShiftSeries, shift_figure
 
     shift = np.array([0.64, 0.9, 0.64])
     score = [

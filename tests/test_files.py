@@ -6,8 +6,8 @@ import pytest
 
 from sb3_meta import RL2
 from sb3_meta.common.files import read_json, read_yaml
-from sb3_meta.consistency.backends import run_study
 from sb3_meta.consistency.study import ResultStore, StudySpec
+from sb3_meta.consistency.study.backends import run_study
 from tests.helpers import fake_job, small_model, small_spec
 
 

@@ -23,11 +23,15 @@ LAYERS = {
     "sb3_meta.rl2": 4,
     "sb3_meta.varibad": 4,
     "sb3_meta.maml": 4,
-    "sb3_meta.consistency": 5,
-    "sb3_meta.cli": 6,
-    "sb3_meta.rl_zoo": 6,
-    "sb3_meta.__main__": 6,
-    "sb3_meta": 6,
+    # The study application by stage: running a study, then the shift measures, then the report that reads both.
+    "sb3_meta.consistency.study": 5,
+    "sb3_meta.consistency.shift": 6,
+    "sb3_meta.consistency.report": 7,
+    "sb3_meta.consistency": 8,
+    "sb3_meta.cli": 9,
+    "sb3_meta.rl_zoo": 9,
+    "sb3_meta.__main__": 9,
+    "sb3_meta": 9,
 }
 
 
@@ -125,7 +129,7 @@ def test_import_registers_the_envs_and_loads_nothing_heavy():
     # ``import sb3_meta`` registers the env ids (their entry points are import paths) and imports the algorithms
     # when first named; the study application, the simulator, plotting, Ray and rl-zoo load when they are used.
     assert loaded_by("import sb3_meta", ["torch", "stable_baselines3", "mujoco", "sb3_meta.envs"]) == []
-    heavy = ["mujoco", "scipy", "matplotlib", "ray", "rl_zoo3", "sb3_meta.consistency.report", "sb3_meta.cli"]
+    heavy = ["mujoco", "scipy", "matplotlib", "ray", "rl_zoo3", "sb3_meta.consistency.report.write", "sb3_meta.cli"]
     code = "import gymnasium, sb3_meta; from sb3_meta import MAML, RL2, VariBAD; gymnasium.make('sb3_meta/PointNav-v0')"
     assert loaded_by(code, heavy) == []
 

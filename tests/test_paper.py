@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from sb3_meta.consistency.backends import run_study
-from sb3_meta.consistency.paper import PAPER_SCORES, budget_comparison, frames_text, paper_domain, paper_score
-from sb3_meta.consistency.report import write_report
+from sb3_meta.consistency.report.paper import PAPER_SCORES, budget_comparison, frames_text, paper_domain, paper_score
+from sb3_meta.consistency.report.write import write_report
 from sb3_meta.consistency.study import StudySpec
+from sb3_meta.consistency.study.backends import run_study
 from tests.helpers import REPORT_RESAMPLES, fake_job, read_csv, small_spec
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"

@@ -9,10 +9,10 @@ import pytest
 import scipy.stats
 from rliable import library, metrics
 
-from sb3_meta.consistency.backends import run_study
-from sb3_meta.consistency.report import write_report
+from sb3_meta.consistency.report.values import method_name
+from sb3_meta.consistency.report.write import write_report
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
-from sb3_meta.consistency.values import method_name
+from sb3_meta.consistency.study.backends import run_study
 from sb3_meta.metrics import LearningCurve, consistency_rate, consistency_score
 from tests.helpers import REPORT_RESAMPLES, fake_job, read_csv, small_spec
 

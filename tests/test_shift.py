@@ -11,11 +11,9 @@ import scipy.stats
 
 from sb3_meta.common.evaluation import record_trials
 from sb3_meta.common.presets import make_model
-from sb3_meta.consistency.backends import run_study
-from sb3_meta.consistency.jobs import Condition, job_env
-from sb3_meta.consistency.pair_shifts import SHIFT_MEASURES
-from sb3_meta.consistency.report import write_report
-from sb3_meta.consistency.shift import (
+from sb3_meta.consistency.report.shifts import SHIFT_MEASURES
+from sb3_meta.consistency.report.write import write_report
+from sb3_meta.consistency.shift.measures import (
     diameter,
     elbo_shifts,
     outside_support,
@@ -24,6 +22,8 @@ from sb3_meta.consistency.shift import (
     wasserstein,
 )
 from sb3_meta.consistency.study import Job, ResultStore, StudySpec
+from sb3_meta.consistency.study.backends import run_study
+from sb3_meta.consistency.study.jobs import Condition, job_env
 from sb3_meta.envs import (
     DIRECTION_SPLITS,
     NAVIGATION_SPLITS,

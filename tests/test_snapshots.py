@@ -27,9 +27,9 @@ from sb3_meta.adaptation.callbacks import AdaptationCallback
 from sb3_meta.common import CheckFinite
 from sb3_meta.common.presets import algorithm_class
 from sb3_meta.common.snapshots import SnapshotError, TrainingSnapshot
-from sb3_meta.consistency.backends import run_study
-from sb3_meta.consistency.jobs import ResultStore, execute_job, run_job
-from sb3_meta.consistency.spec import StudySpec
+from sb3_meta.consistency.study.backends import run_study
+from sb3_meta.consistency.study.jobs import ResultStore, execute_job, run_job
+from sb3_meta.consistency.study.spec import StudySpec
 from sb3_meta.envs import make_meta_vec_env
 from sb3_meta.envs.navigation import PointNavVecEnv
 from tests.helpers import NAV, assert_same, nav_env, small_model, small_spec, tensors
@@ -313,8 +313,8 @@ def test_a_study_killed_ten_times_ends_as_an_uninterrupted_one(tmp_path):
     run_study(StudySpec.from_yaml(spec_path), tmp_path / "plain", n_workers=1, progress_bar=False, snapshot_every=None)
     out = tmp_path / "killed"
     script = (
-        "from sb3_meta.consistency.backends import run_study\n"
-        "from sb3_meta.consistency.spec import StudySpec\n"
+        "from sb3_meta.consistency.study.backends import run_study\n"
+        "from sb3_meta.consistency.study.spec import StudySpec\n"
         "if __name__ == '__main__':\n"
         f"    run_study(StudySpec.from_yaml({str(spec_path)!r}), {str(out)!r}, n_workers=1, progress_bar=False,"
         " snapshot_every=0)\n"

@@ -23,7 +23,10 @@ import yaml
 import sb3_meta
 from sb3_meta.common import make_trial_env
 from sb3_meta.common.files import locked_folder
-from sb3_meta.consistency.backends import (
+from sb3_meta.common.presets import algorithm_class
+from sb3_meta.consistency.report.write import write_report
+from sb3_meta.consistency.study import ResultStore, StudySpec
+from sb3_meta.consistency.study.backends import (
     LocalBackend,
     StudyError,
     check_ray_address,
@@ -31,9 +34,7 @@ from sb3_meta.consistency.backends import (
     make_backend,
     run_study,
 )
-from sb3_meta.consistency.jobs import StudyJobRunning, execute_job, run_job
-from sb3_meta.consistency.report import write_report
-from sb3_meta.consistency.study import ResultStore, StudySpec, algorithm_class
+from sb3_meta.consistency.study.jobs import StudyJobRunning, execute_job, run_job
 from sb3_meta.envs import (
     META_ENVS,
     Arc,
@@ -287,7 +288,7 @@ def test_resume_after_kill(tmp_path):
     spec_path.write_text(yaml.safe_dump(small_spec()))
     out = tmp_path / "out"
     script = (
-        "from sb3_meta.consistency.backends import run_study\n"
+        "from sb3_meta.consistency.study.backends import run_study\n"
         "from sb3_meta.consistency.study import StudySpec\n"
         "from tests.helpers import slow_fake_job\n"
         f"run_study(StudySpec.from_yaml({str(spec_path)!r}), {str(out)!r}, n_workers=2, job_fn=slow_fake_job,"
@@ -464,8 +465,8 @@ def test_workers_end_with_their_driver(tmp_path, signum):
     out.mkdir()
     (out / "hold").touch()
     script = (
-        "from sb3_meta.consistency.backends import run_study\n"
-        "from sb3_meta.consistency.spec import StudySpec\n"
+        "from sb3_meta.consistency.study.backends import run_study\n"
+        "from sb3_meta.consistency.study.spec import StudySpec\n"
         "from tests.helpers import held_job\n"
         f"run_study(StudySpec.from_yaml({str(spec_path)!r}), {str(out)!r}, n_workers=2, job_fn=held_job,"
         " progress_bar=False)\n"

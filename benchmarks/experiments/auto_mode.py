@@ -32,7 +32,7 @@ import torch as th
 
 from sb3_meta.adaptation import adapt_ood, detect, train_baseline
 from sb3_meta.common.presets import ZOO_CONFIG_DIR, algorithm_class, load_zoo_hyperparams, make_env, make_model
-from sb3_meta.consistency.figures import adaptation_figure
+from sb3_meta.consistency.report.figures import adaptation_figure
 from sb3_meta.envs import NAVIGATION_SPLITS, make_meta_vec_env
 from sb3_meta.metrics import consistency_score
 

@@ -24,7 +24,7 @@ import torch as th
 
 from sb3_meta.adaptation import adapt_ood
 from sb3_meta.common.presets import make_env, make_model, parse_policy_kwargs
-from sb3_meta.consistency.spec import StudySpec
+from sb3_meta.consistency.study.spec import StudySpec
 
 # The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
 sys.path.insert(1, str(Path(__file__).resolve().parents[1]))

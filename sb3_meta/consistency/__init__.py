@@ -9,21 +9,21 @@ from typing import Any
 #: Each name this package exports and its module, imported when first used: the studies and reports load the
 #: algorithms, Ray and matplotlib.
 _EXPORTS = {
-    "Condition": "sb3_meta.consistency.jobs",
-    "ELBOShift": "sb3_meta.consistency.shift",
-    "Job": "sb3_meta.consistency.jobs",
-    "LocalBackend": "sb3_meta.consistency.backends",
-    "RayBackend": "sb3_meta.consistency.backends",
-    "ResultStore": "sb3_meta.consistency.jobs",
-    "SerialBackend": "sb3_meta.consistency.backends",
-    "StudyError": "sb3_meta.consistency.backends",
-    "StudySpec": "sb3_meta.consistency.spec",
-    "TaskShift": "sb3_meta.consistency.shift",
-    "elbo_shifts": "sb3_meta.consistency.shift",
-    "run_study": "sb3_meta.consistency.backends",
-    "spearman": "sb3_meta.consistency.shift",
-    "task_shift": "sb3_meta.consistency.shift",
-    "write_report": "sb3_meta.consistency.report",
+    "Condition": "sb3_meta.consistency.study.jobs",
+    "ELBOShift": "sb3_meta.consistency.shift.measures",
+    "Job": "sb3_meta.consistency.study.jobs",
+    "LocalBackend": "sb3_meta.consistency.study.backends",
+    "RayBackend": "sb3_meta.consistency.study.backends",
+    "ResultStore": "sb3_meta.consistency.study.jobs",
+    "SerialBackend": "sb3_meta.consistency.study.backends",
+    "StudyError": "sb3_meta.consistency.study.backends",
+    "StudySpec": "sb3_meta.consistency.study.spec",
+    "TaskShift": "sb3_meta.consistency.shift.measures",
+    "elbo_shifts": "sb3_meta.consistency.shift.measures",
+    "run_study": "sb3_meta.consistency.study.backends",
+    "spearman": "sb3_meta.consistency.shift.measures",
+    "task_shift": "sb3_meta.consistency.shift.measures",
+    "write_report": "sb3_meta.consistency.report.write",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from sb3_meta.common.files import read_yaml
 from sb3_meta.common.presets import ZOO_CONFIG_DIR, check_hyperparams, load_zoo_hyperparams
-from sb3_meta.consistency.jobs import JOB_KINDS, Condition, Job
+from sb3_meta.consistency.study.jobs import JOB_KINDS, Condition, Job
 from sb3_meta.envs import check_env_id
 from sb3_meta.registry import MULTI_TASK_MODES, PAPER_MODES, SINGLE_TASK_MODES, algorithm_entry
 

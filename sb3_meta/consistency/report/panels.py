@@ -9,12 +9,12 @@ from typing import Any
 
 import numpy as np
 
-from sb3_meta.consistency.figures import CurvePanel, CurveSet, ShiftPanel, ShiftSeries, TrajectoryPanel
-from sb3_meta.consistency.jobs import Condition, Job
-from sb3_meta.consistency.pair_shifts import PLOTTED_SHIFTS, SHIFT_MEASURES, shift_points
-from sb3_meta.consistency.render import format_value
-from sb3_meta.consistency.shift import spearman
-from sb3_meta.consistency.values import METRICS, PairValue, baseline_curves, baseline_key, method_name, nanmean
+from sb3_meta.consistency.report.figures import CurvePanel, CurveSet, ShiftPanel, ShiftSeries, TrajectoryPanel
+from sb3_meta.consistency.report.render import format_value
+from sb3_meta.consistency.report.shifts import PLOTTED_SHIFTS, SHIFT_MEASURES, shift_points
+from sb3_meta.consistency.report.values import METRICS, PairValue, baseline_curves, baseline_key, method_name, nanmean
+from sb3_meta.consistency.shift.measures import spearman
+from sb3_meta.consistency.study.jobs import Condition, Job
 from sb3_meta.envs.tasks import Arc
 from sb3_meta.registry import SINGLE_TASK_MODES
 

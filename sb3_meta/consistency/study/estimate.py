@@ -18,8 +18,8 @@ import torch
 
 from sb3_meta.adaptation.baselines import BASELINE_MODES
 from sb3_meta.common.presets import make_env, make_model
-from sb3_meta.consistency.jobs import JOB_KINDS, Job, ResultStore, run_job
-from sb3_meta.consistency.spec import StudySpec
+from sb3_meta.consistency.study.jobs import JOB_KINDS, Job, ResultStore, run_job
+from sb3_meta.consistency.study.spec import StudySpec
 from sb3_meta.envs import META_ENVS
 from sb3_meta.registry import GRADIENT_MODES
 

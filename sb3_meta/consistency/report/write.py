@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from sb3_meta.common.files import write_json_atomic
-from sb3_meta.consistency.figures import (
+from sb3_meta.consistency.report.figures import (
     HeatmapPanel,
     curves_figure,
     heatmap_figure,
@@ -24,19 +24,18 @@ from sb3_meta.consistency.figures import (
     shift_figure,
     trajectories_figure,
 )
-from sb3_meta.consistency.jobs import Condition, Job, ResultStore
-from sb3_meta.consistency.pair_shifts import pair_shifts, shift_correlations
-from sb3_meta.consistency.panels import curve_panels, heatmap_grid, shift_panels, trajectory_panels
-from sb3_meta.consistency.paper import budget_comparison, paper_domain
-from sb3_meta.consistency.render import (
+from sb3_meta.consistency.report.panels import curve_panels, heatmap_grid, shift_panels, trajectory_panels
+from sb3_meta.consistency.report.paper import budget_comparison, paper_domain
+from sb3_meta.consistency.report.render import (
     index_html,
     shift_markdown,
     summary_markdown,
     write_pairs_csv,
     write_summary_csv,
 )
-from sb3_meta.consistency.summary import improvements, ood_values, summary_rows
-from sb3_meta.consistency.values import (
+from sb3_meta.consistency.report.shifts import pair_shifts, shift_correlations
+from sb3_meta.consistency.report.summary import improvements, ood_values, summary_rows
+from sb3_meta.consistency.report.values import (
     METRICS,
     PairValue,
     baseline_curves,
@@ -49,6 +48,7 @@ from sb3_meta.consistency.values import (
     setting_of,
     value_matrix,
 )
+from sb3_meta.consistency.study.jobs import Condition, Job, ResultStore
 from sb3_meta.metrics import performance_profile
 from sb3_meta.metrics.aggregates import N_RESAMPLES
 from sb3_meta.registry import MULTI_TASK_MODES, algorithm_entry

@@ -21,8 +21,8 @@ from tqdm.auto import tqdm
 
 from sb3_meta.common.files import locked_folder, write_json_atomic
 from sb3_meta.common.snapshots import DEFAULT_SNAPSHOT_SECONDS
-from sb3_meta.consistency.jobs import Job, JobFunction, ResultStore, TimeLimit, execute_job, run_job
-from sb3_meta.consistency.spec import StudySpec
+from sb3_meta.consistency.study.jobs import Job, JobFunction, ResultStore, TimeLimit, execute_job, run_job
+from sb3_meta.consistency.study.spec import StudySpec
 
 BACKENDS = ("local", "serial", "ray")
 

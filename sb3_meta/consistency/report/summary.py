@@ -6,7 +6,14 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sb3_meta.consistency.values import METRICS, PairValue, method_name, paired_matrices, setting_of, value_matrix
+from sb3_meta.consistency.report.values import (
+    METRICS,
+    PairValue,
+    method_name,
+    paired_matrices,
+    setting_of,
+    value_matrix,
+)
 from sb3_meta.metrics import Improvement, aggregate, probability_of_improvement
 from sb3_meta.metrics.aggregates import N_RESAMPLES
 from sb3_meta.registry import algorithm_entry

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_meta.consistency.jobs import Condition, Job
+from sb3_meta.consistency.study.jobs import Condition, Job
 from sb3_meta.metrics import (
     LearningCurve,
     consistency_rate,

@@ -12,12 +12,12 @@ from typing import Any
 import markdown
 import yaml
 
-from sb3_meta.consistency.jobs import Job
-from sb3_meta.consistency.pair_shifts import SHIFT_MEASURES, ShiftCorrelation
-from sb3_meta.consistency.paper import paper_score
-from sb3_meta.consistency.shift import Correlation
-from sb3_meta.consistency.summary import SummaryRow
-from sb3_meta.consistency.values import FLAGS, METRICS, PairValue, method_name
+from sb3_meta.consistency.report.paper import paper_score
+from sb3_meta.consistency.report.shifts import SHIFT_MEASURES, ShiftCorrelation
+from sb3_meta.consistency.report.summary import SummaryRow
+from sb3_meta.consistency.report.values import FLAGS, METRICS, PairValue, method_name
+from sb3_meta.consistency.shift.measures import Correlation
+from sb3_meta.consistency.study.jobs import Job
 from sb3_meta.metrics import Improvement
 
 
@@ -85,7 +85,7 @@ def summary_markdown(
     :param name: the study's name
     :param rows: the summary rows (``summary_rows``)
     :param untrained: the meta-trainings that learnt nothing (``meta_trainings_that_learnt_nothing``), listed
-    :param domain: the paper's domain of the study (``sb3_meta.consistency.paper.paper_domain``): a column gives the
+    :param domain: the paper's domain of the study (``paper.paper_domain``): a column gives the
         paper's score of each row
     :param comparison: lines comparing the study's budgets with the paper's (``paper.budget_comparison``)
     :param improvements: per algorithm, the probability that its GA scores above its in-context adaptation

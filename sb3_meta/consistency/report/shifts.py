@@ -19,12 +19,12 @@ import numpy as np
 from sb3_meta.adaptation.callbacks import EVAL_SEED_OFFSET
 from sb3_meta.common.files import write_json_atomic
 from sb3_meta.common.presets import algorithm_class
-from sb3_meta.consistency.jobs import Condition, Job, ResultStore, job_env
-from sb3_meta.consistency.shift import ELBO_TRIALS, Correlation, ELBOShift, elbo_shifts, spearman, task_shift
-from sb3_meta.consistency.values import METRICS, PairValue, nanmean
+from sb3_meta.consistency.report.values import METRICS, PairValue, nanmean
+from sb3_meta.consistency.shift.measures import ELBO_TRIALS, Correlation, ELBOShift, elbo_shifts, spearman, task_shift
+from sb3_meta.consistency.study.jobs import Condition, Job, ResultStore, job_env
 
-#: The shift measures of a pair (``sb3_meta.consistency.shift``), columns of ``pairs.csv``, with their axis labels:
-#: the task-space ones of ``TaskShift`` and the learned ones of ``ELBOShift``.
+#: The shift measures of a pair (``shift.measures``), columns of ``pairs.csv``, with their axis labels: the
+#: task-space ones of ``TaskShift`` and the learned ones of ``ELBOShift``.
 SHIFT_MEASURES = {
     "shift_wasserstein": "task-space W1",
     "shift_normalised": "task-space W1 / diameter of the domain",

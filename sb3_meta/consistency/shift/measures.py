@@ -19,7 +19,7 @@ from scipy.spatial.distance import cdist, pdist
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import record_trials
-from sb3_meta.consistency.jobs import Condition
+from sb3_meta.consistency.study.jobs import Condition
 from sb3_meta.envs import Arc, DiscreteChoice, GoalSet, Interval, TaskSpace, unwrapped_meta_env
 
 if TYPE_CHECKING:
