@@ -347,54 +347,63 @@ def run_job(
     job: Job, store: ResultStore, progress_bar: bool = False, snapshot_every: float | None = DEFAULT_SNAPSHOT_SECONDS
 ) -> dict[str, Any]:
     """
-    The study's job function: meta-trains, trains a baseline (``train_baseline``) or adapts (``adapt_ood``), and
-    returns the JSON-safe result. Its training is resumable: a job killed mid-way and run again continues from its
-    last snapshot (``ResultStore.snapshot``) to the result an uninterrupted run gives.
+    The study's job function: meta-trains, trains a baseline (``train_baseline``) or adapts (``adapt_ood``), by the
+    function of its kind (``JOB_RUNNERS``), and returns the JSON-safe result. Its training is resumable: a job killed
+    mid-way and run again continues from its last snapshot (``ResultStore.snapshot``) to the result an uninterrupted
+    run gives.
 
     :param job: the job
     :param store: the study's result store (checkpoint paths)
     :param progress_bar: show the job's training progress bar
     :param snapshot_every: seconds between snapshots of the training (``None``: none, a killed job starts over)
     """
-    hyperparams = job.settings["hyperparams"]
     snapshot = None if snapshot_every is None else store.snapshot(job, snapshot_every)
-    if job.kind == "meta_train":
-        assert job.train is not None, f"meta-training job {job.name} has no train condition"
-        env = job_env(job, job.train, job.seed)
-        eval_env = job_env(job, job.train, job.seed + EVAL_SEED_OFFSET)
-        model = make_model(job.algorithm, hyperparams, env, job.seed)
-        checkpoint = store.checkpoint(job.name)
-        folder = store.work_folder(job)
-        folder.mkdir(parents=True, exist_ok=True)
-        callback = BestModelCallback(
-            eval_env,
-            eval_freq=_eval_freq(job),
-            save_path=str(folder),
-            n_eval_trials=job.settings["n_eval_trials"],
-            eval_seed=job.seed + EVAL_SEED_OFFSET,
-        )
-        callbacks = [callback, CheckFinite()]
-        if snapshot is None:
-            model.learn(job.budget, callback=callbacks, progress_bar=progress_bar)
-        else:
-            snapshot.learn(model, job.budget, callbacks, progress_bar=progress_bar)
-        checkpoint.parent.mkdir(parents=True, exist_ok=True)
-        # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
-        os.replace(folder / "best_model.zip", checkpoint)
-        # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
-        result = {
-            "checkpoint": checkpoint.name,
-            "num_timesteps": int(model.num_timesteps),
-            "curve": callback.curve.to_dict(),
-            "best_frame": int(callback.best_frame),
-            "best_return": float(callback.best_return),
-            "learnt_nothing": bool(callback.learnt_nothing),
-        }
-        if callback.success_curve is not None:
-            result["success_curve"] = callback.success_curve.to_dict()
-        return result
-    assert job.test is not None, f"job {job.name} has no test condition"
-    options = {
+    return JOB_RUNNERS[job.kind](job, store, progress_bar, snapshot)
+
+
+def run_meta_training(
+    job: Job, store: ResultStore, progress_bar: bool, snapshot: TrainingSnapshot | None
+) -> dict[str, Any]:
+    """A ``meta_train`` job: meta-train on the train condition, keep the best checkpoint (``BestModelCallback``)."""
+    assert job.train is not None, f"meta-training job {job.name} has no train condition"
+    env = job_env(job, job.train, job.seed)
+    eval_env = job_env(job, job.train, job.seed + EVAL_SEED_OFFSET)
+    model = make_model(job.algorithm, job.settings["hyperparams"], env, job.seed)
+    checkpoint = store.checkpoint(job.name)
+    folder = store.work_folder(job)
+    folder.mkdir(parents=True, exist_ok=True)
+    callback = BestModelCallback(
+        eval_env,
+        eval_freq=_eval_freq(job),
+        save_path=str(folder),
+        n_eval_trials=job.settings["n_eval_trials"],
+        eval_seed=job.seed + EVAL_SEED_OFFSET,
+    )
+    callbacks = [callback, CheckFinite()]
+    if snapshot is None:
+        model.learn(job.budget, callback=callbacks, progress_bar=progress_bar)
+    else:
+        snapshot.learn(model, job.budget, callbacks, progress_bar=progress_bar)
+    checkpoint.parent.mkdir(parents=True, exist_ok=True)
+    # A rename within one filesystem: the checkpoint appears whole, before the result that points to it.
+    os.replace(folder / "best_model.zip", checkpoint)
+    # The callback evaluates at frame 0 too: the best model and the evaluations exist whatever the budget.
+    result = {
+        "checkpoint": checkpoint.name,
+        "num_timesteps": int(model.num_timesteps),
+        "curve": callback.curve.to_dict(),
+        "best_frame": int(callback.best_frame),
+        "best_return": float(callback.best_return),
+        "learnt_nothing": bool(callback.learnt_nothing),
+    }
+    if callback.success_curve is not None:
+        result["success_curve"] = callback.success_curve.to_dict()
+    return result
+
+
+def _adaptation_options(job: Job, progress_bar: bool, snapshot: TrainingSnapshot | None) -> dict[str, Any]:
+    """The options of ``adapt_ood`` and ``train_baseline`` that every test-side job passes."""
+    return {
         "eval_freq": _eval_freq(job),
         "n_eval_trials": job.settings["n_eval_trials"],
         "progress_bar": progress_bar,
@@ -402,17 +411,37 @@ def run_job(
         "callback": CheckFinite(),
         "snapshot": snapshot,
     }
-    if job.kind == "adapt":
-        assert job.parent is not None and job.mode is not None, (
-            f"adaptation job {job.name} lacks its checkpoint or mode"
-        )
-        env = job_env(job, job.test, job.seed, task=job.task)
-        model = algorithm_class(job.algorithm).load(store.checkpoint(job.parent), env=env)
-        return _with_paths(job, model, adapt_ood(model, env, job.mode, job.budget, **options).to_dict())
-    task = job.task if job.kind == "expert" else None
-    env = job_env(job, job.test, job.seed, task=task)
-    untrained = make_model(job.algorithm, hyperparams, env, job.seed)
+
+
+def run_adaptation(
+    job: Job, store: ResultStore, progress_bar: bool, snapshot: TrainingSnapshot | None
+) -> dict[str, Any]:
+    """An ``adapt`` job: load its meta-training's checkpoint and adapt it to the test condition by its mode."""
+    assert job.test is not None and job.parent is not None and job.mode is not None, (
+        f"adaptation job {job.name} lacks its test condition, checkpoint or mode"
+    )
+    env = job_env(job, job.test, job.seed, task=job.task)
+    model = algorithm_class(job.algorithm).load(store.checkpoint(job.parent), env=env)
+    options = _adaptation_options(job, progress_bar, snapshot)
+    return _with_paths(job, model, adapt_ood(model, env, job.mode, job.budget, **options).to_dict())
+
+
+def run_baseline(job: Job, store: ResultStore, progress_bar: bool, snapshot: TrainingSnapshot | None) -> dict[str, Any]:
+    """An ``expert`` or ``scratch`` job: a fresh model trained on the test task or split (``train_baseline``)."""
+    assert job.test is not None, f"job {job.name} has no test condition"
+    env = job_env(job, job.test, job.seed, task=job.task if job.kind == "expert" else None)
+    untrained = make_model(job.algorithm, job.settings["hyperparams"], env, job.seed)
+    options = _adaptation_options(job, progress_bar, snapshot)
     return _with_paths(job, untrained, train_baseline(job.kind, untrained, env, job.budget, **options).to_dict())
+
+
+#: The function that runs each kind of job (``JOB_KINDS``), ``(job, store, progress_bar, snapshot) -> result``.
+JOB_RUNNERS: dict[str, Callable[[Job, ResultStore, bool, TrainingSnapshot | None], dict[str, Any]]] = {
+    "meta_train": run_meta_training,
+    "expert": run_baseline,
+    "scratch": run_baseline,
+    "adapt": run_adaptation,
+}
 
 
 def _with_paths(job: Job, model: Any, result: dict[str, Any]) -> dict[str, Any]:
