@@ -15,7 +15,7 @@ from metaworld.evaluation import metalearning_evaluation
 
 from sb3_meta import MAML, RL2, VariBAD
 from sb3_meta.adaptation import adapt_ood
-from sb3_meta.adaptation.metaworld import (
+from sb3_meta.adaptation.metaworld_evaluator import (
     ADAPTATION_EPISODES,
     EVALUATION_EPISODES,
     NUM_EVALS,

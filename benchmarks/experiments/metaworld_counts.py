@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch as th
 
-from sb3_meta.adaptation.metaworld import (
+from sb3_meta.adaptation.metaworld_evaluator import (
     ADAPTATION_EPISODES,
     EVALUATION_EPISODES,
     NUM_EVALS,

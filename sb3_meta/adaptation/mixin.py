@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_meta.adaptation.adapt import adapt_ood
 from sb3_meta.adaptation.auto import calibrate
 from sb3_meta.adaptation.calibration import OODCalibration
-from sb3_meta.adaptation.metaworld import InContextAgent
+from sb3_meta.adaptation.metaworld_evaluator import InContextAgent
 from sb3_meta.common.checkpoints import (
     ALGORITHM_KEY,
     CALIBRATION_KEY,
@@ -129,7 +129,8 @@ class MetaAlgorithmMixin:
     def metaworld_agent(self, num_envs: int) -> Any:
         """
         :param num_envs: the evaluator's number of envs
-        :return: the model as the agent of Meta-World's ``metalearning_evaluation`` (``sb3_meta.adaptation.metaworld``)
+        :return: the model as the agent of Meta-World's ``metalearning_evaluation``
+            (``sb3_meta.adaptation.metaworld_evaluator``)
         """
         return self.metaworld_agent_class(self, num_envs)
 

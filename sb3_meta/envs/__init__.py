@@ -5,7 +5,7 @@ gymnasium on import.
 
 import importlib
 
-from sb3_meta.envs.core import KEEP_TASK, MetaEnv
+from sb3_meta.envs.meta_env import KEEP_TASK, MetaEnv
 from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import (
     DIRECTION_SPLITS,

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import gymnasium as gym
 import numpy as np
 
-from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.meta_env import MetaEnv
 from sb3_meta.envs.tasks import GoalSet, TaskSpace
 
 # Meta-World hides the goal as three constant zeros of the observation, a box of zero width, which gymnasium's checker

@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
-from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.meta_env import MetaEnv
 from sb3_meta.envs.tasks import DIRECTION_SPLITS, VELOCITY_SPLITS, Interval, TaskSpace
 
 #: MuJoCo warnings known to be harmless here: MuJoCo 4 deprecates the ``settotalmass`` compiler attribute of

@@ -13,7 +13,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.meta_env import MetaEnv
 from sb3_meta.envs.rendering import Canvas
 from sb3_meta.envs.tasks import NAVIGATION_SPLITS, Arc, TaskSpace
 from sb3_meta.envs.wrappers import TrialObsLayout, TrialWrapper, trial_observation_space

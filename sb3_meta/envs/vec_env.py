@@ -17,7 +17,7 @@ from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from sb3_meta.envs.core import MetaEnv
+from sb3_meta.envs.meta_env import MetaEnv
 from sb3_meta.envs.navigation import MAX_EPISODE_STEPS as NAVIGATION_STEPS
 from sb3_meta.envs.navigation import PointNavEnv, PointNavVecEnv, SparsePointNavEnv
 from sb3_meta.envs.tasks import TaskSpace

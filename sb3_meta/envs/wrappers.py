@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_meta.envs.core import KEEP_TASK
+from sb3_meta.envs.meta_env import KEEP_TASK
 
 
 class TrialObsLayout(NamedTuple):

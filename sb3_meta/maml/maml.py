@@ -32,7 +32,7 @@ from sb3_meta.common.evaluation import (
 from sb3_meta.envs import describe_meta_vec_env, get_action_mask, make_meta_vec_env, pinned_task
 from sb3_meta.maml.buffers import EpisodeBatch, collect_episodes, task_samples
 from sb3_meta.maml.losses import TaskSamples, inner_update
-from sb3_meta.maml.metaworld import MAMLAgent
+from sb3_meta.maml.metaworld_agent import MAMLAgent
 from sb3_meta.maml.objective import MetaObjective
 from sb3_meta.maml.policies import FunctionalActor, MlpPolicy, Params
 
@@ -547,7 +547,7 @@ class MAML(MetaAlgorithmMixin, BaseAlgorithm):
     ) -> Params:
         """
         One inner step on episodes of one task that another loop collected (Meta-World's evaluator:
-        ``sb3_meta.maml.metaworld.MAMLAgent``), as meta-training's inner step on its own episodes.
+        ``sb3_meta.maml.metaworld_agent.MAMLAgent``), as meta-training's inner step on its own episodes.
 
         :param episodes: per episode, its observations ``(steps, obs_dim)``, its actions as sampled (before clipping)
             ``(steps, action_dim)`` and its rewards ``(steps,)``

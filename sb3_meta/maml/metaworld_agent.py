@@ -1,4 +1,4 @@
-"""MAML as the agent of Meta-World's meta-learning evaluator (``sb3_meta.adaptation.metaworld``)."""
+"""MAML as the agent of Meta-World's meta-learning evaluator (``sb3_meta.adaptation.metaworld_evaluator``)."""
 
 from __future__ import annotations
 
