@@ -205,11 +205,14 @@ def evaluate_metaworld(
     :param adaptation_episodes: episodes per env the agent adapts on, before ``adapt()``
     :param evaluation_episodes: episodes per env that are scored
     """
-    for name, value in (("num_evals", num_evals), ("adaptation_episodes", adaptation_episodes)):
+    counts = {
+        "num_evals": num_evals,
+        "adaptation_episodes": adaptation_episodes,
+        "evaluation_episodes": evaluation_episodes,
+    }
+    for name, value in counts.items():
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if isinstance(evaluation_episodes, bool) or not isinstance(evaluation_episodes, int) or evaluation_episodes < 1:
-        raise ValueError(f"evaluation_episodes must be a positive integer, got {evaluation_episodes!r}")
     names = _task_names(envs)
     envs.call("toggle_sample_tasks_on_reset", False)
     envs.call("toggle_terminate_on_success", False)
