@@ -7,11 +7,13 @@ import pytest
 from sb3_meta.common.presets import make_env, make_model
 from sb3_meta.consistency.study import ResultStore, StudySpec, estimate, execute_job
 from sb3_meta.consistency.study.estimate import (
+    KindEstimate,
     Speed,
     calibrate,
     estimate_study,
     estimate_table,
     job_seconds,
+    measured_left_hours,
     update_frames,
 )
 from tests.helpers import fake_job, small_spec
@@ -151,6 +153,27 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     store.save(meta_trainings[0], store.load(meta_trainings[0]), {"seconds": 90.0, "cores": 1})
     rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
     assert rows["rl2", "meta_train"].n_measured == 1
+
+
+def test_what_is_left_is_forecast_at_the_ratio_the_jobs_that_ran_measured():
+    rows = [
+        # algorithm, kind, jobs, frames, core-hours, left, left-hours, ran, measured, estimated
+        KindEstimate("rl2", "meta_train", 4, 0, 2.0, 0, 0.0, 4, 3.0, 2.0),
+        KindEstimate("rl2", "adapt", 8, 0, 4.0, 4, 2.0, 4, 1.8, 2.0),
+        KindEstimate("varibad", "meta_train", 4, 0, 4.0, 2, 2.0, 2, 2.5, 2.0),
+        KindEstimate("varibad", "adapt", 8, 0, 8.0, 8, 8.0),
+        KindEstimate("maml", "adapt", 8, 0, 1.0, 8, 1.0),
+    ]
+    hours, overall = measured_left_hours(rows)
+    assert overall == pytest.approx((3.0 + 1.8 + 2.5) / 6.0)
+    # RL²'s adaptations at their own 0.9; VariBAD's at VariBAD's 1.25 (none of its adaptations ran); MAML's, with no
+    # job that ran, at every job's.
+    assert hours == pytest.approx(2.0 * 0.9 + 2.0 * 1.25 + 8.0 * 1.25 + 1.0 * overall)
+    table = estimate_table(rows, n_workers=2)
+    assert f"would take about {hours:.2f} core-hours: {hours / 2:.1f} h on 2 cores" in table
+    # Nothing ran, nothing to forecast by.
+    assert measured_left_hours([KindEstimate("rl2", "adapt", 8, 0, 4.0, 4, 2.0)]) is None
+    assert "would take about" not in estimate_table([KindEstimate("rl2", "adapt", 8, 0, 4.0, 4, 2.0)], 2)
 
 
 def test_gradient_adaptation_curves_are_priced_without_the_meta_test():

@@ -370,6 +370,36 @@ def estimate_study(
     ]
 
 
+def measured_left_hours(estimates: Sequence[KindEstimate]) -> tuple[float, float] | None:
+    """
+    What is left, at the ratio of measured to estimated core-hours of the jobs that already ran: a calibration of
+    seconds on a shared machine misses what its load does to hours of jobs running side by side, and the jobs that
+    ran measured it.
+
+    :param estimates: ``estimate_study``'s rows
+    :return: the core-hours left at the measured ratio of the nearest jobs (the same algorithm and kind, else the same
+        algorithm, else every job that ran) and the ratio of every job that ran; ``None`` where none ran
+    """
+    measured = [row for row in estimates if row.n_measured and row.estimated_measured_hours > 0]
+    if not measured:
+        return None
+
+    def ratio(rows: Sequence[KindEstimate]) -> float | None:
+        rows = [row for row in rows if row in measured]
+        if not rows:
+            return None
+        return sum(row.measured_hours for row in rows) / sum(row.estimated_measured_hours for row in rows)
+
+    overall = ratio(measured)
+    assert overall is not None
+    left = 0.0
+    for row in estimates:
+        same_algorithm = [other for other in estimates if other.algorithm == row.algorithm]
+        nearest = next(r for r in (ratio([row]), ratio(same_algorithm), overall) if r is not None)
+        left += row.left_hours * nearest
+    return left, overall
+
+
 def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
     """
     :param estimates: ``estimate_study``'s rows
@@ -400,6 +430,15 @@ def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
         "spread evenly (adaptations wait for their meta-training: the critical path is the longest meta-training plus "
         "its longest adaptation)."
     )
+    forecast = measured_left_hours(estimates) if started else None
+    if forecast is not None and left > 0:
+        hours, overall = forecast
+        n_ran = sum(row.n_measured for row in estimates)
+        lines.append(
+            "At the measured / estimated ratio of the jobs that ran (each algorithm and kind at its own where some of "
+            f"its jobs ran, else its algorithm's, else {overall:.2f}, that of all {n_ran}), what is left would take "
+            f"about {hours:.2f} core-hours: {hours / n_workers:.1f} h on {n_workers} cores."
+        )
     if started:
         lines.append(
             "left: jobs of the study folder with no result yet, and their estimated core-hours (a job resuming from "
