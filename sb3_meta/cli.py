@@ -213,9 +213,9 @@ def study(args: argparse.Namespace) -> Path | None:
         spec = spec.restricted(args.seeds, args.setting, args.kinds, args.algorithms)
     out = Path(args.output or Path("runs") / spec.name)
     if args.dry_run:
-        estimates = estimate_study(
-            spec, progress=True, root=out if out.exists() else None, recalibrate=args.recalibrate
-        )
+        # The folder keeps the calibrations even before any job has run, so that the run's next dry-run measures
+        # nothing again (minutes per algorithm on Meta-World).
+        estimates = estimate_study(spec, progress=True, root=out, recalibrate=args.recalibrate)
         print(f"Study {spec.name}: {len(spec.jobs())} jobs")
         print(estimate_table(estimates, args.workers or os.cpu_count() or 1))
         return None

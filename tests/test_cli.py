@@ -138,7 +138,11 @@ def test_study_dry_run_prints_the_cost_and_runs_nothing(tmp_path, capsys, monkey
         ["maml", "expert", "2"],
         ["maml", "adapt", "4"],
     ]
-    assert not (tmp_path / "out").exists()
+    # It runs no job; the folder keeps the calibrations alone, which the study's next dry-run reads back.
+    assert [path.name for path in (tmp_path / "out").iterdir()] == [estimate.CALIBRATION_FILE]
+    assert main(["study", str(path), "--dry-run", "-o", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "Calibrating" not in out and "Calibration of maml on sb3_meta/PointNav-v0 from" in out
 
 
 #: Inputs that are errors, and what the one line on stderr must say. Paths are relative to the test's folder.
