@@ -125,7 +125,7 @@ def test_adapt_a_checkpoint_outside_any_logs_folder(tmp_path, capsys):
 
 
 def test_study_dry_run_prints_the_cost_and_runs_nothing(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(estimate, "CALIBRATION_SECONDS", 0.0)  # two updates: the table, not its precision, is tested
+    monkeypatch.setattr(estimate, "CALIBRATION_SECONDS", 0.0)  # one update: the table, not its precision, is tested
     spec = small_spec(seeds=[0], algorithms={"maml": {"modes": ["gradient"]}})
     spec["hyperparams"] = {"maml": {NAV: {"n_envs": 4, "meta_batch_size": 2, "fast_batch_size": 2}}}
     path = tmp_path / "spec.yml"

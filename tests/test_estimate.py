@@ -76,7 +76,7 @@ def test_calibration_measures_this_machine(monkeypatch):
     monkeypatch.setattr(estimate, "make_model", spy)
     monkeypatch.setattr(estimate, "make_env", counted)
     speed = calibrate("rl2", {**hyperparams, "policy_kwargs": "dict(hidden_size=16)"}, NAV, "left", 2, min_seconds=0.5)
-    # Updates of 200 frames until half a second of CPU time has passed, after one untimed: more than the two least.
+    # Updates of 200 frames until half a second of CPU time has passed, after one untimed: more than the one least.
     assert made[0].num_timesteps > 3 * 200
     # One job's envs alive at a time: the calibration's training and evaluation envs, then a job's two to time its
     # set-up (MAML's ML10 preset makes 200 envs of about 24 MB each; three sets of them at once took about 15 GB).
@@ -100,8 +100,8 @@ def test_calibration_times_past_the_warm_up(monkeypatch):
     speed = calibrate("varibad", hyperparams, NAV, "left", 2, min_seconds=0)
     model, setup_model = made  # the second one times a job's set-up, and trains nothing
     assert setup_model.num_timesteps == 0
-    # Untimed: the 300 precollect frames and one update of 100 frames; timed: two updates more.
-    assert model.num_timesteps == 300 + 100 + 2 * 100 and speed.frames_per_second > 0
+    # Untimed: the 300 precollect frames and one update of 100 frames; timed: one update more.
+    assert model.num_timesteps == 300 + 100 + 100 and speed.frames_per_second > 0
     assert len(model.vae_buffer) > 0 and model._n_updates > 0
 
 

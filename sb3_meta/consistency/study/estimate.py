@@ -133,7 +133,7 @@ def calibrate(
     eval_hyperparams: dict[str, Any] | None = None,
 ) -> Speed:
     """
-    Time updates of an algorithm on an env (``min_seconds`` of them, two at least) past its warm-up, one evaluation
+    Time updates of an algorithm on an env (``min_seconds`` of them, one at least) past its warm-up, one evaluation
     with its meta-test procedure and one without, and the making of a job's envs and model (one torch thread). The
     warm-up (``warmup_frames`` and one update, which pays the first call's costs) runs untimed: timed, VariBAD's
     precollect rollouts, which skip every update, would price it at about twice its speed.
@@ -146,8 +146,8 @@ def calibrate(
     :param split: a split of the env to train and evaluate on
     :param n_eval_trials: trials (tasks for MAML's meta-test) of an evaluation
     :param pad_to: the study's padding
-    :param min_seconds: time updates until they have taken at least this much CPU time (two at least; ``None``:
-        ``CALIBRATION_SECONDS``): a shared machine's load changes from second to second, and two short updates see
+    :param min_seconds: time updates until they have taken at least this much CPU time (one at least; ``None``:
+        ``CALIBRATION_SECONDS``): a shared machine's load changes from second to second, and a short update sees
         only its load of the moment
     :param in_context_job: an in-context job of the study on this env, timed whole with the calibrated model as its
         checkpoint (``None``: none)
@@ -167,7 +167,8 @@ def calibrate(
         # less than wall-clock time (1.6x against 3.3x, measured with four other processes on two cores).
         least = CALIBRATION_SECONDS if min_seconds is None else min_seconds
         start, n_updates = time.process_time(), 0
-        while n_updates < 2 or time.process_time() - start < least:
+        # One update past the floor is enough: on Meta-World one takes minutes, and each more adds them to the dry-run.
+        while n_updates < 1 or time.process_time() - start < least:
             model.learn(update, reset_num_timesteps=False)
             n_updates += 1
         train_seconds = time.process_time() - start
