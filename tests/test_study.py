@@ -294,7 +294,7 @@ def test_a_rerun_removes_the_work_left_by_a_finished_job(tmp_path):
     assert not (tmp_path / "running").exists()
 
 
-def test_an_interrupted_job_resumes_first_then_the_meta_trainings_run(tmp_path):
+def test_an_interrupted_job_resumes_first_then_the_meta_trainings_then_the_in_context_jobs(tmp_path):
     # A job whose work folder an interrupted run left (its snapshot) goes on before any other, so that it resumes where
     # the run stopped; then the meta-trainings, which the adaptations wait for.
     spec = StudySpec.from_dict(small_spec(seeds=[0]))
@@ -307,6 +307,14 @@ def test_an_interrupted_job_resumes_first_then_the_meta_trainings_run(tmp_path):
     meta_trainings = [job.name for job in jobs if job.kind == "meta_train"]
     assert calls[: 1 + len(meta_trainings)] == [started.name, *meta_trainings]
     assert sorted(calls) == sorted(job.name for job in jobs)
+    # Once its meta-training is done, a checkpoint's in-context jobs (seconds each) go before its gradient
+    # adaptations (minutes to hours).
+    kinds = {job.name: (job.parent, job.mode) for job in jobs if job.kind == "adapt"}
+    parents = {parent for parent, mode in kinds.values() if mode == "in_context"}
+    assert len(parents) == len([name for name in meta_trainings if name.startswith("rl2")])
+    for parent in parents:
+        order = [kinds[name][1] for name in calls if name in kinds and kinds[name][0] == parent]
+        assert order == sorted(order, key=lambda mode: mode != "in_context") and len(set(order)) == 3
 
 
 @pytest.mark.parametrize(

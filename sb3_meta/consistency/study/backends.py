@@ -299,15 +299,18 @@ def submission_order(ready: Sequence[Job], store: ResultStore) -> list[Job]:
     """
     The order in which ready jobs are submitted, and so run when they outnumber the workers: first the jobs that an
     interrupted run had started (their work folder is left, with the snapshot they resume from), then the
-    meta-trainings, whose adaptations wait for them, then the rest; the study's own order within each.
+    meta-trainings, whose adaptations wait for them, then the in-context adaptations, which take seconds where the
+    others take minutes to hours (a table's in-context rows are whole long before the rest), then the rest; the
+    study's own order within each.
 
     :param ready: the jobs that may run now
     :param store: the study's results
     :return: ``ready``, reordered
     """
 
-    def key(job: Job) -> tuple[bool, bool]:
-        return not store.work_folder(job).exists(), job.kind != "meta_train"
+    def key(job: Job) -> tuple[bool, bool, bool]:
+        in_context = job.kind == "adapt" and job.mode == "in_context"
+        return not store.work_folder(job).exists(), job.kind != "meta_train", not in_context
 
     return sorted(ready, key=key)  # stable: the study's order within each group
 
