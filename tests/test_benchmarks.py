@@ -159,6 +159,21 @@ def test_a_study_rescored_against_its_own_experts_is_its_report():
             assert row[key] == new[key] or math.isclose(float(row[key]), float(new[key]), rel_tol=1e-9), (key, row)
 
 
+def test_the_conventions_say_how_many_adaptations_the_report_has_not_seen():
+    sys.path.insert(1, str(BENCHMARKS / "experiments"))
+    try:
+        import conventions
+    finally:
+        sys.path.remove(str(BENCHMARKS / "experiments"))
+    folder = BENCHMARKS.parent / "results" / "navigation"
+    with open(folder / "report" / "pairs.csv") as file:
+        rows = list(csv.DictReader(file))
+    assert conventions.missing_from_report(folder, rows) == 0
+    # A report written before two of the jobs had run: RL²'s in-context and gradient adaptation of one pair.
+    older = [row for row in rows if (row["algorithm"], row["train_split"], row["test_split"]) != ("rl2", "up", "left")]
+    assert conventions.missing_from_report(folder, older) == 2
+
+
 def test_a_reproduction_is_a_study_read_back(tmp_path):
     # A study of meta-trainings (kinds: [meta_train]) run as every study, then the reproduction's table of it: the
     # untrained and trained returns from its curve, the oracle computed once and kept in the folder.

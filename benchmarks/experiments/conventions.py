@@ -11,7 +11,9 @@ How much the conventions a paper leaves open move a study's Table 1 row, compute
   the same test tasks (their ``R_init`` and peak), the adapted returns and curves unchanged, e.g. against experts
   retrained under another initialisation.
 
-    python benchmarks/experiments/conventions.py results/navigation [--seeds 0] [--experts FOLDER]
+    python benchmarks/experiments/conventions.py results/navigation [--seeds 0] [--experts FOLDER] [--report DIR]
+
+It reads the folder's report as written: adaptations that ran after it are left out, and it says how many.
 """
 
 from __future__ import annotations
@@ -118,14 +120,39 @@ def _mean(values: list[float]) -> str:
     return f"{np.mean(values):.2f} ({len(values)})" if values else "n/a"
 
 
+def missing_from_report(folder: Path, rows: list[dict[str, str]]) -> int:
+    """:return: how many scored adaptations (in context, gradient) of the folder's results have no row in ``rows``"""
+    reported = {
+        (row["algorithm"], row["mode"], row["train_split"], row["test_split"], int(row["seed"])) for row in rows
+    }
+    return sum(
+        (job.algorithm, job.mode, job.train.split, job.test.split, job.seed) not in reported
+        for job, _ in _adaptations(folder)
+        if job.mode in ("in_context", "gradient")
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folder", type=Path, help="a study folder with a report (sb3-meta report FOLDER)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="these seeds only (default: all)")
     parser.add_argument("--experts", type=Path, default=None, help="score against this study folder's experts")
+    parser.add_argument(
+        "--report", type=Path, default=None, help="the folder's report, if written elsewhere (default: FOLDER/report)"
+    )
     args = parser.parse_args()
-    with open(args.folder / "report" / "pairs.csv") as file:
-        rows = [row for row in csv.DictReader(file) if row["ood"] == "True" and row["meta_learnt_nothing"] != "True"]
+    report = args.report or args.folder / "report"
+    with open(report / "pairs.csv") as file:
+        every = list(csv.DictReader(file))
+    # A report written before the last jobs landed leaves them out of every mean below without a word.
+    missing = missing_from_report(args.folder, every)
+    if missing:
+        print(
+            f"Warning: {missing} adaptations of {args.folder} have no row in {report / 'pairs.csv'}, written before "
+            f"they ran; `sb3-meta report {args.folder}` brings it up to date.",
+            file=sys.stderr,
+        )
+    rows = [row for row in every if row["ood"] == "True" and row["meta_learnt_nothing"] != "True"]
     if args.seeds is not None:
         rows = [row for row in rows if int(row["seed"]) in args.seeds]
     if args.experts is not None:
