@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import csv
+import importlib
 import math
 import subprocess
 import sys
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
@@ -141,14 +143,19 @@ def test_benchmark_runs(script, tmp_path):
     assert "|" in done.stdout or "---" in done.stdout, done.stdout[-2000:]  # it printed its table
 
 
+def _experiment(name: str) -> ModuleType:
+    """:return: the script ``benchmarks/experiments/NAME.py``, imported as a module"""
+    sys.path.insert(1, str(BENCHMARKS / "experiments"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(BENCHMARKS / "experiments"))
+
+
 def test_a_study_rescored_against_its_own_experts_is_its_report():
     # The conventions benchmark recomputes scores and rates from the results; against the study's own experts it
     # must give the report's values, pair by pair.
-    sys.path.insert(1, str(BENCHMARKS / "experiments"))
-    try:
-        import conventions
-    finally:
-        sys.path.remove(str(BENCHMARKS / "experiments"))
+    conventions = _experiment("conventions")
     folder = BENCHMARKS.parent / "results" / "navigation"
     with open(folder / "report" / "pairs.csv") as file:
         rows = [row for row in csv.DictReader(file) if row["method"] != "MAML-frozen"]
@@ -160,11 +167,7 @@ def test_a_study_rescored_against_its_own_experts_is_its_report():
 
 
 def test_the_conventions_say_how_many_adaptations_the_report_has_not_seen():
-    sys.path.insert(1, str(BENCHMARKS / "experiments"))
-    try:
-        import conventions
-    finally:
-        sys.path.remove(str(BENCHMARKS / "experiments"))
+    conventions = _experiment("conventions")
     folder = BENCHMARKS.parent / "results" / "navigation"
     with open(folder / "report" / "pairs.csv") as file:
         rows = list(csv.DictReader(file))
@@ -177,11 +180,7 @@ def test_the_conventions_say_how_many_adaptations_the_report_has_not_seen():
 def test_a_reproduction_is_a_study_read_back(tmp_path):
     # A study of meta-trainings (kinds: [meta_train]) run as every study, then the reproduction's table of it: the
     # untrained and trained returns from its curve, the oracle computed once and kept in the folder.
-    sys.path.insert(1, str(BENCHMARKS / "experiments"))
-    try:
-        import reproduce
-    finally:
-        sys.path.remove(str(BENCHMARKS / "experiments"))
+    reproduce = _experiment("reproduce")
     spec = StudySpec.from_dict(
         {
             "name": "reproduction-tiny",
