@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+import pathlib
 import stat
 
 import pytest
 
 from sb3_meta import RL2
-from sb3_meta.common.files import read_json, read_yaml, write_json_atomic
+from sb3_meta.common.files import locked_folder, read_json, read_yaml, write_json_atomic
 from sb3_meta.consistency.study import ResultStore, StudySpec
 from sb3_meta.consistency.study.backends import run_study
 from tests.helpers import fake_job, small_model, small_spec
@@ -108,3 +109,28 @@ def test_an_unknown_hyper_parameter_is_named_with_the_accepted_ones():
     env = make_meta_vec_env("sb3_meta/PointNav-v0", n_envs=4)
     with pytest.raises(ValueError, match=r"Unknown MAML hyper-parameter\(s\) fast_lrate; accepted: .*fast_lr, "):
         make_model("maml", {"policy": "MlpPolicy", "fast_lrate": 0.1}, env, seed=0)
+
+
+@pytest.mark.parametrize("error", [FileNotFoundError, FileExistsError])
+def test_a_job_folder_is_made_while_another_worker_removes_the_empty_running_folder(tmp_path, monkeypatch, error):
+    # A worker that finishes removes `running/` once it is empty (`ResultStore.remove_work`). Here it does so just
+    # after another worker made `running/` (FileNotFoundError when that worker then makes its job's folder in it), or
+    # just before that worker's `is_dir` check of a `running/` it found existing (FileExistsError).
+    running = tmp_path / "running"
+    make_directory = os.mkdir
+    raced = []
+
+    def mkdir_beside_a_finishing_worker(path, *args, **kwargs):
+        if pathlib.Path(path) == running and not raced:
+            raced.append(path)
+            if error is FileExistsError:  # it existed when made; it is gone when checked
+                raise FileExistsError(17, "File exists", str(path))
+            make_directory(path, *args, **kwargs)
+            os.rmdir(path)
+            return
+        make_directory(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "mkdir", mkdir_beside_a_finishing_worker)
+    with locked_folder(running / "job"):
+        assert (running / "job").is_dir()
+    assert raced, "the race was not played"

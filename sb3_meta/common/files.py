@@ -89,6 +89,26 @@ def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
         raise
 
 
+def make_folders(path: str | os.PathLike, attempts: int = 10) -> None:
+    """
+    ``mkdir -p`` that tolerates another process removing an empty parent meanwhile: a study's worker that finishes
+    removes the shared ``running/`` folder once it is empty, which can happen between another worker's creating it
+    and its job's folder in it (``Path.mkdir`` then raises ``FileNotFoundError``, or ``FileExistsError`` when the
+    parent vanished between its existence and its ``is_dir`` check). Each attempt starts over.
+
+    :param path: the folder
+    :param attempts: how many times to try before the error is raised
+    """
+    path = pathlib.Path(path)
+    for attempt in range(attempts):
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            return
+        except (FileNotFoundError, FileExistsError):
+            if attempt == attempts - 1 or (path.exists() and not path.is_dir()):
+                raise
+
+
 @contextlib.contextmanager
 def locked_folder(path: str | os.PathLike) -> Iterator[None]:
     """
@@ -100,7 +120,7 @@ def locked_folder(path: str | os.PathLike) -> Iterator[None]:
     :raises BlockingIOError: at once, when another process holds it
     """
     path = pathlib.Path(path)
-    path.mkdir(parents=True, exist_ok=True)
+    make_folders(path)
     descriptor = os.open(path, os.O_RDONLY)
     try:
         fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
