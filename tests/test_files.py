@@ -1,4 +1,5 @@
-"""Bad files get errors that name them: malformed YAML with its line and column, corrupted results and checkpoints."""
+"""Bad files get errors that name them: malformed YAML with its line and column, corrupted results and checkpoints; a
+job's work folder is made beside workers that remove theirs."""
 
 from __future__ import annotations
 
