@@ -1,7 +1,9 @@
 # RL² on cheetah direction with the policy's actions sent to the env as sampled (clip_actions: false), as the
 # reference's RL² does: the control cost then sees the whole Gaussian sample, and a rising action deviation costs
-# reward. Beside `sb3-meta study studies/reproduction-cheetah-direction.yml --algorithms rl2`, the run that differs
-# only there: it says whether clipping before the control cost is why RL² closes 58% of the gap here.
+# reward. The run that differs only there from the RL² of `results/reproduction-cheetah-direction/` (meta-trained
+# with the actions clipped before the env, the presets' setting until this test): with clipped actions RL² closed 48%
+# of the gap and its action deviation rose to 2.2, with raw ones 88% and 0.24, so the MuJoCo presets now send the
+# samples as drawn and this spec's override is theirs.
 #   sb3-meta study studies/reproduction-cheetah-direction-raw-actions.yml -o results/reproduction-cheetah-direction-raw-actions
 #   python benchmarks/experiments/reproduce.py results/reproduction-cheetah-direction results/reproduction-cheetah-direction-raw-actions
 name: reproduction-cheetah-direction-raw-actions

@@ -30,8 +30,11 @@ PPO = {
     "normalize_reward": True,  # norm_rew_for_policy
     "bootstrap_time_limits": True,  # use_proper_time_limits
 }
-POINTROBOT = {"gamma": 0.99, "ent_coef": 1e-3, "episodes_per_trial": 3}  # policy_gamma, policy_entropy_coef
-MUJOCO = {"gamma": 0.97, "ent_coef": 1e-2, "episodes_per_trial": 2}  # max_rollouts_per_task
+#: The reference's pointrobot clips the action itself (point_robot.py), so SB3's clipping before the env changes only
+#: the previous action the agent observes; its MuJoCo envs take the Gaussian's samples as drawn
+#: (norm_actions_post_sampling False), which the control cost charges whole.
+POINTROBOT = {"gamma": 0.99, "ent_coef": 1e-3, "episodes_per_trial": 3, "clip_actions": True}
+MUJOCO = {"gamma": 0.97, "ent_coef": 1e-2, "episodes_per_trial": 2, "clip_actions": False}  # max_rollouts_per_task
 
 VARIBAD_MUJOCO = {
     **PPO,
@@ -138,6 +141,7 @@ def _ppo_values(model: RL2 | VariBAD) -> dict[str, Any]:
         "value_loss": model.value_loss,
         "normalize_reward": model.reward_scaler is not None,
         "bootstrap_time_limits": model.bootstrap_time_limits,
+        "clip_actions": model.clip_actions,
         "episodes_per_trial": model.meta_env["episodes_per_trial"],
         "tanh_action_mean": policy.tanh_action_mean,
     }

@@ -24,6 +24,7 @@ Folders of earlier versions of this script (one JSON per run, ``results/reproduc
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 from pathlib import Path
@@ -31,13 +32,31 @@ from typing import Any
 
 import numpy as np
 
-from sb3_meta.common.presets import preset
+from sb3_meta.common.presets import algorithm_class, preset
 from sb3_meta.consistency.study import ResultStore
 from sb3_meta.consistency.study.references import reference
 
 # The benchmarks' shared helpers (benchmarks/benchmark_utils.py), importable when this script runs as a file.
 sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
 from benchmark_utils import markdown_table
+
+
+def differences(algorithm: str, env_id: str, hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """
+    :return: the hyper-parameters of a run that are not the current preset's: those it set otherwise, and those the
+        preset sets that it left at the algorithm's default (a run of an earlier preset), with that default
+    """
+    current = preset(algorithm, env_id)
+    found = {key: value for key, value in hyperparams.items() if current.get(key) != value}
+    for key in current.keys() - hyperparams.keys():
+        # The first class along the MRO whose constructor names the key has its default.
+        for cls in algorithm_class(algorithm).__mro__:
+            parameter = inspect.signature(cls.__init__).parameters.get(key)
+            if parameter is not None:
+                if parameter.default is not inspect.Parameter.empty and parameter.default != current[key]:
+                    found[key] = parameter.default
+                break
+    return found
 
 
 def study_rows(folder: Path, expert_frames: int, expert_tasks: int) -> list[dict[str, Any]]:
@@ -54,11 +73,7 @@ def study_rows(folder: Path, expert_frames: int, expert_tasks: int) -> list[dict
         curve = result["curve"]
         # Results of before episode_returns was kept: the trial mean of each evaluation.
         episodes = result.get("episode_returns") or [[value] for value in curve["returns"]]
-        overrides = {
-            key: value
-            for key, value in job.settings["hyperparams"].items()
-            if preset(job.algorithm, job.train.env_id).get(key) != value
-        }
+        overrides = differences(job.algorithm, job.train.env_id, job.settings["hyperparams"])
         rows.append(
             {
                 "algorithm": job.algorithm,

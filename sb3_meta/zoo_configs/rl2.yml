@@ -7,7 +7,8 @@
 # GRU 128, latent layer 2 x 128 with ReLU, MLP 128; it is initialised as the reference's (its policy_initialisation
 # 'normc' in every config: init='normc'). The value loss is the reference's (Huber, clipped by the PPO clip
 # range, halved); advantages are normalised over the rollout; GAE is cut at every inner episode's time limit
-# (TrialRecurrentPPO's defaults).
+# (TrialRecurrentPPO's defaults). On MuJoCo the env gets the Gaussian's samples as drawn, as the reference's do
+# (clip_actions: false): the simulator clamps them and the control cost charges them whole.
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 5e6
   policy: MlpRL2Policy
@@ -58,6 +59,7 @@ sb3_meta/HalfCheetahVel-v0:
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
   policy_kwargs: "dict(init='normc')"
+  clip_actions: false
 
 sb3_meta/HalfCheetahDir-v0:
   n_timesteps: !!float 1e7
@@ -75,6 +77,7 @@ sb3_meta/HalfCheetahDir-v0:
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
   policy_kwargs: "dict(init='normc')"
+  clip_actions: false
 
 sb3_meta/AntDir-v1:
   n_timesteps: !!float 2e7
@@ -92,6 +95,7 @@ sb3_meta/AntDir-v1:
   ent_coef: !!float 1e-2
   max_grad_norm: 0.5
   policy_kwargs: "dict(init='normc')"
+  clip_actions: false
 
 # Meta-World (pip install 'sb3-meta[metaworld]'): Meta-World's own RL² baselines, metaworld-algorithms
 # (github.com/rainx0r/metaworld-algorithms, examples/meta_learning/rl2_ml1.py and rl2_ml10.py at commit 37ccb24): 10

@@ -6,7 +6,9 @@
 # VariBAD(...). batch_size is the minibatch size in steps: n_envs * n_steps / the reference's number of minibatches.
 # The value loss is the reference's (Huber, clipped by the PPO clip range, halved); advantages are normalised over
 # the rollout; GAE is cut at every inner episode's time limit (bootstrap_time_limits, on by default). The policy is
-# initialised as the reference's (its policy_initialisation 'normc' in every config: init='normc').
+# initialised as the reference's (its policy_initialisation 'normc' in every config: init='normc'). On MuJoCo the
+# env gets the Gaussian's samples as drawn, as the reference's do (clip_actions: false): the simulator clamps them
+# and the control cost charges them whole.
 
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 5e6
@@ -77,6 +79,7 @@ sb3_meta/HalfCheetahVel-v0:
   batch_size: 800
   n_epochs: 2
   policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
+  clip_actions: false
 
 sb3_meta/HalfCheetahDir-v0:
   n_timesteps: !!float 1e7
@@ -104,6 +107,7 @@ sb3_meta/HalfCheetahDir-v0:
   n_epochs: 16
   # The reference's norm_actions_pre_sampling: tanh on the action mean.
   policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True), tanh_action_mean=True)"
+  clip_actions: false
 
 sb3_meta/AntDir-v1:
   n_timesteps: !!float 2e7
@@ -133,6 +137,7 @@ sb3_meta/AntDir-v1:
   batch_size: 800
   n_epochs: 2
   policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
+  clip_actions: false
 
 # Meta-World (pip install 'sb3-meta[metaworld]'): the official VariBAD code has no Meta-World config. The settings are
 # those of the one published VariBAD run on Meta-World we know of, GLiBRL's (github.com/RDLLab/GLiBRL, a fork of
