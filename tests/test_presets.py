@@ -90,8 +90,9 @@ VARIBAD_REFERENCE: dict[str, dict[str, Any]] = {
 }
 VARIBAD_REFERENCE[SPARSE] = VARIBAD_REFERENCE[NAV]
 #: Where a VariBAD preset differs from the reference on purpose (docs/guide/reference.md, deliberate differences): on
-#: ant, 4 minibatches per epoch, with which it walks where the reference's one left it standing for 5e6 frames.
-VARIBAD_DELIBERATE: dict[str, dict[str, Any]] = {ANT_DIR: {"n_minibatches": 4}}
+#: ant, 4 minibatches per epoch and the actions clipped before the env, with which it walks where the reference's one
+#: minibatch, or its samples sent as drawn, left it standing for 5e6 frames.
+VARIBAD_DELIBERATE: dict[str, dict[str, Any]] = {ANT_DIR: {"n_minibatches": 4, "clip_actions": True}}
 
 RL2_REFERENCE: dict[str, dict[str, Any]] = {
     NAV: {**PPO, **POINTROBOT, "n_steps": 600, "n_minibatches": 8, "n_epochs": 2, "clip_range": 0.1},

@@ -8,7 +8,7 @@
 # the rollout; GAE is cut at every inner episode's time limit (bootstrap_time_limits, on by default). The policy is
 # initialised as the reference's (its policy_initialisation 'normc' in every config: init='normc'). On MuJoCo the
 # env gets the Gaussian's samples as drawn, as the reference's do (clip_actions: false): the simulator clamps them
-# and the control cost charges them whole.
+# and the control cost charges them whole (on ant they are clipped, a deliberate difference: its entry says why).
 
 sb3_meta/PointNav-v0:
   n_timesteps: !!float 5e6
@@ -137,7 +137,9 @@ sb3_meta/AntDir-v1:
   batch_size: 800
   n_epochs: 2
   policy_kwargs: "dict(init='normc', net_arch=dict(pi=[128, 128], vf=[128, 128]), vae_kwargs=dict(reward_decoder_prev_obs=True, reward_decoder_action=True))"
-  clip_actions: false
+  # A second deliberate difference: the actions are clipped before the env (clip_actions left at True), where the
+  # reference sends the samples as drawn. Sent as drawn, ant's control cost (0.5 * sum(a^2) over 8 actuators) charged
+  # them whole and VariBAD stood still for all of 5e6 frames; clipped, and nothing else changed, it walked.
 
 # Meta-World (pip install 'sb3-meta[metaworld]'): the official VariBAD code has no Meta-World config. The settings are
 # those of the one published VariBAD run on Meta-World we know of, GLiBRL's (github.com/RDLLab/GLiBRL, a fork of
