@@ -3,7 +3,7 @@
 # reward. The run that differs only there from the RL² of `results/reproduction-cheetah-direction/` (meta-trained
 # with the actions clipped before the env, the presets' setting until this test): with clipped actions RL² closed 48%
 # of the gap and its action deviation rose to 2.2, with raw ones 88% and 0.24, so the MuJoCo presets now send the
-# samples as drawn and this spec's override is theirs.
+# samples as drawn (VariBAD's on ant excepted) and this spec's override is theirs.
 #   sb3-meta study studies/reproduction-cheetah-direction-raw-actions.yml -o results/reproduction-cheetah-direction-raw-actions
 #   python benchmarks/experiments/reproduce.py results/reproduction-cheetah-direction results/reproduction-cheetah-direction-raw-actions
 name: reproduction-cheetah-direction-raw-actions
