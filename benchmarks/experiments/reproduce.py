@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_meta.common.presets import algorithm_class, preset
+from sb3_meta.common.presets import algorithm_class, constructor_parameters, preset
 from sb3_meta.consistency.study import ResultStore
 from sb3_meta.consistency.study.references import reference
 
@@ -48,14 +48,11 @@ def differences(algorithm: str, env_id: str, hyperparams: dict[str, Any]) -> dic
     """
     current = preset(algorithm, env_id)
     found = {key: value for key, value in hyperparams.items() if current.get(key) != value}
+    parameters = constructor_parameters(algorithm_class(algorithm))
     for key in current.keys() - hyperparams.keys():
-        # The first class along the MRO whose constructor names the key has its default.
-        for cls in algorithm_class(algorithm).__mro__:
-            parameter = inspect.signature(cls.__init__).parameters.get(key)
-            if parameter is not None:
-                if parameter.default is not inspect.Parameter.empty and parameter.default != current[key]:
-                    found[key] = parameter.default
-                break
+        default = parameters[key].default if key in parameters else inspect.Parameter.empty
+        if default is not inspect.Parameter.empty and default != current[key]:
+            found[key] = default
     return found
 
 

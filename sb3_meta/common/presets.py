@@ -183,21 +183,28 @@ def make_env(
     )
 
 
-def accepted_hyperparams(cls: type) -> set[str]:
+def constructor_parameters(cls: type) -> dict[str, inspect.Parameter]:
     """
-    :return: the constructor arguments of an algorithm class, following ``**kwargs`` up its base classes (RL2 passes
-        them to TrialRecurrentPPO, and so on), less ``policy`` and ``env``
+    :return: the named constructor parameters of an algorithm class, following ``**kwargs`` up its base classes (RL2
+        passes them to TrialRecurrentPPO, and so on); a name takes the parameter of the first class that names it
     """
-    accepted: set[str] = set()
+    found: dict[str, inspect.Parameter] = {}
     for klass in cls.__mro__:
         init = klass.__dict__.get("__init__")
         if init is None:
             continue
         parameters = inspect.signature(init).parameters.values()
-        accepted |= {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+        for p in parameters:
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+                found.setdefault(p.name, p)
         if not any(p.kind == p.VAR_KEYWORD for p in parameters):
             break
-    return accepted - {"self", "policy", "env"}
+    return found
+
+
+def accepted_hyperparams(cls: type) -> set[str]:
+    """:return: the constructor arguments of an algorithm class (``constructor_parameters``) but ``policy``, ``env``"""
+    return set(constructor_parameters(cls)) - {"self", "policy", "env"}
 
 
 def check_hyperparams(algorithm: str | type, hyperparams: Mapping[str, Any]) -> None:
