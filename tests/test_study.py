@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -307,14 +308,54 @@ def test_an_interrupted_job_resumes_first_then_the_meta_trainings_then_the_in_co
     meta_trainings = [job.name for job in jobs if job.kind == "meta_train"]
     assert calls[: 1 + len(meta_trainings)] == [started.name, *meta_trainings]
     assert sorted(calls) == sorted(job.name for job in jobs)
-    # Once its meta-training is done, a checkpoint's in-context jobs (seconds each) go before its gradient
-    # adaptations (minutes to hours).
-    kinds = {job.name: (job.parent, job.mode) for job in jobs if job.kind == "adapt"}
-    parents = {parent for parent, mode in kinds.values() if mode == "in_context"}
-    assert len(parents) == len([name for name in meta_trainings if name.startswith("rl2")])
-    for parent in parents:
-        order = [kinds[name][1] for name in calls if name in kinds and kinds[name][0] == parent]
-        assert order == sorted(order, key=lambda mode: mode != "in_context") and len(set(order)) == 3
+    # Once the meta-trainings are done, the in-context jobs (seconds each) go before every other job (minutes to hours)
+    # that was ready before them: the driver picks each next job when a worker frees.
+    in_context = [job.name for job in jobs if job.kind == "adapt" and job.mode == "in_context"]
+    rest = 1 + len(meta_trainings)
+    assert in_context and calls[rest : rest + len(in_context)] == in_context
+
+
+def test_the_jobs_run_seed_by_seed(tmp_path):
+    # A study of several seeds has its first seed's jobs done before a later seed's: within a seed the meta-trainings
+    # first, then the in-context jobs, then the rest.
+    spec = StudySpec.from_dict(small_spec(seeds=[0, 1, 2]))
+    run_study(spec, tmp_path, backend="serial", job_fn=fake_job, progress_bar=False)
+    jobs = {job.name: job for job in spec.jobs()}
+    calls = [jobs[name] for name in (tmp_path / "calls.log").read_text().split()]
+    assert sorted(job.name for job in calls) == sorted(jobs)
+    assert [job.seed for job in calls] == sorted(job.seed for job in calls)
+    for seed in (0, 1, 2):
+        phases = [
+            0 if job.kind == "meta_train" else 1 if job.mode == "in_context" else 2 for job in calls if job.seed == seed
+        ]
+        assert phases == sorted(phases) and set(phases) == {0, 1, 2}
+
+
+def test_the_local_backend_keeps_one_job_per_worker_submitted(tmp_path):
+    # More jobs submitted than workers would queue in the pool in the order they came, behind which an in-context
+    # job readied later would wait for every one of them.
+    class Counting(LocalBackend):
+        def __init__(self, n_workers: int) -> None:
+            super().__init__(n_workers)
+            self.in_flight: set = set()
+            self.most = 0
+
+        def submit(self, *args):
+            handle = super().submit(*args)
+            self.in_flight.add(handle)
+            self.most = max(self.most, len(self.in_flight))
+            return handle
+
+        def wait(self, handles):
+            finished = super().wait(handles)
+            self.in_flight.difference_update(finished)
+            return finished
+
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    with Counting(2) as backend:
+        run_study(spec, tmp_path, backend=backend, job_fn=fake_job, progress_bar=False)
+    assert backend.most == 2
+    assert sorted((tmp_path / "calls.log").read_text().split()) == sorted(job.name for job in spec.jobs())
 
 
 @pytest.mark.parametrize(
@@ -561,11 +602,21 @@ def test_the_quick_study_is_the_single_task_finding_on_neighbouring_quarters():
 
 
 def _alive(pid: int) -> bool:
-    """Whether a process runs (a zombie, dead but not yet reaped by its new parent, does not)."""
+    """
+    Whether any thread of a process runs. A zombie thread does not: a process whose main thread is a zombie while
+    another still exits holds its files (and their locks) until that one is gone.
+    """
     try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        threads = os.listdir(f"/proc/{pid}/task")
     except (FileNotFoundError, ProcessLookupError):
         return False
+    for thread in threads:
+        try:
+            if Path(f"/proc/{pid}/task/{thread}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X"):
+                return True
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return False
 
 
 @pytest.mark.parametrize("signum", [signal.SIGKILL, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
@@ -609,10 +660,34 @@ def test_a_running_job_is_run_by_one_process_only(tmp_path):
     job = spec.jobs()[0]
     store = ResultStore(tmp_path)
     with locked_folder(store.work_folder(job)):  # as a worker running the job holds it
-        with pytest.raises(StudyJobRunning, match=rf"{job.name} is running in another process"):
-            execute_job(job, tmp_path, fake_job)
+        start = time.monotonic()
+        with pytest.raises(StudyJobRunning, match=rf"{job.name} is running in another process .* after 0.3 s"):
+            execute_job(job, tmp_path, fake_job, lock_wait=0.3)
+        assert time.monotonic() - start >= 0.3
         assert not store.has(job)
     assert execute_job(job, tmp_path, fake_job) == job.name and store.has(job)
+
+
+def test_a_job_waits_for_an_exiting_holder_of_its_work_folder(tmp_path):
+    # As a killed driver's worker that is still exiting when the rerun reaches its job: the job runs once it lets go.
+    spec = StudySpec.from_dict(small_spec(seeds=[0]))
+    job = spec.jobs()[0]
+    store = ResultStore(tmp_path)
+    held, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        with locked_folder(store.work_folder(job)):
+            held.set()
+            release.wait()
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    held.wait()
+    threading.Timer(0.5, release.set).start()
+    start = time.monotonic()
+    assert execute_job(job, tmp_path, fake_job, lock_wait=30) == job.name and store.has(job)
+    assert 0.5 <= time.monotonic() - start < 30
+    holder.join()
 
 
 def test_deleting_the_lock_file_lets_no_second_driver_in(tmp_path):

@@ -8,6 +8,7 @@ import json
 import os
 import pathlib
 import secrets
+import time
 import zipfile
 from collections.abc import Iterator
 from typing import Any
@@ -110,20 +111,30 @@ def make_folders(path: str | os.PathLike, attempts: int = 10) -> None:
 
 
 @contextlib.contextmanager
-def locked_folder(path: str | os.PathLike) -> Iterator[None]:
+def locked_folder(path: str | os.PathLike, wait: float = 0.0) -> Iterator[None]:
     """
     Hold the kernel's exclusive lock (``flock``) on a folder, created if missing, while the ``with`` block runs. The
     lock is on the folder itself, not on a file in it that could be deleted under its holder, and it dies with its
-    process: a killed holder leaves nothing that blocks the next one.
+    process: a killed holder leaves nothing that blocks the next one. It dies with the process's last thread, which
+    can outlive the main one by a moment (``/proc`` shows the process a zombie while another thread still exits).
 
     :param path: the folder
-    :raises BlockingIOError: at once, when another process holds it
+    :param wait: seconds to wait for another holder to let go (0: none)
+    :raises BlockingIOError: when another process still holds it after ``wait`` seconds
     """
     path = pathlib.Path(path)
     make_folders(path)
     descriptor = os.open(path, os.O_RDONLY)
     try:
-        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.05)
         try:
             yield
         finally:

@@ -38,6 +38,10 @@ class Backend(ABC):
 
     #: How many jobs run at once.
     n_workers: int
+    #: How many jobs the driver keeps submitted at once (``None``: every ready job). A backend that queues its jobs in
+    #: the order they came takes ``n_workers``, so that the driver picks each next job when a worker frees
+    #: (``submission_order``) rather than behind every job submitted before it.
+    max_in_flight: int | None = None
 
     @abstractmethod
     def submit(self, job: Job, root: str, job_fn: JobFunction, progress_bar: bool) -> Any:
@@ -86,7 +90,7 @@ class LocalBackend(Backend):
     def __init__(self, n_workers: int | None = None) -> None:
         if n_workers is not None and (not isinstance(n_workers, int) or n_workers < 1):
             raise ValueError(f"n_workers must be a positive integer or None, got {n_workers!r}")
-        self.n_workers = n_workers or os.cpu_count() or 1
+        self.n_workers = self.max_in_flight = n_workers or os.cpu_count() or 1
         # Spawned workers start clean: forking a process that already runs torch threads can deadlock.
         self._pool = ProcessPoolExecutor(
             self.n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
@@ -122,7 +126,7 @@ class SerialBackend(Backend):
     the other backends, and the process keeps its torch thread count.
     """
 
-    n_workers = 1
+    n_workers = max_in_flight = 1
 
     def submit(self, job: Job, root: str, job_fn: JobFunction, progress_bar: bool) -> _SerialJob:
         return _SerialJob(job, root, job_fn, progress_bar)
@@ -171,6 +175,8 @@ class RayBackend(Backend):
                 options["num_cpus"] = n_workers
             ray.init(**options)
         self.n_workers = max(1, int(ray.cluster_resources().get("CPU", 1) // num_cpus))
+        # Every ready job is submitted (``max_in_flight`` None): a cluster's autoscaler grows it for the tasks that
+        # wait, which a driver holding them back would never show it.
         self._execute = ray.remote(num_cpus=num_cpus, max_retries=max_retries)(execute_job)
 
     def submit(self, job: Job, root: str, job_fn: JobFunction, progress_bar: bool) -> Any:
@@ -297,20 +303,21 @@ def driver_lock(root: Path) -> Iterator[None]:
 
 def submission_order(ready: Sequence[Job], store: ResultStore) -> list[Job]:
     """
-    The order in which ready jobs are submitted, and so run when they outnumber the workers: first the jobs that an
-    interrupted run had started (their work folder is left, with the snapshot they resume from), then the
-    meta-trainings, whose adaptations wait for them, then the in-context adaptations, which take seconds where the
-    others take minutes to hours (a table's in-context rows are whole long before the rest), then the rest; the
-    study's own order within each.
+    The order in which the driver picks ready jobs each time a worker frees: first the jobs that an interrupted run
+    had started (their work folder is left, with the snapshot they resume from), then seed by seed, so that a study of
+    several seeds has its first seeds' tables whole long before the last: within a seed, the meta-trainings, whose
+    adaptations wait for them, then the in-context adaptations, which take seconds where the others take minutes to
+    hours, then the rest; the study's own order within each. A later seed's meta-training runs as soon as no job of
+    the earlier seeds is ready, so workers do not wait for one seed to end.
 
     :param ready: the jobs that may run now
     :param store: the study's results
     :return: ``ready``, reordered
     """
 
-    def key(job: Job) -> tuple[bool, bool, bool]:
+    def key(job: Job) -> tuple[bool, int, bool, bool]:
         in_context = job.kind == "adapt" and job.mode == "in_context"
-        return not store.work_folder(job).exists(), job.kind != "meta_train", not in_context
+        return not store.work_folder(job).exists(), job.seed, job.kind != "meta_train", not in_context
 
     return sorted(ready, key=key)  # stable: the study's order within each group
 
@@ -352,7 +359,10 @@ def _run(
             for job in blocked:
                 failed[job.name] = f"its meta-training {job.parent} failed"
                 pending.remove(job)
-            for job in submission_order([job for job in pending if job.parent is None or job.parent in done], store):
+            ready = submission_order([job for job in pending if job.parent is None or job.parent in done], store)
+            if runner.max_in_flight is not None:
+                ready = ready[: max(0, runner.max_in_flight - len(running))]
+            for job in ready:
                 running[runner.submit(job, str(root), job_fn, job_bars)] = job
                 pending.remove(job)
             if not running:

@@ -241,6 +241,12 @@ class StudyJobRunning(RuntimeError):
     """A job was not run because another process holds its work folder: it is running there."""
 
 
+# Seconds a job waits for its work folder's lock. A killed driver's workers notice within half a second and exit, but
+# a rerun started at once could find one of them still exiting, and would fail the job (and every adaptation of a
+# meta-training) for a process that is all but gone.
+JOB_LOCK_WAIT = 10.0
+
+
 @contextlib.contextmanager
 def _environment(**variables: str) -> Iterator[None]:
     """Set environment variables while the ``with`` block runs (the serial backend runs jobs in the driver)."""
@@ -278,7 +284,13 @@ def _execute(job: Job, store: ResultStore, job_fn: JobFunction, progress_bar: bo
     store.save(job, result, run)
 
 
-def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job, progress_bar: bool = False) -> str:
+def execute_job(
+    job: Job,
+    root: str | os.PathLike,
+    job_fn: JobFunction = run_job,
+    progress_bar: bool = False,
+    lock_wait: float = JOB_LOCK_WAIT,
+) -> str:
     """
     Run one job in a study worker and store its result; a job whose result exists is not run again (a retried task
     whose first attempt had finished).
@@ -287,7 +299,9 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
     :param root: the study's output folder
     :param job_fn: the job function (``run_job``; tests inject their own)
     :param progress_bar: show the job's training progress bar
+    :param lock_wait: seconds to wait for another process that holds the job's work folder to let go
     :return: the job's name
+    :raises StudyJobRunning: when another process still holds the job's work folder after ``lock_wait`` seconds
     """
     # One torch thread per worker: the workers already use every core, and two torch threads per process made
     # reference implementations several times slower on a machine of two cores.
@@ -298,11 +312,11 @@ def execute_job(job: Job, root: str | os.PathLike, job_fn: JobFunction = run_job
         return job.name
     with contextlib.ExitStack() as lock:
         try:
-            lock.enter_context(locked_folder(store.work_folder(job)))
+            lock.enter_context(locked_folder(store.work_folder(job), wait=lock_wait))
         except BlockingIOError:
             raise StudyJobRunning(
-                f"{job.name} is running in another process (its work folder {store.work_folder(job)} is locked); it "
-                "is left to that process"
+                f"{job.name} is running in another process (its work folder {store.work_folder(job)} is locked after "
+                f"{lock_wait:g} s of waiting); it is left to that process"
             ) from None
         # Checked again under the job's lock: another process may have finished it in between.
         if not store.has(job):
