@@ -200,6 +200,17 @@ def test_cheetah_vel_to_dir_tests_multi_task_on_both_directions():
     assert all(sorted(tasks) == [[-1.0], [1.0]] for tasks in directions.values())
 
 
+def test_cheetah_vel_to_dir_reuses_cheetah_velocity_meta_trainings():
+    # The same train splits, budgets and presets: the velocity study's meta-training results and checkpoints, copied
+    # into the other's folder, are that study's meta-trainings (the same keys, so the same file names).
+    def meta_trainings(name: str) -> set[str]:
+        jobs = StudySpec.from_yaml(REPO / "studies" / name).jobs()
+        return {job.name for job in jobs if job.kind == "meta_train"}
+
+    velocity = meta_trainings("cheetah-velocity.yml")
+    assert len(velocity) == 3 * 3 * 6 and velocity == meta_trainings("cheetah-vel-to-dir.yml")
+
+
 def test_test_tasks_fixed_and_distinct():
     spec = StudySpec.from_dict(small_spec(n_test_tasks=2))
     first = spec.test_tasks(spec.test[0])
