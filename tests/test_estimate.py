@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import pickle
+import shutil
+
 import pytest
 
+import sb3_meta
 from sb3_meta.common.presets import make_env, make_model
 from sb3_meta.consistency.study import ResultStore, StudySpec, estimate, execute_job
 from sb3_meta.consistency.study.estimate import (
@@ -125,6 +129,20 @@ def test_dry_run_puts_measured_runs_beside_the_estimate(tmp_path):
     assert rows["rl2", "meta_train"].n_left == 0 and rows["rl2", "meta_train"].left_hours == 0
     assert rows["rl2", "adapt"].n_left == rows["rl2", "adapt"].n_jobs
     assert rows["rl2", "adapt"].left_hours == pytest.approx(rows["rl2", "adapt"].core_hours)
+    # A job resuming from its snapshot has the rest of its budget left; a snapshot that records no budget (an older
+    # header) counts it whole.
+    resuming = next(job for job in jobs if job.algorithm == "rl2" and job.kind == "adapt" and job.mode == "gradient")
+    header = store.snapshot(resuming).path
+    header.parent.mkdir(parents=True)
+    header.write_bytes(pickle.dumps((sb3_meta.__version__, 10.0, resuming.budget // 4, resuming.budget)))
+    resumed_rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
+    share = job_seconds(resuming, speeds["rl2", NAV]) / 4 / 3600
+    assert resumed_rows["rl2", "adapt"].n_left == rows["rl2", "adapt"].n_left
+    assert resumed_rows["rl2", "adapt"].left_hours == pytest.approx(rows["rl2", "adapt"].left_hours - share)
+    header.write_bytes(pickle.dumps((sb3_meta.__version__, 10.0)))
+    resumed_rows = {(row.algorithm, row.kind): row for row in estimate_study(spec, speeds, root=tmp_path)}
+    assert resumed_rows["rl2", "adapt"].left_hours == pytest.approx(rows["rl2", "adapt"].left_hours)
+    shutil.rmtree(header.parent)
     left = sum(row.left_hours for row in rows.values())
     assert left < sum(row.core_hours for row in rows.values())
     measured = rows["rl2", "meta_train"]

@@ -299,6 +299,9 @@ def test_a_resumed_job_records_the_cpu_time_of_every_attempt(tmp_path):
     # The snapshot counts the CPU time of the attempt up to it, as the run record will.
     earlier = store.snapshot(job).recorded_cpu_seconds()
     assert earlier is not None and earlier > 0
+    # And the share of its budget done, which a dry-run leaves out of what is left.
+    progress = store.snapshot(job).recorded_progress()
+    assert progress is not None and 0 < progress <= 0.6
     execute_job(job, tmp_path, job_fn)
     run = next(run for stored, run in store.runs() if stored == job)
     assert run["resumed"] and run["earlier_cpu_seconds"] == earlier and run["cpu_seconds"] > earlier

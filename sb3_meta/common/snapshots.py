@@ -6,6 +6,7 @@ call continues from the last one, bit for bit on CPU.
 
 from __future__ import annotations
 
+import numbers
 import os
 import pickle
 import random
@@ -146,6 +147,8 @@ class TrainingSnapshot:
         self._cpu_start, self._earlier_cpu_seconds = time.process_time(), 0.0
         #: whether ``restore`` (``learn``) resumed the training from the snapshot
         self.resumed = False
+        # The budget of the training ``learn`` runs, recorded beside its frames so far (``recorded_progress``).
+        self._total_timesteps: int | None = None
 
     @property
     def earlier_cpu_seconds(self) -> float:
@@ -174,8 +177,10 @@ class TrainingSnapshot:
                 try:
                     state = [_state(obj) for obj in live]
                     cpu_seconds = self._earlier_cpu_seconds + time.process_time() - self._cpu_start
-                    # A header of its own, readable without the live objects (``recorded_cpu_seconds``).
-                    pickle.dump((__version__, cpu_seconds), file)
+                    # A header of its own, readable without the live objects (``recorded_cpu_seconds``,
+                    # ``recorded_progress``).
+                    progress = (getattr(model, "num_timesteps", None), self._total_timesteps)
+                    pickle.dump((__version__, cpu_seconds, *progress), file)
                     _Pickler(file, live).dump((_describe(live), state, _random_state()))
                 except (pickle.PicklingError, TypeError, AttributeError) as error:
                     raise SnapshotError(
@@ -232,18 +237,36 @@ class TrainingSnapshot:
         self.resumed = True
         return True
 
+    def _header(self) -> tuple | None:
+        """:return: the snapshot's header (version, CPU seconds, then frames and budget), ``None`` where none reads"""
+        try:
+            with open(self.path, "rb") as file:
+                header = pickle.load(file)
+        except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError):
+            return None
+        return header if isinstance(header, tuple) and len(header) >= 2 else None
+
     def recorded_cpu_seconds(self) -> float | None:
         """
         :return: the CPU time of the training when its snapshot was written, summed over the attempts up to it (each
             counted from the construction of its ``TrainingSnapshot``, in its process); ``None`` without a readable
             snapshot of this version
         """
-        try:
-            with open(self.path, "rb") as file:
-                version, cpu_seconds = pickle.load(file)
-        except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError):
+        header = self._header()
+        return float(header[1]) if header is not None and header[0] == __version__ else None
+
+    def recorded_progress(self) -> float | None:
+        """
+        :return: the share of the training's budget done when its snapshot was written (its frames over the budget
+            of ``learn``), from 0 to 1; ``None`` without a readable snapshot of this version that records both
+        """
+        header = self._header()
+        if header is None or header[0] != __version__ or len(header) < 4:
             return None
-        return float(cpu_seconds) if version == __version__ else None
+        frames, total = header[2:4]
+        if not isinstance(frames, numbers.Real) or not isinstance(total, numbers.Real) or not total > 0:
+            return None
+        return min(max(float(frames) / float(total), 0.0), 1.0)
 
     def learn(
         self,
@@ -269,6 +292,7 @@ class TrainingSnapshot:
             def learn(total: int, given: list[BaseCallback], reset: bool) -> Any:
                 return model.learn(total, callback=given, reset_num_timesteps=reset, progress_bar=progress_bar)
 
+        self._total_timesteps = int(total_timesteps)
         resumed = self.restore(model, callbacks)
         saver = _SnapshotCallback(self, callbacks)
         if resumed:

@@ -341,6 +341,7 @@ def estimate_study(
         speeds = calibrate_study(spec, progress, cache=cache, recalibrate=recalibrate)
     ran: dict[str, float] = {}
     done: set[str] = set()
+    store: ResultStore | None = None
     if root is not None:
         store = ResultStore(root)
         names = {job.name for job in jobs}
@@ -361,7 +362,10 @@ def estimate_study(
         frames = 0 if job.kind == "adapt" and job.mode == "in_context" else job.budget
         left = job.name not in done
         measured = job.name in ran
-        row = (1, frames, seconds, int(left), seconds * left, int(measured), ran.get(job.name, 0.0), seconds * measured)
+        # A job resuming from its snapshot has the rest of its budget left.
+        progress = store.snapshot(job).recorded_progress() if left and store is not None else None
+        left_seconds = seconds * left * (1.0 - (progress or 0.0))
+        row = (1, frames, seconds, int(left), left_seconds, int(measured), ran.get(job.name, 0.0), seconds * measured)
         totals[job.algorithm, job.kind] = [a + b for a, b in zip(totals[job.algorithm, job.kind], row, strict=True)]
     order = {kind: index for index, kind in enumerate(JOB_KINDS)}
     keys = sorted(totals, key=lambda key: (key[0], order[key[1]]))
@@ -443,7 +447,7 @@ def estimate_table(estimates: Sequence[KindEstimate], n_workers: int) -> str:
     if started:
         lines.append(
             "left: jobs of the study folder with no result yet, and their estimated core-hours (a job resuming from "
-            "its snapshot counted whole)."
+            "its snapshot counted for the share of its budget it has left)."
         )
     if measured:
         lines.append(
