@@ -8,6 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from sb3_meta.consistency.report.render import summary_markdown
+from sb3_meta.consistency.report.summary import summary_rows
 from sb3_meta.consistency.report.values import PairValue, paired_matrices, value_matrix
 from sb3_meta.consistency.study.jobs import Condition
 from sb3_meta.metrics import aggregate, complete_pairs, performance_profile, probability_of_improvement
@@ -95,3 +97,16 @@ def test_pair_values_as_matrices():
     assert first.shape == second.shape == (1, 2)
     empty = paired_matrices(values(matrix), [], "score")
     assert empty[0].shape == (0, 0) and math.isnan(probability_of_improvement(*empty).probability)
+
+
+def test_a_report_written_before_a_seed_ends_says_what_its_means_leave_out():
+    # Seed 1 has run two of the three pairs: the means take those two, in both seeds.
+    pair_values = values([[0.1, 0.5, 0.9], [0.2, 0.6, math.nan]])
+    pair_values = [value for value in pair_values if not (value.seed == 1 and math.isnan(value.score))]
+    (score,) = [row for row in summary_rows(pair_values, [("rl2", "gradient")], resamples=50) if row.metric == "score"]
+    assert (score.n_seeds, score.n_pairs, score.n_missing, score.n_pairs_in_means) == (2, 3, 1, 2)
+    assert score.mean == pytest.approx(np.mean([0.1, 0.5, 0.2, 0.6]))
+    text = summary_markdown("study", [score], brief=True)
+    assert "Not run yet: pair values (pairs x seeds) of RL²-GA 1 of 6 (its means take 2 pairs)" in text
+    whole = summary_rows(values([[0.1, 0.5, 0.9], [0.2, 0.6, 1.0]]), [("rl2", "gradient")], resamples=50)
+    assert whole[0].n_missing == 0 and "Not run yet" not in summary_markdown("study", whole, brief=True)

@@ -132,6 +132,18 @@ def summary_markdown(
                 + (f" {_paper_cell(domain, method_name(algorithm, mode))} |" if domain else "")
             )
         lines.append("")
+        missing = [row for row in selected if row.metric == "score" and row.n_missing]
+        if missing:
+            counts = ", ".join(
+                f"{row.method} {row.n_missing} of {row.n_seeds * row.n_pairs} (its means take {row.n_pairs_in_means} "
+                "pairs)"
+                for row in missing
+            )
+            lines += [
+                f"Not run yet: pair values (pairs x seeds) of {counts}. A pair with no value in one seed is left out "
+                "of its method's means, which take the pairs that have one in every seed.",
+                "",
+            ]
         if setting == "multi-task" and shared_scratch:
             lines += [
                 f"The scratch baselines of {', '.join(shared_scratch)} are the study's meta-trainings on the test "
@@ -228,7 +240,7 @@ def write_summary_csv(path: Path, rows: Sequence[SummaryRow], domain: str | None
     :param domain: the paper's domain of the study (``paper.paper_domain``; ``None``: no paper column values)
     """
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high", "iqm", "iqm_low", "iqm_high"]
-    columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing"]
+    columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing", "n_missing"]
     with open(path, "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow([*columns, "paper_score"])

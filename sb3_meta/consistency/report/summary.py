@@ -38,6 +38,10 @@ class SummaryRow:
     iqm: float = math.nan
     iqm_low: float = math.nan
     iqm_high: float = math.nan
+    #: pair values (pairs x seeds) with no result yet, in a report written before the study ended: a pair missing in
+    #: one seed is left out of the means, which take the ``n_pairs_in_means`` pairs that every seed has
+    n_missing: int = 0
+    n_pairs_in_means: int = 0
 
     @property
     def method(self) -> str:
@@ -64,6 +68,7 @@ def summary_rows(
         n_untrained = sum(v.meta_learnt_nothing for v in ood)
         n_flagged = sum(v.flagged and not v.meta_learnt_nothing for v in ood)
         n_pairs = len({(v.train, v.test) for v in ood})
+        n_missing = len({v.seed for v in ood}) * n_pairs - len({(v.seed, v.train, v.test) for v in ood})
         for metric in METRICS:
             if metric == "rate" and mode == "in_context":
                 continue
@@ -86,6 +91,8 @@ def summary_rows(
                     result.iqm,
                     result.iqm_low,
                     result.iqm_high,
+                    n_missing,
+                    result.n_pairs,
                 )
             )
     return rows
