@@ -240,7 +240,15 @@ def write_summary_csv(path: Path, rows: Sequence[SummaryRow], domain: str | None
     :param domain: the paper's domain of the study (``paper.paper_domain``; ``None``: no paper column values)
     """
     columns = ["setting", "method", "algorithm", "mode", "metric", "mean", "low", "high", "iqm", "iqm_low", "iqm_high"]
-    columns += ["n_seeds", "n_pairs", "n_undefined", "n_flagged", "n_meta_learnt_nothing", "n_missing"]
+    columns += [
+        "n_seeds",
+        "n_pairs",
+        "n_undefined",
+        "n_flagged",
+        "n_meta_learnt_nothing",
+        "n_missing",
+        "n_pairs_in_means",
+    ]
     with open(path, "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow([*columns, "paper_score"])
