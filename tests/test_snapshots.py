@@ -23,6 +23,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+import sb3_meta
 from sb3_meta.adaptation.callbacks import AdaptationCallback
 from sb3_meta.common import CheckFinite
 from sb3_meta.common.presets import algorithm_class
@@ -401,3 +402,24 @@ def test_a_job_whose_ray_worker_dies_resumes_on_another(tmp_path, local_ray):
     assert next(run for job, run in store.runs() if job == meta_train).get("resumed"), "the retry did not resume"
     assert _study_results(tmp_path / "ray") == _study_results(tmp_path / "plain")
     shutil.rmtree(tmp_path / "ray", ignore_errors=True)
+
+
+class _Planted:
+    """Unpickled, it would make a file: what a crafted snapshot could run."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (Path.touch, (self.path,))
+
+
+def test_reading_a_snapshot_header_runs_nothing(tmp_path):
+    # A dry-run reads the header of every snapshot in a study folder: a header that names a function is refused unrun.
+    snapshot = TrainingSnapshot(tmp_path / "snapshot.pkl")
+    snapshot.path.write_bytes(pickle.dumps((sb3_meta.__version__, 3.0, 20, 80)))
+    assert snapshot.recorded_progress() == 0.25 and snapshot.recorded_cpu_seconds() == 3.0
+    planted = tmp_path / "planted"
+    snapshot.path.write_bytes(pickle.dumps((sb3_meta.__version__, _Planted(planted), 20, 80)))
+    assert snapshot.recorded_progress() is None and snapshot.recorded_cpu_seconds() is None
+    assert not planted.exists()

@@ -87,6 +87,14 @@ class _Unpickler(pickle.Unpickler):
         return self._live[pid]
 
 
+class _HeaderUnpickler(pickle.Unpickler):
+    """Reads a snapshot's header, plain numbers and strings, and refuses any class or function: a dry-run reads the
+    headers of a study folder's snapshots, and that must not run what a snapshot could name."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        raise pickle.UnpicklingError(f"a snapshot header holds no {module}.{name}")
+
+
 class _ResumedCallbacks(CallbackList):
     """
     The callbacks of a resumed training: they started before the snapshot, so the new ``learn`` call gives them its
@@ -179,8 +187,9 @@ class TrainingSnapshot:
                     cpu_seconds = self._earlier_cpu_seconds + time.process_time() - self._cpu_start
                     # A header of its own, readable without the live objects (``recorded_cpu_seconds``,
                     # ``recorded_progress``).
-                    progress = (getattr(model, "num_timesteps", None), self._total_timesteps)
-                    pickle.dump((__version__, cpu_seconds, *progress), file)
+                    frames = getattr(model, "num_timesteps", None)
+                    progress = (None if frames is None else int(frames), self._total_timesteps)
+                    pickle.dump((__version__, float(cpu_seconds), *progress), file)
                     _Pickler(file, live).dump((_describe(live), state, _random_state()))
                 except (pickle.PicklingError, TypeError, AttributeError) as error:
                     raise SnapshotError(
@@ -241,7 +250,7 @@ class TrainingSnapshot:
         """:return: the snapshot's header (version, CPU seconds, then frames and budget), ``None`` where none reads"""
         try:
             with open(self.path, "rb") as file:
-                header = pickle.load(file)
+                header = _HeaderUnpickler(file).load()
         except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError):
             return None
         return header if isinstance(header, tuple) and len(header) >= 2 else None
